@@ -1,0 +1,109 @@
+"""Observations other than image points, as whitened residuals and Jacobians.
+
+* control points as weighted observations of object coordinates (Ali & Brandenberger
+  1981, first method: the contribution of each control point is added to its own 3x3
+  point block of the normal equations, eq. 29-32);
+* exterior orientation as observations (their second method): projection centres
+  (3x3 covariance) and attitudes (the small rotation ψ with R = exp([ψ]×) R_obs, sigma
+  about each camera axis);
+* distances between object points (scale bars), sigma in object units;
+* interior parameters with a prior value and sigma.
+
+Each group is returned as ``Group(e, J, idx)``: whitened residuals e (k, r), Jacobian
+J (k, r, w) with respect to X1 unknowns ``idx`` (k, w) (-1: not an unknown).
+Control points of X2 blocks are returned separately (``control_blocks``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .network import WEIGHTED, Network, State
+from .rotation import rotation_from_vector, skew, vector_from_rotation
+from .unknowns import UnknownIndex
+
+
+@dataclass
+class Group:
+    name: str
+    e: np.ndarray    # (k, r)
+    J: np.ndarray    # (k, r, w)
+    idx: np.ndarray  # (k, w)
+
+
+def _chol_whitening(cov: np.ndarray) -> np.ndarray:
+    """C⁻¹ with Σ = C Cᵀ for (k, d, d) covariances."""
+    if len(cov) == 0:
+        return cov.copy()
+    return np.linalg.inv(np.linalg.cholesky(cov))
+
+
+def _so3_left_jacobian_inverse(psi: np.ndarray) -> np.ndarray:
+    """J_l⁻¹(ψ): dψ = J_l⁻¹(ψ) δθ when R = exp([ψ]×) R_obs is updated by exp([δθ]×)."""
+    a = np.linalg.norm(psi, axis=-1)[:, None, None]
+    K = skew(psi)
+    small = a < 1e-6
+    safe = np.where(small, 1.0, a)
+    coef = np.where(small, 1.0 / 12.0, (1.0 - 0.5 * safe * np.sin(safe) / (1.0 - np.cos(safe))) / safe**2)
+    return np.eye(3) - 0.5 * K + coef * (K @ K)
+
+
+def control_blocks(net: Network, st: State, ix: UnknownIndex):
+    """Weighted control on X2 point blocks: (slots, e (k,3), J (k,3,3))."""
+    pts = net.control_point
+    slots = ix.point_slot[pts]
+    sel = slots >= 0
+    Ci = _chol_whitening(net.control_cov[sel])
+    d = st.xyz[pts[sel]] - net.control_xyz[sel]
+    J = Ci * (~ix.point_fixed[pts[sel]])[:, None, :]
+    return slots[sel], np.einsum("kab,kb->ka", Ci, d), J
+
+
+def auxiliary_groups(net: Network, st: State, ix: UnknownIndex) -> list[Group]:
+    """All observation groups that enter X1 directly."""
+    groups = []
+    # control on coupled points
+    pts = net.control_point
+    sel = ix.point_slot[pts] < 0
+    if sel.any():
+        Ci = _chol_whitening(net.control_cov[sel])
+        d = st.xyz[pts[sel]] - net.control_xyz[sel]
+        groups.append(Group("control", np.einsum("kab,kb->ka", Ci, d), Ci, ix.point_x1[pts[sel]]))
+    # projection centres
+    if len(net.position_image):
+        j = net.position_image
+        Ci = _chol_whitening(net.position_cov)
+        d = st.X0[j] - net.position_xyz
+        groups.append(Group("position", np.einsum("kab,kb->ka", Ci, d), Ci, ix.eo[j, 3:]))
+    # attitudes
+    if len(net.attitude_image):
+        j = net.attitude_image
+        psi = vector_from_rotation(st.R[j] @ np.swapaxes(net.attitude_R, 1, 2))
+        Ji = _so3_left_jacobian_inverse(psi) / net.attitude_sigma[:, :, None]
+        groups.append(Group("attitude", psi / net.attitude_sigma, Ji, ix.eo[j, :3]))
+    # distances
+    if len(net.distance_value):
+        a, b = net.distance_points[:, 0], net.distance_points[:, 1]
+        diff = st.xyz[a] - st.xyz[b]
+        dist = np.linalg.norm(diff, axis=1)
+        u = diff / dist[:, None] / net.distance_sigma[:, None]
+        J = np.concatenate([u, -u], axis=1)[:, None, :]
+        idx = np.concatenate([ix.point_x1[a], ix.point_x1[b]], axis=1)
+        e = ((dist - net.distance_value) / net.distance_sigma)[:, None]
+        groups.append(Group("distance", e, J, idx))
+    # interior parameters with priors
+    status = net.block_status()
+    prior, sigma = net.block_prior()
+    b, k = np.nonzero(status == WEIGHTED)
+    if len(b):
+        e = ((st.io[b, k] - prior[b, k]) / sigma[b, k])[:, None]
+        J = (1.0 / sigma[b, k])[:, None, None]
+        groups.append(Group("interior", e, J, ix.io[b, k][:, None]))
+    return groups
+
+
+def apply_attitude_update(R: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
+    """R ← exp([δθ]×) R for all images."""
+    return rotation_from_vector(dtheta) @ R

@@ -1,0 +1,195 @@
+"""Self-calibrating bundle adjustment: Gauss-Newton with Levenberg-Marquardt fallback.
+
+Each iteration forms the partitioned normal equations (``adjust.normals``), eliminates
+the point blocks (Brown's algorithm, Marshall 1989 eq. 4.10-4.12; Ali & Brandenberger
+1981 eq. 29-32), solves the reduced system by Cholesky after Jacobi scaling and
+back-substitutes the points.
+
+Step control: a full Gauss-Newton step is tried first; if it does not lower v'Pv the
+step is recomputed with Marquardt damping λ·diag(N) (λ from 1e-4, ×10 per rejection,
+÷10 after each accepted step, dropping to 0 below 1e-8).
+
+Convergence: the iteration stops when the last accepted step moved the unknowns by
+less than ``tolerance`` of their standard deviations, measured as
+``sqrt(Δᵀ N Δ / u) < tolerance`` (Δ the step, u the number of unknowns; ΔᵀNΔ is the
+decrease of v'Pv the step predicts), or when ``max_iterations`` is reached
+(``converged`` is then false). The default 1e-10 leaves residuals and sigma0 converged
+to about 1e-12 relative.
+
+A free network is solved in a computational base (``adjust.datum.computational_base``),
+moved at the end by the similarity transformation that fits the chosen points to their
+approximate coordinates, and its cofactors are S-transformed to inner constraints
+(``adjust.covariance``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+
+from .auxiliary_observations import apply_attitude_update
+from .datum import DatumSpec, computational_base, helmert_fit, transform_state
+from .diagnostics import explain_singular, precheck
+from .errors import AdjustmentError
+from .network import Network, State
+from .normals import Linearisation, Reduced, back_substitute, linearise, reduce_normals
+from .unknowns import UnknownIndex, build_unknown_index
+
+
+@dataclass
+class SolverOptions:
+    max_iterations: int = 30
+    tolerance: float = 1e-10
+    damping: bool = True
+    verbose: bool = False
+
+
+@dataclass
+class Solution:
+    """The adjusted network: the state, the final linearisation and its factorisation."""
+
+    net: Network
+    state: State
+    initial: State
+    ix: UnknownIndex
+    datum: DatumSpec
+    lin: Linearisation
+    red: Reduced
+    cho: tuple
+    scale: np.ndarray
+    iterations: int
+    converged: bool
+    cost: float
+    redundancy: int
+    n_observations: int
+    n_unknowns: int
+    datum_defect: int
+    history: list = field(default_factory=list)
+
+    @property
+    def sigma0(self) -> float:
+        """A posteriori standard deviation of unit weight."""
+        return float(np.sqrt(self.cost / self.redundancy)) if self.redundancy > 0 else float("nan")
+
+
+def count_observations(net: Network) -> int:
+    from .network import WEIGHTED
+    n = 2 * len(net.obs_point) + 3 * len(net.control_point) + 3 * len(net.position_image)
+    n += 3 * len(net.attitude_image) + len(net.distance_value)
+    n += int((net.block_status() == WEIGHTED).sum())
+    return n
+
+
+def apply_step(st: State, ix: UnknownIndex, dx1: np.ndarray, dx2: np.ndarray) -> State:
+    out = st.copy()
+    sel = ix.io >= 0
+    out.io[sel] += dx1[ix.io[sel]]
+    d_eo = np.zeros((len(st.R), 6))
+    sel = ix.eo >= 0
+    d_eo[sel] = dx1[ix.eo[sel]]
+    out.R = apply_attitude_update(st.R, d_eo[:, :3])
+    out.X0 = st.X0 + d_eo[:, 3:]
+    sel = ix.point_x1 >= 0
+    out.xyz[sel] += dx1[ix.point_x1[sel]]
+    slots = ix.slot_points
+    step = dx2 * (~ix.point_fixed[slots])
+    out.xyz[slots] += step
+    return out
+
+
+def factor(S: np.ndarray, ix: UnknownIndex, net: Network, what: str):
+    """Cholesky factor of the Jacobi-scaled reduced normals, or a clear error."""
+    d = np.sqrt(np.maximum(np.diag(S), 0.0))
+    if np.any(d <= 1e-300) or not np.all(np.isfinite(S)):
+        raise AdjustmentError(explain_singular(S, ix, net, what))
+    Ss = S / d[:, None] / d[None, :]
+    try:
+        cho = sla.cho_factor(Ss, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        raise AdjustmentError(explain_singular(S, ix, net, what)) from None
+    diag = np.abs(np.diag(cho[0]))
+    if diag.min() ** 2 < 1e-15 * diag.max() ** 2:
+        raise AdjustmentError(explain_singular(S, ix, net, what))
+    return cho, d
+
+
+def _solve(lin: Linearisation, ix, net, damping: float, what: str):
+    red = reduce_normals(lin, damping)
+    if not np.all(np.isfinite(red.M)):
+        bad = np.flatnonzero(~np.isfinite(red.M).all(axis=(1, 2)))
+        ids = [net.point_ids[i] for i in ix.slot_points[bad][:5]]
+        raise AdjustmentError(f"{what}: the normal equations of point(s) {', '.join(ids)} are "
+                              f"singular (rays nearly parallel or too few)")
+    cho, d = factor(red.S, ix, net, what)
+    dx1 = sla.cho_solve(cho, red.k / d, check_finite=False) / d
+    dx2 = back_substitute(lin, red, dx1)
+    return red, cho, d, dx1, dx2
+
+
+def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
+           options: SolverOptions | None = None, progress=None) -> Solution:
+    """Adjust ``net`` from the approximations ``initial``.
+
+    ``datum``: free network (inner constraints, default) or absolute (control etc.).
+    ``progress``: optional callable(iteration, cost, step) for reporting.
+    """
+    datum = datum or DatumSpec()
+    options = options or SolverOptions()
+    free = datum.kind == "free"
+    scale_defined = len(net.distance_value) > 0
+    if free and (len(net.control_point) or net.fixed_coordinates.any()
+                 or len(net.position_image) or len(net.attitude_image)):
+        raise AdjustmentError("datum 'free' (inner constraints) cannot be combined with control, "
+                              "fixed coordinates or exterior orientation observations; "
+                              "use datum 'control' or remove them")
+    fixed_eo = computational_base(net, initial, scale_defined) if free else None
+    ix = build_unknown_index(net, fixed_eo)
+    precheck(net, initial, ix, free, scale_defined)
+    obs_xy, obs_cov = net.observations_mm()
+    st = initial.copy()
+    lin = linearise(net, st, ix, obs_xy, obs_cov)
+    if not np.isfinite(lin.cost):
+        raise AdjustmentError("the approximate values put points behind or on the plane of a camera")
+    lam = 0.0
+    history = [lin.cost]
+    converged = False
+    iterations = 0
+    n_unk = max(ix.n_unknowns, 1)
+    while iterations < options.max_iterations:
+        iterations += 1
+        while True:
+            red, cho, d, dx1, dx2 = _solve(lin, ix, net, lam, f"iteration {iterations}")
+            new = apply_step(st, ix, dx1, dx2)
+            trial = linearise(net, new, ix, obs_xy, obs_cov, jacobians=False)
+            if np.isfinite(trial.cost) and trial.cost <= lin.cost * (1 + 1e-12):
+                break
+            if not options.damping or lam > 1e8:
+                raise AdjustmentError(f"iteration {iterations}: no step lowers the sum of squared "
+                                      f"residuals (diverging; check approximate values)")
+            lam = 1e-4 if lam == 0 else lam * 10
+        predicted = float(lin.K1 @ dx1 + (lin.K2 * dx2).sum())  # ΔᵀNΔ for λ = 0
+        step = np.sqrt(max(predicted, 0.0) / n_unk)
+        st = new
+        lin = linearise(net, st, ix, obs_xy, obs_cov)
+        history.append(lin.cost)
+        if progress:
+            progress(iterations, lin.cost, step)
+        lam = 0.0 if lam < 1e-8 else lam / 10
+        floor = history[-2] - history[-1] <= 1e-15 * history[-2] and step < 1e-4
+        if lam == 0 and (step < options.tolerance or floor):
+            converged = True
+            break
+    if free:
+        pts = np.arange(net.n_points) if datum.inner_points is None else np.asarray(datum.inner_points)
+        s, R, t = helmert_fit(st.xyz[pts], initial.xyz[pts], scale=not scale_defined)
+        st = transform_state(st, s, R, t)
+        ix = build_unknown_index(net, computational_base(net, st, scale_defined))
+        lin = linearise(net, st, ix, obs_xy, obs_cov)
+    red, cho, d, _, _ = _solve(lin, ix, net, 0.0, "final solution")
+    n_obs = count_observations(net)
+    defect = (6 if scale_defined else 7) if free else 0
+    n_unknowns = ix.n_unknowns + (int(np.count_nonzero(ix.eo < 0)) if free else 0)
+    return Solution(net, st, initial, ix, datum, lin, red, cho, d, iterations, converged,
+                    lin.cost, n_obs - n_unknowns + defect, n_obs, n_unknowns, defect, history)

@@ -1,0 +1,167 @@
+"""The one camera model of kembla: Fraser / Australis interior orientation.
+
+Conventions (docs/conventions.md):
+
+* pixel coordinates (u, v): origin at the upper-left corner of the upper-left pixel,
+  u right, v down; the centre of pixel (i, j) is (i + 0.5, j + 0.5);
+* image coordinates (x, y) in mm: origin at the centre of the format, x right, y up;
+* the principal point (xp, yp) is given in image coordinates, and
+  x̄ = x - xp, ȳ = y - yp;
+* the correction Δ (Fraser 1997; Marshall 1989 eq. 2.15 with affinity terms) is
+  *added* to the measured, reduced coordinates to give the ideal (pinhole) image::
+
+      r² = x̄² + ȳ²
+      Δx = x̄(K1 r² + K2 r⁴ + K3 r⁶) + P1(r² + 2x̄²) + 2 P2 x̄ȳ + B1 x̄ + B2 ȳ
+      Δy = ȳ(K1 r² + K2 r⁴ + K3 r⁶) + P2(r² + 2ȳ²) + 2 P1 x̄ȳ
+      x̄ + Δx = -c Xc / Zc,   ȳ + Δy = -c Yc / Zc     (Xc = R_cam_world (X - X0))
+
+The functions :func:`correction`, :func:`correction_jacobian` and
+:func:`remove_correction` use plain arithmetic only (``+ - *`` and a fixed number of
+iterations, no ``np.`` calls, no data-dependent branches), so they run unchanged on
+numpy arrays, Python floats and Dr.Jit arrays (the renderer calls
+:func:`remove_correction` inside a Mitsuba sensor).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+#: Interior orientation parameters, in the order used everywhere (files, vectors).
+IO_NAMES: tuple[str, ...] = ("c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2")
+
+#: Units of each interior parameter (mm-based), for documentation and reports.
+IO_UNITS: dict[str, str] = {
+    "c": "mm", "xp": "mm", "yp": "mm", "K1": "mm^-2", "K2": "mm^-4", "K3": "mm^-6",
+    "P1": "mm^-1", "P2": "mm^-1", "B1": "1", "B2": "1",
+}
+
+#: Iterations of Newton's method in :func:`remove_correction`. Eight iterations
+#: bring the residual |x̄ + Δ(x̄) - x_ideal| below 1e-12 mm for corrections up to 20 %
+#: of the radius (tests/test_camera.py measures it); convergence is quadratic.
+INVERSE_ITERATIONS = 8
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Interior orientation and sensor geometry of one camera.
+
+    Parameters are in mm-based units (``IO_UNITS``). ``pixel_pitch_mm`` is
+    ``(px, py)``: the size of one pixel in x and y.
+    """
+
+    c: float
+    width_px: int
+    height_px: int
+    pixel_pitch_mm: tuple[float, float]
+    xp: float = 0.0
+    yp: float = 0.0
+    K1: float = 0.0
+    K2: float = 0.0
+    K3: float = 0.0
+    P1: float = 0.0
+    P2: float = 0.0
+    B1: float = 0.0
+    B2: float = 0.0
+    id: str = "camera"
+    name: str = field(default="", compare=False)
+
+    # -- parameters as vectors -------------------------------------------------------
+    def io_vector(self) -> np.ndarray:
+        """The ten interior parameters in ``IO_NAMES`` order."""
+        return np.array([getattr(self, n) for n in IO_NAMES], dtype=float)
+
+    def with_io(self, values) -> "Camera":
+        """A copy with the ten interior parameters replaced (``IO_NAMES`` order)."""
+        return replace(self, **{n: float(v) for n, v in zip(IO_NAMES, values)})
+
+    @property
+    def format_mm(self) -> tuple[float, float]:
+        """Width and height of the format in mm."""
+        return (self.width_px * self.pixel_pitch_mm[0], self.height_px * self.pixel_pitch_mm[1])
+
+    # -- pixels <-> image coordinates -----------------------------------------------
+    def pixel_to_image(self, u, v):
+        """Pixel (u, v) -> image coordinates (x, y) in mm (origin at the format centre)."""
+        px, py = self.pixel_pitch_mm
+        return (u - 0.5 * self.width_px) * px, (0.5 * self.height_px - v) * py
+
+    def image_to_pixel(self, x, y):
+        """Image coordinates (x, y) in mm -> pixel (u, v)."""
+        px, py = self.pixel_pitch_mm
+        return x / px + 0.5 * self.width_px, 0.5 * self.height_px - y / py
+
+    # -- the model ----------------------------------------------------------------------
+    def ideal_from_measured(self, x, y):
+        """Measured image coordinates (mm) -> ideal pinhole coordinates x̄ + Δ (mm)."""
+        xb, yb = x - self.xp, y - self.yp
+        dx, dy = correction(xb, yb, *self.io_vector()[3:])
+        return xb + dx, yb + dy
+
+    def measured_from_ideal(self, xi, yi, iterations: int = INVERSE_ITERATIONS):
+        """Ideal pinhole coordinates (mm, relative to the principal point) -> measured
+        image coordinates (mm): the inverse of :meth:`ideal_from_measured`."""
+        xb, yb = remove_correction(xi, yi, *self.io_vector()[3:], iterations=iterations)
+        return xb + self.xp, yb + self.yp
+
+    def project(self, points_cam: np.ndarray):
+        """Camera-frame points (n, 3) -> measured pixel coordinates (n, 2).
+
+        Pinhole projection x_ideal = -c Xc/Zc, then the inverse correction, then pixels.
+        """
+        pc = np.asarray(points_cam, dtype=float)
+        xi = -self.c * pc[..., 0] / pc[..., 2]
+        yi = -self.c * pc[..., 1] / pc[..., 2]
+        x, y = self.measured_from_ideal(xi, yi)
+        u, v = self.image_to_pixel(x, y)
+        return np.stack([u, v], axis=-1)
+
+
+def correction(xb, yb, K1, K2, K3, P1, P2, B1, B2):
+    """Fraser's correction Δ(x̄, ȳ) (Marshall 1989 eq. 2.15 plus affinity B1, B2).
+
+    Plain arithmetic: runs on numpy arrays, floats and Dr.Jit arrays alike.
+    """
+    r2 = xb * xb + yb * yb
+    radial = r2 * (K1 + r2 * (K2 + r2 * K3))
+    xy2 = 2.0 * xb * yb
+    dx = xb * radial + P1 * (r2 + 2.0 * xb * xb) + P2 * xy2 + B1 * xb + B2 * yb
+    dy = yb * radial + P2 * (r2 + 2.0 * yb * yb) + P1 * xy2
+    return dx, dy
+
+
+def correction_jacobian(xb, yb, K1, K2, K3, P1, P2, B1, B2):
+    """Partial derivatives of Δ with respect to (x̄, ȳ): returns (dΔx/dx̄, dΔx/dȳ,
+    dΔy/dx̄, dΔy/dȳ). Plain arithmetic (see :func:`correction`)."""
+    r2 = xb * xb + yb * yb
+    radial = r2 * (K1 + r2 * (K2 + r2 * K3))
+    dradial = K1 + r2 * (2.0 * K2 + 3.0 * r2 * K3)  # d(radial)/d(r²)
+    a11 = radial + 2.0 * xb * xb * dradial + 6.0 * P1 * xb + 2.0 * P2 * yb + B1
+    a12 = 2.0 * xb * yb * dradial + 2.0 * P1 * yb + 2.0 * P2 * xb + B2
+    a21 = 2.0 * xb * yb * dradial + 2.0 * P2 * xb + 2.0 * P1 * yb
+    a22 = radial + 2.0 * yb * yb * dradial + 6.0 * P2 * yb + 2.0 * P1 * xb
+    return a11, a12, a21, a22
+
+
+def remove_correction(xi, yi, K1, K2, K3, P1, P2, B1, B2, iterations: int = INVERSE_ITERATIONS):
+    """Solve x̄ + Δ(x̄, ȳ) = (xi, yi) for (x̄, ȳ) by Newton's method.
+
+    This is the lens model run forwards (ideal ray -> measured image), as the renderer
+    needs it. A fixed number of iterations (``INVERSE_ITERATIONS``, quadratic
+    convergence) keeps the function branch-free for Dr.Jit; the achieved tolerance is
+    checked by tests/test_camera.py (below 1e-12 mm on the formats tested).
+    """
+    xb = xi
+    yb = yi
+    for _ in range(iterations):
+        dx, dy = correction(xb, yb, K1, K2, K3, P1, P2, B1, B2)
+        fx = xb + dx - xi
+        fy = yb + dy - yi
+        a11, a12, a21, a22 = correction_jacobian(xb, yb, K1, K2, K3, P1, P2, B1, B2)
+        a11 = a11 + 1.0
+        a22 = a22 + 1.0
+        det = a11 * a22 - a12 * a21
+        xb = xb - (a22 * fx - a12 * fy) / det
+        yb = yb - (a11 * fy - a21 * fx) / det
+    return xb, yb

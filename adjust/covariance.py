@@ -1,0 +1,143 @@
+"""Cofactors of the adjusted unknowns, blockwise, in the datum of the solution.
+
+From the reduced normals S (Marshall 1989 eq. 4.11) the camera-parameter cofactors are
+``Q11 = S⁻¹`` (eq. 4.13, first line). Every object point j is written through
+a 3 x n1 map E_j and a private 3x3 part so that all cofactors are
+
+    Q(j, k) = E_j Q11 E_kᵀ + δ_jk M_j,    Q(1, k) = Q11 E_kᵀ,
+
+with E_j = -N2_j⁻¹ N̄_jᵀ and M_j = N2_j⁻¹ for a point eliminated by Brown's algorithm
+(total error propagation, Marshall eq. 4.13 second line; Ali & Brandenberger 1981
+eq. 33), and E_j the selector of its X1 rows, M_j = 0, for a coupled point.
+Limiting error propagation (Marshall eq. 4.20) keeps M_j alone.
+
+A free network is S-transformed to inner constraints over the chosen points
+(Marshall §8.2): ``Q' = S Q Sᵀ``, ``S = I - G (CᵀG)⁻¹ Cᵀ``. With H = (CᵀG)⁻¹ Cᵀ,
+U = H Q and V = H Q Hᵀ, each block is
+``Q'(j, k) = Q(j, k) - G_j U_k - U_jᵀ G_kᵀ + G_j V G_kᵀ``; only 7-column products are
+ever formed, never the full matrix.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+
+from .bundle import Solution
+from .datum import similarity_basis
+from .unknowns import build_unknown_index
+
+
+class Cofactors:
+    """Cofactor blocks of a :class:`~adjust.bundle.Solution` (multiply by σ0² for
+    covariances)."""
+
+    def __init__(self, sol: Solution):
+        net, st = sol.net, sol.state
+        self.sol = sol
+        n1c = sol.ix.n1
+        Qc = sla.cho_solve(sol.cho, np.eye(n1c), check_finite=False) / sol.scale[:, None] / sol.scale[None, :]
+        free = sol.datum.kind == "free"
+        ix = build_unknown_index(net, None) if free else sol.ix
+        self.ix = ix
+        where = {lbl: i for i, lbl in enumerate(ix.labels)}
+        m = np.array([where[lbl] for lbl in sol.ix.labels], dtype=int)
+        n1 = ix.n1
+        Q11 = np.zeros((n1, n1))
+        Q11[np.ix_(m, m)] = Qc
+        npts = net.n_points
+        E = np.zeros((npts, 3, n1))
+        Mp = np.zeros((npts, 3, 3))
+        slots = ix.slot_points
+        E[slots[:, None], np.arange(3)[None, :], :] = 0.0
+        E_unc = np.zeros((len(slots), 3, n1))
+        E_unc[:, :, m] = -sol.red.B
+        E[slots] = E_unc
+        free_mask = ~ix.point_fixed[slots]
+        Mp[slots] = sol.red.M * free_mask[:, :, None] * free_mask[:, None, :]
+        sel = ix.point_x1 >= 0
+        pi, ai = np.nonzero(sel)
+        E[pi, ai, ix.point_x1[sel]] = 1.0
+        self.E, self.M = E, Mp
+        self.Q11 = Q11
+        self.G1 = None
+        if free:
+            pts = sol.datum.inner_points
+            chosen = np.zeros(npts, bool)
+            chosen[np.arange(npts) if pts is None else np.asarray(pts)] = True
+            scale = sol.datum_defect == 7
+            centre = st.xyz[chosen].mean(axis=0)
+            G1, G2 = similarity_basis(net, st, ix, centre, scale=scale)
+            if not scale:
+                G1, G2 = G1[:, :6], G2[:, :, :6]
+            Gp = np.zeros((npts, 3, G1.shape[1]))
+            Gp[slots] = G2
+            Gp[pi, ai] = G1[ix.point_x1[sel]]
+            Gc = Gp * chosen[:, None, None]
+            Zu = np.einsum("kag,kap->gp", Gc, E)  # Σ_chosen G_kᵀ E_k
+            Y = Zu @ Q11
+            E7 = np.linalg.inv(np.einsum("kag,kah->gh", Gc, Gc))
+            CQ = np.einsum("gp,kap->kga", Y, E) + np.einsum("kag,kab->kgb", Gc, Mp)
+            CQC = Y @ Zu.T + np.einsum("kag,kab,kbh->gh", Gc, Mp, Gc)
+            self.U = np.einsum("gh,khb->kgb", E7, CQ)  # (npts, 7, 3)
+            self.U1 = E7 @ Y
+            self.V = E7 @ CQC @ E7.T
+            self.G1, self.Gp = G1, Gp
+
+    # -- blocks ---------------------------------------------------------------------
+    def params(self) -> np.ndarray:
+        """Cofactors of the X1 unknowns (interior, exterior, coupled points)."""
+        Q = self.Q11
+        if self.G1 is None:
+            return Q
+        G1, U1 = self.G1, self.U1
+        return Q - G1 @ U1 - U1.T @ G1.T + G1 @ self.V @ G1.T
+
+    def point_blocks(self) -> np.ndarray:
+        """(n_points, 3, 3) cofactors of every object point (total error propagation)."""
+        E = self.E
+        T = (E.reshape(-1, E.shape[2]) @ self.Q11).reshape(E.shape)
+        Q = np.einsum("kap,kbp->kab", T, E) + self.M
+        if self.G1 is not None:
+            GU = np.einsum("kag,kgb->kab", self.Gp, self.U)
+            Q = Q - GU - np.swapaxes(GU, 1, 2) + np.einsum("kag,gh,kbh->kab", self.Gp, self.V, self.Gp)
+        return Q
+
+    def limiting_point_blocks(self) -> np.ndarray:
+        """(n_points, 3, 3) cofactors by limiting error propagation, Q = N2_j⁻¹
+        (Marshall 1989 eq. 4.20): camera parameters taken as error free."""
+        out = self.M.copy()
+        sol, ix = self.sol, self.ix
+        sel = ix.point_x1 >= 0
+        for i in np.unique(np.nonzero(sel)[0]):
+            cols = ix.point_x1[i][ix.point_x1[i] >= 0]
+            where = {lbl: n for n, lbl in enumerate(sol.ix.labels)}
+            own = [where[ix.labels[c]] for c in cols]
+            Nii = sol.lin.N1[np.ix_(own, own)]
+            block = np.zeros((3, 3))
+            keep = np.flatnonzero(ix.point_x1[i] >= 0)
+            block[np.ix_(keep, keep)] = np.linalg.inv(Nii)
+            out[i] = block
+        return out
+
+    def joint(self, points) -> np.ndarray:
+        """Full (3k, 3k) cofactor matrix of the chosen points (indices), in order."""
+        p = np.asarray(points, dtype=int)
+        E = self.E[p].reshape(-1, self.E.shape[2])
+        Q = E @ self.Q11 @ E.T
+        k = len(p)
+        for a in range(k):  # private parts on the diagonal blocks (k small)
+            Q[3 * a:3 * a + 3, 3 * a:3 * a + 3] += self.M[p[a]]
+        if self.G1 is not None:
+            G = self.Gp[p].reshape(3 * k, -1)
+            U = np.swapaxes(self.U[p], 0, 1).reshape(self.V.shape[0], 3 * k)
+            Q = Q - G @ U - U.T @ G.T + G @ self.V @ G.T
+        return Q
+
+    def point_param_cross(self, point: int) -> np.ndarray:
+        """(n1, 3) cofactors between the X1 unknowns and one object point."""
+        Q = self.Q11 @ self.E[point].T
+        if self.G1 is not None:
+            G1, Gk, Uk = self.G1, self.Gp[point], self.U[point]
+            Q = Q - G1 @ Uk - self.U1.T @ Gk.T + G1 @ self.V @ Gk.T
+        return Q

@@ -1,0 +1,151 @@
+"""Normal equations in Brown's partitioned form and their reduction.
+
+With unknowns X1 (camera parameters and coupled points) and X2 (independent point
+blocks), the normal equations are (Marshall 1989 eq. 4.10; Ali & Brandenberger 1981
+eq. 29-30)::
+
+    | N1   N̄  | |X1|   |K1|
+    | N̄ᵀ   N2 | |X2| = |K2|,     N2 = diag(N2_j) with 3x3 blocks.
+
+The point blocks are eliminated (eq. 4.11) to give the reduced normals
+``S = N1 - N̄ N2⁻¹ N̄ᵀ`` and ``k = K1 - N̄ N2⁻¹ K2``; after solving for X1 each point is
+back-substituted, ``X2_j = N2_j⁻¹ (K2_j - N̄_jᵀ X1)`` (eq. 4.12). Everything is formed
+from per-observation Jacobians with vectorised scatter-adds; N̄ is held dense
+(n1 x 3 n2), which is what makes the reduction one matrix product.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .auxiliary_observations import Group, auxiliary_groups, control_blocks
+from .collinearity import image_equations
+from .network import Network, State
+from .unknowns import UnknownIndex
+
+
+def scatter_square(n: int, idx: np.ndarray, blocks: np.ndarray) -> np.ndarray:
+    """Sum blocks (k, w, w) into an n x n matrix at rows/cols idx (k, w); -1 skipped."""
+    valid = (idx[:, :, None] >= 0) & (idx[:, None, :] >= 0)
+    flat = (idx[:, :, None] * n + idx[:, None, :])[valid]
+    return np.bincount(flat, weights=blocks[valid], minlength=n * n).reshape(n, n)
+
+
+def scatter_vector(n: int, idx: np.ndarray, values: np.ndarray) -> np.ndarray:
+    valid = idx >= 0
+    return np.bincount(idx[valid], weights=values[valid], minlength=n)
+
+
+def group_sum(groups: np.ndarray, n_groups: int, values: np.ndarray) -> np.ndarray:
+    """Sum rows of values (m, ...) by group label (m,) -> (n_groups, ...)."""
+    m = len(groups)
+    ind = sp.csr_matrix((np.ones(m), (groups, np.arange(m))), shape=(n_groups, m))
+    return np.asarray(ind @ values.reshape(m, -1)).reshape((n_groups,) + values.shape[1:])
+
+
+@dataclass
+class Linearisation:
+    """Everything the solver and the covariance need from one linearisation."""
+
+    N1: np.ndarray      # (n1, n1)
+    Nbar: np.ndarray    # (n1, 3 n2)
+    N2: np.ndarray      # (n2, 3, 3)
+    K1: np.ndarray      # (n1,)
+    K2: np.ndarray      # (n2, 3)
+    cost: float         # sum of squared whitened residuals
+    image: dict         # output of collinearity.image_equations
+    groups: list        # auxiliary Group list
+    control_e: np.ndarray  # whitened residuals of control on X2 blocks
+
+
+def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
+              jacobians: bool = True) -> Linearisation:
+    """Form the normal equations of all observations at the state ``st``."""
+    img = image_equations(st.io, st.R, st.X0, st.xyz, net.image_block[net.obs_image],
+                          net.obs_image, net.obs_point, obs_xy, obs_cov, jacobians,
+                          space=net.residual_space)
+    groups = auxiliary_groups(net, st, ix)
+    cslots, ce, cJ = control_blocks(net, st, ix)
+    cost = float((img["e"] ** 2).sum() + (ce**2).sum() + sum((g.e**2).sum() for g in groups))
+    if not jacobians:
+        return Linearisation(None, None, None, None, None, cost, img, groups, ce)
+    n1, n2 = ix.n1, ix.n2
+    e = img["e"]
+    slot = ix.point_slot[net.obs_point]
+    fixed = ix.point_fixed[net.obs_point]
+    J_pt = img["J_pt"] * (~fixed)[:, None, :]
+    J16 = np.concatenate([img["J_io"], img["J_eo"]], axis=2)  # (m, 2, 16)
+    idx_img = np.concatenate([ix.io[net.image_block], ix.eo], axis=1)  # (n_img, 16)
+    # N1: camera-camera part, summed per image first, then scattered
+    JtJ = np.einsum("mri,mrj->mij", J16, J16)
+    N1 = scatter_square(n1, idx_img, group_sum(net.obs_image, net.n_images, JtJ))
+    Jte = np.einsum("mri,mr->mi", J16, e)
+    K1 = -scatter_vector(n1, idx_img.ravel(), group_sum(net.obs_image, net.n_images, Jte).ravel())
+    # observations of coupled points: their point columns live in X1
+    cp = slot < 0
+    if cp.any():
+        J19 = np.concatenate([J16[cp], img["J_pt"][cp]], axis=2)
+        idx19 = np.concatenate([idx_img[net.obs_image[cp]], ix.point_x1[net.obs_point[cp]]], axis=1)
+        full = np.einsum("mri,mrj->mij", J19, J19)
+        full[:, :16, :16] = 0.0
+        N1 += scatter_square(n1, idx19, full)
+        K1 -= scatter_vector(n1, idx19[:, 16:].ravel(), np.einsum("mri,mr->mi", J19[:, :, 16:], e[cp]).ravel())
+    # other observation groups
+    for g in groups:
+        N1 += scatter_square(n1, g.idx, np.einsum("kri,krj->kij", g.J, g.J))
+        K1 -= scatter_vector(n1, g.idx.ravel(), np.einsum("kri,kr->ki", g.J, g.e).ravel())
+    # point blocks and N̄
+    up = ~cp
+    su = slot[up]
+    N2 = group_sum(su, n2, np.einsum("mri,mrj->mij", J_pt[up], J_pt[up]))
+    K2 = -group_sum(su, n2, np.einsum("mri,mr->mi", J_pt[up], e[up]))
+    if len(cslots):
+        N2 += group_sum(cslots, n2, np.einsum("kri,krj->kij", cJ, cJ))
+        K2 -= group_sum(cslots, n2, np.einsum("kri,kr->ki", cJ, ce))
+    fixed_slots = ix.point_fixed[ix.slot_points]  # (n2, 3)
+    diag = np.einsum("kii->ki", N2)
+    diag[fixed_slots] = 1.0  # held coordinates: identity rows, zero right-hand side
+    K2[fixed_slots] = 0.0
+    cross = np.einsum("mri,mrj->mij", J16[up], J_pt[up])  # (m_u, 16, 3)
+    rows = idx_img[net.obs_image[up]]  # (m_u, 16)
+    cols = 3 * su[:, None] + np.arange(3)  # (m_u, 3)
+    valid = np.broadcast_to(rows[:, :, None] >= 0, cross.shape)
+    flat = (rows[:, :, None] * (3 * n2) + cols[:, None, :])[valid]
+    Nbar = np.bincount(flat, weights=cross[valid], minlength=n1 * 3 * n2).reshape(n1, 3 * n2)
+    return Linearisation(N1, Nbar, N2, K1, K2, cost, img, groups, ce)
+
+
+@dataclass
+class Reduced:
+    S: np.ndarray       # reduced normals (n1, n1)
+    k: np.ndarray       # reduced right-hand side (n1,)
+    M: np.ndarray       # (n2, 3, 3) inverses of the point blocks
+    B: np.ndarray       # (n2, 3, n1) = N2_j⁻¹ N̄_jᵀ
+
+
+def reduce_normals(lin: Linearisation, damping: float = 0.0) -> Reduced:
+    """Eliminate the point blocks (Marshall 1989 eq. 4.11): S = N1 - N̄ N2⁻¹ N̄ᵀ.
+
+    ``damping`` adds λ·diag to every diagonal element of N1 and N2 (Marquardt).
+    """
+    N1, N2 = lin.N1, lin.N2
+    if damping:
+        N1 = N1 + damping * np.diag(np.diag(N1))
+        N2 = N2 + damping * np.einsum("kii->ki", N2)[:, :, None] * np.eye(3)
+    n1, n2 = N1.shape[0], N2.shape[0]
+    M = np.linalg.inv(N2)
+    Nb = lin.Nbar.reshape(n1, n2, 3)
+    B = np.einsum("kab,pkb->kap", M, Nb)  # (n2, 3, n1)
+    S = N1 - lin.Nbar @ B.reshape(3 * n2, n1)
+    MK2 = np.einsum("kab,kb->ka", M, lin.K2)
+    k = lin.K1 - lin.Nbar @ MK2.ravel()
+    return Reduced(S, k, M, B)
+
+
+def back_substitute(lin: Linearisation, red: Reduced, dx1: np.ndarray) -> np.ndarray:
+    """Point corrections X2_j = N2_j⁻¹ (K2_j - N̄_jᵀ X1) (Marshall 1989 eq. 4.12), (n2, 3)."""
+    MK2 = np.einsum("kab,kb->ka", red.M, lin.K2)
+    return MK2 - np.einsum("kap,p->ka", red.B, dx1)

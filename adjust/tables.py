@@ -1,0 +1,163 @@
+"""Reading and writing the CSV tables of kembla (docs/files.md).
+
+Input tables are comma separated; ``#`` starts a comment; blank lines are skipped;
+surrounding whitespace is ignored. A header line naming the columns is optional: when
+the first non-comment line has a non-numeric entry where a number is expected, it is
+read as the header and columns are taken by name (in any order, extra columns
+ignored); otherwise columns are taken by position. This reads DBAT's ``markpts.txt``
+(``image, point, x_px, y_px, sigma_px`` without a header) as it is.
+
+Every problem raises :class:`~adjust.errors.InputError` naming file, line and field.
+Output is written atomically (a temporary file in the same folder, then renamed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] = (),
+               aliases: dict[str, tuple[str, ...]] | None = None) -> dict[str, np.ndarray]:
+    """Read a CSV table.
+
+    ``columns``: (name, kind) pairs in positional order, kind "id" (text), "float" or
+    "text". Columns named in ``optional`` may be missing (by position: only at the end).
+    ``aliases``: other accepted header spellings of a column name.
+    Returns name -> array (ids and text as str arrays) plus ``_line`` (line numbers).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read: {exc}") from None
+    rows, lines = [], []
+    for n, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        rows.append([f.strip() for f in line.split(",")])
+        lines.append(n)
+    names = [c for c, _ in columns]
+    kinds = dict(columns)
+    aliases = aliases or {}
+    order = list(range(len(names)))
+    if rows:
+        first = rows[0]
+        numeric_pos = [i for i, (_, k) in enumerate(columns) if k == "float" and i < len(first)]
+        if any(not _is_number(first[i]) for i in numeric_pos):
+            header = [h.lower() for h in first]
+            order = []
+            for name in names:
+                spellings = (name.lower(),) + tuple(a.lower() for a in aliases.get(name, ()))
+                hit = next((header.index(s) for s in spellings if s in header), None)
+                if hit is None and name not in optional:
+                    raise InputError(f"{path}:{lines[0]}: header has no column '{name}' "
+                                     f"(found: {', '.join(first)})")
+                order.append(hit)
+            rows, lines = rows[1:], lines[1:]
+    if not rows:
+        raise InputError(f"{path}: no data rows")
+    required = [i for i, name in enumerate(names) if name not in optional]
+    need = max(required) + 1 if order == list(range(len(names))) else 0
+    out: dict[str, list] = {name: [] for name in names}
+    present = {name: order[i] is not None for i, name in enumerate(names)}
+    if order == list(range(len(names))):
+        width = len(rows[0])
+        for i, name in enumerate(names):
+            present[name] = i < width
+    for row, n in zip(rows, lines):
+        if len(row) < need:
+            raise InputError(f"{path}:{n}: expected at least {need} fields "
+                             f"({', '.join(names[:need])}), found {len(row)}")
+        for i, name in enumerate(names):
+            if not present[name]:
+                continue
+            pos = order[i]
+            if pos >= len(row):
+                raise InputError(f"{path}:{n}: field '{name}' is missing")
+            val = row[pos]
+            if kinds[name] == "float":
+                try:
+                    x = float(val)
+                except ValueError:
+                    raise InputError(f"{path}:{n}: field '{name}': '{val}' is not a number") from None
+                if not math.isfinite(x):
+                    raise InputError(f"{path}:{n}: field '{name}': {val} is not finite")
+                out[name].append(x)
+            else:
+                if not val:
+                    raise InputError(f"{path}:{n}: field '{name}' is empty")
+                out[name].append(val)
+    result = {}
+    for name in names:
+        if not present[name]:
+            continue
+        result[name] = np.array(out[name], dtype=float if kinds[name] == "float" else str)
+    result["_line"] = np.array(lines)
+    return result
+
+
+def first_row(path) -> list[str]:
+    """The fields of the first non-comment line of a table (empty list if none)."""
+    try:
+        for raw in Path(path).read_text(encoding="utf-8-sig").splitlines():
+            line = raw.split("#", 1)[0].strip()
+            if line:
+                return [f.strip() for f in line.split(",")]
+    except (OSError, UnicodeDecodeError):
+        pass
+    return []
+
+
+# -- atomic output --------------------------------------------------------------------
+def atomic_write_text(path, text: str):
+    """Write text to path atomically (temporary file in the same folder, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_json(path, obj):
+    atomic_write_text(path, json.dumps(obj, indent=2, allow_nan=True) + "\n")
+
+
+def format_csv(header: list[str], columns: list) -> str:
+    """CSV text from a header and equal-length columns (numbers in repr precision)."""
+    cols = [np.asarray(c) for c in columns]
+    n = len(cols[0]) if cols else 0
+    out = [", ".join(header)]
+    fmt = []
+    for c in cols:
+        if c.dtype.kind in "fc":
+            fmt.append(lambda x: f"{x:.12g}")
+        else:
+            fmt.append(str)
+    for i in range(n):
+        out.append(", ".join(f(c[i]) for f, c in zip(fmt, cols)))
+    return "\n".join(out) + "\n"

@@ -13,8 +13,10 @@ Convergence: the iteration stops when the last accepted step moved the unknowns 
 less than ``tolerance`` of their standard deviations, measured as
 ``sqrt(Δᵀ N Δ / u) < tolerance`` (Δ the step, u the number of unknowns; ΔᵀNΔ is the
 decrease of v'Pv the step predicts), or when ``max_iterations`` is reached
-(``converged`` is then false). The default 1e-10 leaves residuals and sigma0 converged
-to about 1e-12 relative.
+(``converged`` is then false). When v'Pv no longer changes in double precision
+(relative change below 1e-15) a step below 1e3·``tolerance`` is accepted as converged
+too: the step is then at the rounding floor of the problem. The default 1e-10 leaves
+residuals and sigma0 converged to about 1e-10 relative.
 
 A free network is solved in a computational base (``adjust.datum.computational_base``),
 moved at the end by the similarity transformation that fits the chosen points to their
@@ -177,7 +179,7 @@ def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
         if progress:
             progress(iterations, lin.cost, step)
         lam = 0.0 if lam < 1e-8 else lam / 10
-        floor = history[-2] - history[-1] <= 1e-15 * history[-2] and step < 1e-4
+        floor = abs(history[-2] - history[-1]) <= 1e-15 * history[-2] and step < 1e3 * options.tolerance
         if lam == 0 and (step < options.tolerance or floor):
             converged = True
             break

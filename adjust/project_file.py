@@ -35,6 +35,7 @@ class Project:
     covariance: str = "a_posteriori"
     joint_points: list = field(default_factory=list)
     check_points: dict = field(default_factory=dict)
+    units: str = "m"
 
 
 class _Ctx:
@@ -345,8 +346,9 @@ def load_project(path) -> Project:
     for p in joint:
         if p not in point_index:
             ctx.fail("[output] field 'joint_points'", f"point '{p}' is not observed")
+    units = str(doc.get("project", {}).get("units", "m"))
     return Project(path, net, known_xyz, known, initial_eo, DatumSpec("free" if dtype == "free" else "absolute", inner),
-                   solver, space, cov, joint, check_points)
+                   solver, space, cov, joint, check_points, units)
 
 
 def _num(s: str) -> bool:

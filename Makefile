@@ -1,0 +1,29 @@
+# kembla: set-up, main job and tests (README.md). Everything installs into .venv.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: setup demo test bench clean
+
+$(BIN)/kembla: pyproject.toml
+	@# libLLVM >= 16 for Mitsuba's fast llvm_ad_* variants (best effort: needs apt and root)
+	-@if command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ] && ! ls /usr/lib/*/libLLVM-19* >/dev/null 2>&1; then \
+		(apt-get update -qq && apt-get install -y -qq libllvm19) >/dev/null 2>&1 || echo "note: could not install libllvm19; rendering will fall back to scalar variants"; fi
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[test]'
+	@touch $@
+
+setup: $(BIN)/kembla
+
+demo: setup
+	$(BIN)/kembla adjust examples/dbat-camcal/project.toml --out out/dbat-camcal
+
+test: setup
+	$(BIN)/python -m pytest
+
+bench: setup
+	$(BIN)/python bench/bench_adjust.py
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

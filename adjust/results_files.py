@@ -1,0 +1,224 @@
+"""What ``kembla adjust`` writes (docs/files.md): summary.json and CSV tables.
+
+Everything is computed first and written afterwards, each file atomically, so a failed
+run leaves no half-written output.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bundle import Solution
+from .camera import IO_NAMES, IO_UNITS
+from .covariance import Cofactors
+from .network import FIXED, FREE
+from .precision import (ellipsoids, global_measures, lambda_max, parameter_significance,
+                        variance_factor_test)
+from .rotation import opk_from_rotation, rotation_from_vector
+from .tables import atomic_write_json, atomic_write_text, format_csv
+
+MM_PER_UNIT = {"m": 1000.0, "mm": 1.0, "cm": 10.0, "km": 1e6}
+
+
+@dataclass
+class Results:
+    summary: dict
+    tables: dict  # file name -> CSV text
+    arrays: dict  # file name -> dict of arrays (npz)
+
+
+def opk_sigmas(R: np.ndarray, Q_theta: np.ndarray) -> np.ndarray:
+    """Standard deviations (rad) of omega, phi, kappa from the 3x3 cofactors of the
+    rotation increment δθ (R ← exp([δθ]×) R), by numerical differentiation."""
+    h = 1e-7
+    base = np.stack(opk_from_rotation(R), axis=-1)
+    J = np.zeros((len(R), 3, 3))
+    for a in range(3):  # three perturbations, vectorised over images
+        d = np.zeros(3)
+        d[a] = h
+        plus = np.stack(opk_from_rotation(rotation_from_vector(d) @ R), axis=-1)
+        diff = (plus - base + np.pi) % (2 * np.pi) - np.pi
+        J[:, :, a] = diff / h
+    cov = J @ Q_theta @ np.swapaxes(J, 1, 2)
+    return np.sqrt(np.maximum(np.einsum("kii->ki", cov), 0.0))
+
+
+def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = "m",
+                  joint_points: list | None = None, elapsed: float | None = None) -> Results:
+    t0 = time.perf_counter()
+    net, st = sol.net, sol.state
+    cf = Cofactors(sol)
+    vf = sol.sigma0**2 if covariance == "a_posteriori" else 1.0
+    Qp = cf.params()
+    ix = cf.ix
+    sig_x1 = np.sqrt(np.maximum(np.diag(Qp), 0.0) * vf)
+    corr = Qp / np.sqrt(np.outer(np.diag(Qp), np.diag(Qp)).clip(1e-300))
+
+    # interior orientation per block
+    status = net.block_status()
+    cameras, io_rows = [], []
+    for b in range(net.n_blocks):
+        cols = ix.io[b]
+        est = cols >= 0
+        params = {n: float(st.io[b, k]) for k, n in enumerate(IO_NAMES)}
+        sig = {n: float(sig_x1[cols[k]]) for k, n in enumerate(IO_NAMES) if est[k]}
+        names = [n for k, n in enumerate(IO_NAMES) if est[k]]
+        sub = corr[np.ix_(cols[est], cols[est])]
+        high = [[names[a], names[c], float(sub[a, c])] for a in range(len(names))
+                for c in range(a + 1, len(names)) if abs(sub[a, c]) > 0.95]
+        additional = [k for k in range(3, 10) if est[k]]
+        t, p, signif = parameter_significance(st.io[b, additional], sig_x1[cols[additional]], sol.redundancy)
+        cameras.append({
+            "id": net.block_label(b),
+            "parameters": params,
+            "sigmas": sig,
+            "units": dict(IO_UNITS),
+            "status": {n: ["fixed", "free", "weighted"][status[b, k]] for k, n in enumerate(IO_NAMES)},
+            "correlations_above_0.95": high,
+            "significance": {IO_NAMES[k]: {"t": float(tt), "p": float(pp), "significant": bool(ss)}
+                             for k, tt, pp, ss in zip(additional, t, p, signif)},
+        })
+        for k, n in enumerate(IO_NAMES):
+            io_rows.append((net.block_label(b), n, st.io[b, k], sig_x1[cols[k]] if est[k] else 0.0,
+                            ["fixed", "free", "weighted"][status[b, k]], IO_UNITS[n]))
+
+    # exterior orientation
+    eo_sig = np.zeros((net.n_images, 6))
+    Q_theta = np.zeros((net.n_images, 3, 3))
+    for a in range(6):
+        sel = ix.eo[:, a] >= 0
+        eo_sig[sel, a] = sig_x1[ix.eo[sel, a]]
+    has = (ix.eo[:, :3] >= 0).all(axis=1)
+    if has.any():
+        e3 = ix.eo[has, :3]
+        Q_theta[has] = Qp[e3[:, :, None], e3[:, None, :]] * vf
+    omega, phi, kappa = opk_from_rotation(st.R)
+    s_opk = np.degrees(opk_sigmas(st.R, Q_theta))
+    images_csv = format_csv(
+        ["image", "camera", "X0", "Y0", "Z0", "omega_deg", "phi_deg", "kappa_deg",
+         "sigma_X0", "sigma_Y0", "sigma_Z0", "sigma_omega_deg", "sigma_phi_deg", "sigma_kappa_deg"],
+        [np.array(net.image_ids), np.array([net.block_label(b) for b in net.image_block]),
+         st.X0[:, 0], st.X0[:, 1], st.X0[:, 2], np.degrees(omega), np.degrees(phi), np.degrees(kappa),
+         eo_sig[:, 3], eo_sig[:, 4], eo_sig[:, 5], s_opk[:, 0], s_opk[:, 1], s_opk[:, 2]])
+
+    # object points
+    Qpts = cf.point_blocks() * vf
+    Qlep = cf.limiting_point_blocks() * vf
+    free = ~net.fixed_coordinates
+    axes, _ = ellipsoids(Qpts)
+    sd = np.sqrt(np.maximum(np.einsum("kii->ki", Qpts), 0.0))
+    sl = np.sqrt(np.maximum(np.einsum("kii->ki", Qlep), 0.0))
+    kind = np.full(net.n_points, "free", dtype=object)
+    kind[net.control_point] = "control"
+    kind[net.fixed_coordinates.any(axis=1)] = "partly fixed"
+    kind[net.fixed_coordinates.all(axis=1)] = "fixed"
+    points_csv = format_csv(
+        ["point", "X", "Y", "Z", "sigma_X", "sigma_Y", "sigma_Z", "cov_XY", "cov_XZ", "cov_YZ",
+         "lep_sigma_X", "lep_sigma_Y", "lep_sigma_Z", "axis_a", "axis_b", "axis_c", "rays", "kind"],
+        [np.array(net.point_ids), st.xyz[:, 0], st.xyz[:, 1], st.xyz[:, 2], sd[:, 0], sd[:, 1], sd[:, 2],
+         Qpts[:, 0, 1], Qpts[:, 0, 2], Qpts[:, 1, 2], sl[:, 0], sl[:, 1], sl[:, 2],
+         axes[:, 0], axes[:, 1], axes[:, 2], net.rays_per_point(), kind.astype(str)])
+
+    # residuals
+    img = sol.lin.image
+    pitch = net.pixel_pitch()[net.obs_image]
+    v_px = np.stack([img["v"][:, 0] / pitch[:, 0], -img["v"][:, 1] / pitch[:, 1]], axis=1)
+    w_norm = np.linalg.norm(img["e"], axis=1)
+    residuals_csv = format_csv(
+        ["image", "point", "x_px", "y_px", "vx_px", "vy_px", "normalised"],
+        [np.array(net.image_ids)[net.obs_image], np.array(net.point_ids)[net.obs_point],
+         net.obs_uv[:, 0], net.obs_uv[:, 1], v_px[:, 0], v_px[:, 1], w_norm])
+    tables = {"points.csv": points_csv, "images.csv": images_csv, "residuals.csv": residuals_csv,
+              "interior.csv": format_csv(["camera", "parameter", "value", "sigma", "status", "units"],
+                                         [np.array(c) for c in zip(*io_rows)])}
+    groups = {"image": {"n": int(len(w_norm)), "rms_px": float(np.sqrt((v_px**2).mean())),
+                        "rms_normalised": float(np.sqrt((img["e"] ** 2).mean()))}}
+    for g in sol.lin.groups:
+        groups[g.name] = {"n": int(len(g.e)), "rms_normalised": float(np.sqrt((g.e**2).mean()))}
+    if len(sol.lin.control_e):
+        groups["control"] = {"n": int(len(sol.lin.control_e)),
+                             "rms_normalised": float(np.sqrt((sol.lin.control_e**2).mean()))}
+    if len(net.control_point):
+        d = st.xyz[net.control_point] - net.control_xyz
+        tables["control_residuals.csv"] = format_csv(
+            ["point", "vX", "vY", "vZ"], [np.array(net.point_ids)[net.control_point], d[:, 0], d[:, 1], d[:, 2]])
+    if len(net.distance_value):
+        a, b = net.distance_points[:, 0], net.distance_points[:, 1]
+        dist = np.linalg.norm(st.xyz[a] - st.xyz[b], axis=1)
+        tables["distances.csv"] = format_csv(
+            ["from", "to", "observed", "adjusted", "residual", "sigma"],
+            [np.array(net.point_ids)[a], np.array(net.point_ids)[b], net.distance_value, dist,
+             dist - net.distance_value, net.distance_sigma])
+
+    # global measures
+    mm = MM_PER_UNIT.get(units, float("nan"))
+    zc = np.abs(img["zc"])
+    c_obs = st.io[net.image_block[net.obs_image], 0]
+    scale_number = float(np.mean(zc * mm / c_obs)) if np.isfinite(mm) else None
+    sig_img_mm = float(np.sqrt(np.mean(np.einsum("kii->k", net.observations_mm()[1]) / 2)))
+    sig_img_mm *= np.sqrt(vf)
+    gm = global_measures(Qpts, st.xyz, free, scale_number, sig_img_mm)
+    if np.isfinite(mm):
+        for k in ("sigma_c", "sigma_xy", "sigma_z", "range_c", "range_xy", "range_z"):
+            gm[f"{k}_mm"] = gm[k] * mm
+    gm["lambda_max"] = lambda_max(cf, vf)
+    gm["scale_number"] = scale_number
+    sigma_px_rms = float(np.sqrt(np.mean(np.einsum("kii->k", net.obs_cov_px) / 2)))
+    summary = {
+        "sigma0_px": sol.sigma0 * sigma_px_rms,
+        "sigma0": sol.sigma0,
+        "iterations": sol.iterations,
+        "converged": sol.converged,
+        "redundancy": sol.redundancy,
+        "n_observations": sol.n_observations,
+        "n_unknowns": sol.n_unknowns,
+        "n_images": net.n_images,
+        "n_points": net.n_points,
+        "residual_space": net.residual_space,
+        "object_units": units,
+        "covariance_scaled_by": "a posteriori sigma0^2" if covariance == "a_posteriori" else "1 (a priori)",
+        "datum": {"type": sol.datum.kind, "defect_removed": sol.datum_defect,
+                  "inner_points": None if sol.datum.inner_points is None else len(sol.datum.inner_points)},
+        "variance_factor_test": variance_factor_test(sol.cost, sol.redundancy),
+        "cameras": cameras,
+        "precision": gm,
+        "residuals": groups,
+        "cost_history": sol.history,
+    }
+    arrays = {"covariance.npz": {"labels": np.array([_label(l, net) for l in ix.labels]),
+                                 "parameters": Qp * vf}}
+    if joint_points:
+        idx = [net.point_ids.index(p) for p in joint_points]
+        arrays["covariance.npz"]["joint_points"] = np.array(joint_points)
+        arrays["covariance.npz"]["joint"] = cf.joint(idx) * vf
+    summary["timing_s"] = {"adjustment": elapsed, "covariance_and_measures": time.perf_counter() - t0}
+    return Results(summary, tables, arrays)
+
+
+def _label(lbl, net) -> str:
+    kind, i, name = lbl
+    if kind == "io":
+        return f"io:{net.block_label(i)}:{name}"
+    if kind == "eo":
+        return f"eo:{net.image_ids[i]}:{name}"
+    return f"point:{net.point_ids[i]}:{name}"
+
+
+def write_results(res: Results, out_dir):
+    """Write every file atomically; summary.json last, so its presence means complete."""
+    import io
+    from pathlib import Path
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in res.tables.items():
+        atomic_write_text(out / name, text)
+    for name, arrs in res.arrays.items():
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **arrs)
+        tmp = out / f".{name}.tmp"
+        tmp.write_bytes(buf.getvalue())
+        tmp.replace(out / name)
+    atomic_write_json(out / "summary.json", res.summary)

@@ -1,0 +1,68 @@
+"""Simulated networks shared by the tests (truth known, seeded noise)."""
+
+from dataclasses import replace
+
+import numpy as np
+
+from adjust.network import WEIGHTED, State
+from adjust.simulate import convergent_network, simulate_observations
+
+
+def free_network(rng, **kw):
+    """About 8 convergent images of a 3-D target array, full self-calibration."""
+    return convergent_network(rng, **kw)
+
+
+def kitchen_sink(rng, sigma_px=0.1, n_points=40):
+    """Every kind of observation at once: weighted control on some points, a distance
+    between two points (coupled points), observed projection centres and attitudes of
+    two images, a weighted interior parameter. Returns (net, truth, initial, cameras)."""
+    sim = convergent_network(rng, n_points=n_points, sigma_px=sigma_px)
+    net, truth = sim.net, sim.truth
+    cam = net.cameras[0].camera
+    setup = replace(net.cameras[0])
+    setup.status = setup.status.copy()
+    setup.sigma = setup.sigma.copy()
+    setup.status[9] = WEIGHTED  # B2 with a prior: the true value with sigma 1e-4
+    setup.sigma[9] = 1e-4
+    cp = np.array([0, 1, 2, 3, 4])
+    ccov = np.repeat((0.002 * np.eye(3))[None] ** 2, len(cp), axis=0)
+    cxyz = truth.xyz[cp] + rng.normal(0, 0.002, (len(cp), 3))
+    d = np.array([[5, 6], [7, 8]])
+    dval = np.linalg.norm(truth.xyz[d[:, 0]] - truth.xyz[d[:, 1]], axis=1) + rng.normal(0, 1e-4, 2)
+    pj = np.array([0, 3])
+    pos = truth.X0[pj] + rng.normal(0, 0.01, (2, 3))
+    from adjust.rotation import rotation_from_vector
+    att = rotation_from_vector(rng.normal(0, 1e-3, (2, 3))) @ truth.R[pj]
+    net = replace(net, cameras=[setup], control_point=cp, control_xyz=cxyz, control_cov=ccov,
+                  distance_points=d, distance_value=dval, distance_sigma=np.full(2, 1e-4),
+                  position_image=pj, position_xyz=pos, position_cov=np.repeat((0.01**2 * np.eye(3))[None], 2, 0),
+                  attitude_image=pj, attitude_R=att, attitude_sigma=np.full((2, 3), 1e-3))
+    return net, truth, sim.initial, [cam]
+
+
+def redraw_all(net, truth, cameras, sigma_px, rng):
+    """The same network with new noise on every observation: image points, control,
+    distances, projection centres, attitudes and interior-parameter priors."""
+    from adjust.rotation import rotation_from_vector
+    new, _ = simulate_observations(net, truth, cameras, sigma_px, rng)
+    cs = np.sqrt(np.einsum("kii->ki", net.control_cov))
+    a, b = net.distance_points[:, 0], net.distance_points[:, 1]
+    dtrue = np.linalg.norm(truth.xyz[a] - truth.xyz[b], axis=1)
+    ps = np.sqrt(np.einsum("kii->ki", net.position_cov))
+    setups = []
+    for setup in net.cameras:
+        prior = truth.io[0].copy()
+        w = setup.status == WEIGHTED
+        prior[w] += rng.normal(0, setup.sigma[w])
+        setups.append(replace(setup, camera=setup.camera.with_io(prior)))
+    return replace(new, cameras=setups,
+                   control_xyz=truth.xyz[net.control_point] + rng.normal(0, 1, cs.shape) * cs,
+                   distance_value=dtrue + rng.normal(0, net.distance_sigma),
+                   position_xyz=truth.X0[net.position_image] + rng.normal(0, 1, ps.shape) * ps,
+                   attitude_R=rotation_from_vector(rng.normal(0, 1, net.attitude_sigma.shape) * net.attitude_sigma)
+                   @ truth.R[net.attitude_image])
+
+
+def truth_state(sim) -> State:
+    return sim.truth.copy()

@@ -23,7 +23,9 @@ def _ids(ids, limit=5) -> str:
     return ", ".join(ids[:limit]) + more
 
 
-def precheck(net: Network, st: State, ix: UnknownIndex, free_network: bool, scale_defined: bool):
+def structural_check(net: Network):
+    """Checks that need no approximate values: rays per point, points per image,
+    cameras with free parameters but no images."""
     rays = net.rays_per_point()
     constrained = np.zeros(net.n_points, bool)
     constrained[net.control_point] = True
@@ -46,6 +48,11 @@ def precheck(net: Network, st: State, ix: UnknownIndex, free_network: bool, scal
         if not np.any(net.image_block == b) and np.any(status[b] != FIXED):
             raise AdjustmentError(
                 f"camera {net.block_label(b)} has free interior parameters but no images")
+
+
+def precheck(net: Network, st: State, ix: UnknownIndex, free_network: bool, scale_defined: bool):
+    """All checks before the first iteration, the datum defect included."""
+    structural_check(net)
     if not free_network:
         defect, names = datum_defect(net, st, ix)
         if defect:

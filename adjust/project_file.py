@@ -388,7 +388,9 @@ def auto_minimal_constraints(xyz: np.ndarray, known: np.ndarray, obs_point: np.n
 def initial_state(project: Project) -> State:
     """Approximate values: given orientations, or resection/intersection."""
     from .initial_values import approximate_orientations, intersect, normalised_rays
+    from .diagnostics import structural_check
     net = project.net
+    structural_check(net)
     io = net.block_prior()[0]
     if project.initial_eo is not None:
         R, X0 = project.initial_eo

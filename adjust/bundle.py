@@ -43,7 +43,7 @@ from .unknowns import UnknownIndex, build_unknown_index
 @dataclass
 class SolverOptions:
     max_iterations: int = 30
-    tolerance: float = 1e-10
+    tolerance: float = 1e-7
     damping: bool = True
     verbose: bool = False
 
@@ -164,7 +164,8 @@ def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
         while True:
             red, cho, d, dx1, dx2 = _solve(lin, ix, net, lam, f"iteration {iterations}")
             new = apply_step(st, ix, dx1, dx2)
-            trial = linearise(net, new, ix, obs_xy, obs_cov, jacobians=False)
+            # linearise at the trial point at once: most trial steps are accepted
+            trial = linearise(net, new, ix, obs_xy, obs_cov)
             if np.isfinite(trial.cost) and trial.cost <= lin.cost * (1 + 1e-12):
                 break
             if not options.damping or lam > 1e8:
@@ -173,8 +174,7 @@ def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
             lam = 1e-4 if lam == 0 else lam * 10
         predicted = float(lin.K1 @ dx1 + (lin.K2 * dx2).sum())  # ΔᵀNΔ for λ = 0
         step = np.sqrt(max(predicted, 0.0) / n_unk)
-        st = new
-        lin = linearise(net, st, ix, obs_xy, obs_cov)
+        st, lin = new, trial
         history.append(lin.cost)
         if progress:
             progress(iterations, lin.cost, step)

@@ -144,17 +144,20 @@ def correction_jacobian(xb, yb, K1, K2, K3, P1, P2, B1, B2):
     return a11, a12, a21, a22
 
 
-def remove_correction(xi, yi, K1, K2, K3, P1, P2, B1, B2, iterations: int = INVERSE_ITERATIONS):
+def remove_correction(xi, yi, K1, K2, K3, P1, P2, B1, B2, iterations: int = INVERSE_ITERATIONS,
+                      start=None, tolerance: float | None = None):
     """Solve x̄ + Δ(x̄, ȳ) = (xi, yi) for (x̄, ȳ) by Newton's method.
 
     This is the lens model run forwards (ideal ray -> measured image), as the renderer
     needs it. A fixed number of iterations (``INVERSE_ITERATIONS``, quadratic
     convergence) keeps the function branch-free for Dr.Jit; the achieved tolerance is
     checked by tests/test_camera.py (below 1e-12 mm on the formats tested).
+
+    ``start``: optional starting point (x̄, ȳ) (default: the ideal point itself).
+    ``tolerance`` (numpy only): stop once every Newton step is below it (mm).
     """
-    xb = xi
-    yb = yi
-    for _ in range(iterations):
+    xb, yb = (xi, yi) if start is None else start
+    for _ in range(iterations if tolerance is None else max(iterations, 20)):
         dx, dy = correction(xb, yb, K1, K2, K3, P1, P2, B1, B2)
         fx = xb + dx - xi
         fy = yb + dy - yi
@@ -162,6 +165,10 @@ def remove_correction(xi, yi, K1, K2, K3, P1, P2, B1, B2, iterations: int = INVE
         a11 = a11 + 1.0
         a22 = a22 + 1.0
         det = a11 * a22 - a12 * a21
-        xb = xb - (a22 * fx - a12 * fy) / det
-        yb = yb - (a11 * fy - a21 * fx) / det
+        sx = (a22 * fx - a12 * fy) / det
+        sy = (a11 * fy - a21 * fx) / det
+        xb = xb - sx
+        yb = yb - sy
+        if tolerance is not None and max(np.abs(sx).max(), np.abs(sy).max()) < tolerance:
+            break
     return xb, yb

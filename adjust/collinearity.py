@@ -30,7 +30,6 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import correction, correction_jacobian, remove_correction
-from .rotation import skew
 
 
 def camera_frame(R: np.ndarray, X0: np.ndarray, xyz: np.ndarray, obs_image, obs_point) -> np.ndarray:
@@ -76,7 +75,9 @@ def image_equations(io: np.ndarray, R: np.ndarray, X0: np.ndarray, xyz: np.ndarr
     xc, yc, zc = Xc[:, 0], Xc[:, 1], Xc[:, 2]
     xi, yi = -c * xc / zc, -c * yc / zc
     if space == "image":
-        xb, yb = remove_correction(xi, yi, *k)
+        # Newton from the measured point, which is within the residual of the answer
+        xb, yb = remove_correction(xi, yi, *k, start=(obs_xy[:, 0] - xp, obs_xy[:, 1] - yp),
+                                   tolerance=1e-13)
         v = np.stack([xb + xp - obs_xy[:, 0], yb + yp - obs_xy[:, 1]], axis=1)
     elif space == "corrected":
         xb = obs_xy[:, 0] - xp
@@ -86,45 +87,75 @@ def image_equations(io: np.ndarray, R: np.ndarray, X0: np.ndarray, xyz: np.ndarr
     else:
         raise ValueError(f"unknown residual space {space!r}")
     Ci = whitening(obs_cov)
-    out = {"e": np.einsum("mab,mb->ma", Ci, v), "v": v, "zc": zc}
+    diagonal = not np.any(Ci[:, 1, 0])
+    c00, c10, c11 = Ci[:, 0, 0], Ci[:, 1, 0], Ci[:, 1, 1]
+    e = np.empty_like(v)
+    e[:, 0] = c00 * v[:, 0]
+    e[:, 1] = c11 * v[:, 1] if diagonal else c10 * v[:, 0] + c11 * v[:, 1]
+    out = {"e": e, "v": v, "zc": zc}
     if not jacobians:
         return out
     m = len(xb)
+    # Everything below works on component arrays (two rows of 19 columns per
+    # observation: interior 0-9, δθ 10-12, X0 13-15, X 16-18) for speed.
     a11, a12, a21, a22 = correction_jacobian(xb, yb, *k)
     a11, a22 = a11 + 1.0, a22 + 1.0
-    A = np.stack([np.stack([a11, a12], -1), np.stack([a21, a22], -1)], -2)
     r2 = xb * xb + yb * yb
-    dD = np.zeros((m, 2, 7))  # ∂Δ/∂(K1 K2 K3 P1 P2 B1 B2) at (x̄, ȳ)
+    r4 = r2 * r2
+    D = np.zeros((m, 2, 19))
+    # ∂Δ/∂(K1 K2 K3 P1 P2 B1 B2) at (x̄, ȳ), then ∂x_ideal/∂c
+    dD = D[:, :, 3:10]
     dD[:, 0, 0], dD[:, 1, 0] = xb * r2, yb * r2
-    dD[:, 0, 1], dD[:, 1, 1] = xb * r2**2, yb * r2**2
-    dD[:, 0, 2], dD[:, 1, 2] = xb * r2**3, yb * r2**3
-    dD[:, 0, 3], dD[:, 1, 3] = r2 + 2 * xb * xb, 2 * xb * yb
-    dD[:, 0, 4], dD[:, 1, 4] = 2 * xb * yb, r2 + 2 * yb * yb
+    dD[:, 0, 1], dD[:, 1, 1] = xb * r4, yb * r4
+    dD[:, 0, 2], dD[:, 1, 2] = xb * r4 * r2, yb * r4 * r2
+    xy2 = 2 * xb * yb
+    dD[:, 0, 3], dD[:, 1, 3] = r2 + 2 * xb * xb, xy2
+    dD[:, 0, 4], dD[:, 1, 4] = xy2, r2 + 2 * yb * yb
     dD[:, 0, 5] = xb
     dD[:, 0, 6] = yb
-    P = np.zeros((m, 2, 3))  # ∂x_ideal/∂Xc
-    s = -c / zc
-    P[:, 0, 0] = s
-    P[:, 1, 1] = s
-    P[:, 0, 2] = -s * xc / zc
-    P[:, 1, 2] = -s * yc / zc
-    dideal_dc = np.stack([-xc / zc, -yc / zc], axis=1)
-    d_io = np.zeros((m, 2, 10))
-    if space == "image":  # v = xp + A⁻¹-propagated inverse of the correction
-        Ainv = np.linalg.inv(A)
-        d_io[:, :, 0] = np.einsum("mab,mb->ma", Ainv, dideal_dc)
-        d_io[:, 0, 1] = 1.0
-        d_io[:, 1, 2] = 1.0
-        d_io[:, :, 3:] = -Ainv @ dD
-        Pw = Ainv @ P
+    iz = 1.0 / zc
+    ux, uy = xc * iz, yc * iz
+    s = -c * iz
+    # P = ∂x_ideal/∂Xc = s [[1, 0, -ux], [0, 1, -uy]]; the geometric rows are
+    # g = (-P)(-[Xc]×, -R, R) in the "corrected" space and A⁻¹ P (...) in "image"
+    Rm = R[obs_image]
+    Px = s[:, None] * (Rm[:, 0, :] - ux[:, None] * Rm[:, 2, :])  # row x of P R
+    Py = s[:, None] * (Rm[:, 1, :] - uy[:, None] * Rm[:, 2, :])
+    # rows of P [Xc]×: p × Xc with p = s (1, 0, -ux) and s (0, 1, -uy)
+    Qx = s[:, None] * np.stack([ux * yc, -ux * xc - zc, yc], axis=1)
+    Qy = s[:, None] * np.stack([zc + uy * yc, -uy * xc, -xc], axis=1)
+    if space == "image":  # dx_pred = dxp + A⁻¹ (dx_ideal - ∂Δ/∂k dk)
+        det = a11 * a22 - a12 * a21
+        i11, i12, i21, i22 = a22 / det, -a12 / det, -a21 / det, a11 / det
+        dDx, dDy = D[:, 0, 3:10].copy(), D[:, 1, 3:10].copy()
+        D[:, 0, 3:10] = -(i11[:, None] * dDx + i12[:, None] * dDy)
+        D[:, 1, 3:10] = -(i21[:, None] * dDx + i22[:, None] * dDy)
+        D[:, 0, 0] = -(i11 * ux + i12 * uy)
+        D[:, 1, 0] = -(i21 * ux + i22 * uy)
+        D[:, 0, 1] = 1.0
+        D[:, 1, 2] = 1.0
+        gx = np.concatenate([Qx, Px], axis=1)  # P rows (rotation, X)
+        gy = np.concatenate([Qy, Py], axis=1)
+        Gx = i11[:, None] * gx + i12[:, None] * gy
+        Gy = i21[:, None] * gx + i22[:, None] * gy
     else:  # F = x̄ + Δ(x̄) - x_ideal
-        d_io[:, :, 0] = -dideal_dc
-        d_io[:, :, 1] = -A[:, :, 0]
-        d_io[:, :, 2] = -A[:, :, 1]
-        d_io[:, :, 3:] = dD
-        Pw = -P
-    PR = Pw @ R[obs_image]
-    out["J_io"] = Ci @ d_io
-    out["J_eo"] = Ci @ np.concatenate([-Pw @ skew(Xc), -PR], axis=2)
-    out["J_pt"] = Ci @ PR
+        D[:, 0, 0], D[:, 1, 0] = ux, uy
+        D[:, 0, 1], D[:, 1, 1] = -a11, -a21
+        D[:, 0, 2], D[:, 1, 2] = -a12, -a22
+        Gx = -np.concatenate([Qx, Px], axis=1)
+        Gy = -np.concatenate([Qy, Py], axis=1)
+    # δθ: -g_rot, X0: -g_R, X: +g_R (dXc = -[Xc]× δθ - R dX0 + R dX)
+    D[:, 0, 10:13], D[:, 1, 10:13] = -Gx[:, :3], -Gy[:, :3]
+    D[:, 0, 13:16], D[:, 1, 13:16] = -Gx[:, 3:], -Gy[:, 3:]
+    D[:, 0, 16:19], D[:, 1, 16:19] = Gx[:, 3:], Gy[:, 3:]
+    if diagonal:
+        J = D
+        J[:, 0, :] *= c00[:, None]
+        J[:, 1, :] *= c11[:, None]
+    else:
+        J = np.empty_like(D)
+        J[:, 0, :] = c00[:, None] * D[:, 0, :]
+        J[:, 1, :] = c10[:, None] * D[:, 0, :] + c11[:, None] * D[:, 1, :]
+    out["J"] = J
+    out["J_io"], out["J_eo"], out["J_pt"] = J[:, :, :10], J[:, :, 10:16], J[:, :, 16:]
     return out

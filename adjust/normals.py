@@ -39,11 +39,49 @@ def scatter_vector(n: int, idx: np.ndarray, values: np.ndarray) -> np.ndarray:
     return np.bincount(idx[valid], weights=values[valid], minlength=n)
 
 
-def group_sum(groups: np.ndarray, n_groups: int, values: np.ndarray) -> np.ndarray:
-    """Sum rows of values (m, ...) by group label (m,) -> (n_groups, ...)."""
+def indicator(groups: np.ndarray, n_groups: int) -> sp.csr_matrix:
+    """Sparse (n_groups, m) matrix summing rows by group label."""
     m = len(groups)
-    ind = sp.csr_matrix((np.ones(m), (groups, np.arange(m))), shape=(n_groups, m))
+    return sp.csr_matrix((np.ones(m), (groups, np.arange(m))), shape=(n_groups, m))
+
+
+def group_sum(groups, n_groups: int, values: np.ndarray) -> np.ndarray:
+    """Sum rows of values (m, ...) by group label (m,) -> (n_groups, ...); ``groups``
+    may be a ready :func:`indicator` matrix."""
+    ind = groups if sp.issparse(groups) else indicator(groups, n_groups)
+    m = values.shape[0]
     return np.asarray(ind @ values.reshape(m, -1)).reshape((n_groups,) + values.shape[1:])
+
+
+def _structure(net: Network, ix: UnknownIndex) -> dict:
+    """Index structures that depend only on the network and the numbering of the
+    unknowns: computed once per adjustment and kept in ``ix.cache``."""
+    if "structure" in ix.cache:
+        return ix.cache["structure"]
+    slot = ix.point_slot[net.obs_point]
+    up = slot >= 0
+    su, img_u = slot[up], net.obs_image[up]
+    order, starts = _image_segments(net)
+    order_u, starts_u = (order, starts) if up.all() else _segments(img_u, net.n_images)
+    blk = net.image_block[img_u]
+    st = {"slot": slot, "up": up, "all_up": bool(up.all()), "su": su, "img_u": img_u,
+          "order": order, "starts": starts, "order_u": order_u, "starts_u": starts_u,
+          "by_point": indicator(su, ix.n2), "by_block_point": indicator(blk * ix.n2 + su, net.n_blocks * ix.n2),
+          "idx_img": np.concatenate([ix.io[net.image_block], ix.eo], axis=1)}
+    ix.cache["structure"] = st
+    return st
+
+
+def _segments(labels: np.ndarray, n: int):
+    """Order sorting ``labels`` (stable), and the start of each label's segment."""
+    order = np.argsort(labels, kind="stable")
+    counts = np.bincount(labels, minlength=n)
+    return order, np.concatenate([[0], np.cumsum(counts)])
+
+
+def _image_segments(net: Network):
+    """Observation order sorted by image, and the start of each image's segment."""
+    return _segments(net.obs_image, net.n_images)
 
 
 @dataclass
@@ -74,20 +112,29 @@ def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
         return Linearisation(None, None, None, None, None, cost, img, groups, ce)
     n1, n2 = ix.n1, ix.n2
     e = img["e"]
-    slot = ix.point_slot[net.obs_point]
-    fixed = ix.point_fixed[net.obs_point]
-    J_pt = img["J_pt"] * (~fixed)[:, None, :]
-    J16 = np.concatenate([img["J_io"], img["J_eo"]], axis=2)  # (m, 2, 16)
-    idx_img = np.concatenate([ix.io[net.image_block], ix.eo], axis=1)  # (n_img, 16)
-    # N1: camera-camera part, summed per image first, then scattered
-    JtJ = np.einsum("mri,mrj->mij", J16, J16)
-    N1 = scatter_square(n1, idx_img, group_sum(net.obs_image, net.n_images, JtJ))
-    Jte = np.einsum("mri,mr->mi", J16, e)
-    K1 = -scatter_vector(n1, idx_img.ravel(), group_sum(net.obs_image, net.n_images, Jte).ravel())
+    struct = _structure(net, ix)
+    slot = struct["slot"]
+    J = img["J"]  # (m, 2, 19): interior 10, exterior 6, point 3
+    if ix.point_fixed.any():
+        J = J.copy()
+        J[:, :, 16:] *= (~ix.point_fixed[net.obs_point])[:, None, :]
+    idx_img = struct["idx_img"]  # (n_img, 16)
+    # N1, camera-camera part: one BLAS product per image (observations sorted by image)
+    order, starts = struct["order"], struct["starts"]
+    Js = J[order].reshape(-1, 19)
+    es = e[order].ravel()
+    JtJ = np.empty((net.n_images, 16, 16))
+    Jte = np.empty((net.n_images, 16))
+    for j in range(net.n_images):  # a loop over images, not observations
+        seg = Js[2 * starts[j]:2 * starts[j + 1], :16]
+        JtJ[j] = seg.T @ seg
+        Jte[j] = seg.T @ es[2 * starts[j]:2 * starts[j + 1]]
+    N1 = scatter_square(n1, idx_img, JtJ)
+    K1 = -scatter_vector(n1, idx_img.ravel(), Jte.ravel())
     # observations of coupled points: their point columns live in X1
     cp = slot < 0
     if cp.any():
-        J19 = np.concatenate([J16[cp], img["J_pt"][cp]], axis=2)
+        J19 = J[cp]
         idx19 = np.concatenate([idx_img[net.obs_image[cp]], ix.point_x1[net.obs_point[cp]]], axis=1)
         full = np.einsum("mri,mrj->mij", J19, J19)
         full[:, :16, :16] = 0.0
@@ -97,11 +144,13 @@ def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
     for g in groups:
         N1 += scatter_square(n1, g.idx, np.einsum("kri,krj->kij", g.J, g.J))
         K1 -= scatter_vector(n1, g.idx.ravel(), np.einsum("kri,kr->ki", g.J, g.e).ravel())
-    # point blocks and N̄
-    up = ~cp
-    su = slot[up]
-    N2 = group_sum(su, n2, np.einsum("mri,mrj->mij", J_pt[up], J_pt[up]))
-    K2 = -group_sum(su, n2, np.einsum("mri,mr->mi", J_pt[up], e[up]))
+    # point blocks Σ J_ptᵀ J_pt and N̄ = Σ J16ᵀ J_pt, from one transposed copy
+    up, su, img_u = struct["up"], struct["su"], struct["img_u"]
+    Ju, eu = (J, e) if struct["all_up"] else (J[up], e[up])
+    JT = np.swapaxes(Ju, 1, 2)  # (m_u, 19, 2), a view
+    Jp = Ju[:, :, 16:]
+    N2 = group_sum(struct["by_point"], n2, JT[:, 16:, :] @ Jp)
+    K2 = -group_sum(struct["by_point"], n2, (JT[:, 16:, :] @ eu[:, :, None])[:, :, 0])
     if len(cslots):
         N2 += group_sum(cslots, n2, np.einsum("kri,krj->kij", cJ, cJ))
         K2 -= group_sum(cslots, n2, np.einsum("kri,kr->ki", cJ, ce))
@@ -109,12 +158,21 @@ def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
     diag = np.einsum("kii->ki", N2)
     diag[fixed_slots] = 1.0  # held coordinates: identity rows, zero right-hand side
     K2[fixed_slots] = 0.0
-    cross = np.einsum("mri,mrj->mij", J16[up], J_pt[up])  # (m_u, 16, 3)
-    rows = idx_img[net.obs_image[up]]  # (m_u, 16)
-    cols = 3 * su[:, None] + np.arange(3)  # (m_u, 3)
-    valid = np.broadcast_to(rows[:, :, None] >= 0, cross.shape)
-    flat = (rows[:, :, None] * (3 * n2) + cols[:, None, :])[valid]
-    Nbar = np.bincount(flat, weights=cross[valid], minlength=n1 * 3 * n2).reshape(n1, 3 * n2)
+    cross = JT[:, :16, :] @ Jp  # (m_u, 16, 3)
+    # exterior rows: unique per (image, point) pair, so they are assigned, image by image
+    Nbar = np.zeros((n1, n2, 3))
+    order_u, starts_u = struct["order_u"], struct["starts_u"]
+    for j in range(net.n_images):  # a loop over images, not observations
+        sel = order_u[starts_u[j]:starts_u[j + 1]]
+        rows = ix.eo[j]
+        keep = np.flatnonzero(rows >= 0)
+        Nbar[rows[keep][:, None], su[sel][None, :]] = np.transpose(cross[sel][:, 10 + keep, :], (1, 0, 2))
+    # interior rows: shared by the images of an IO block, summed per (block, point)
+    io_sum = group_sum(struct["by_block_point"], net.n_blocks * n2, cross[:, :10, :]).reshape(net.n_blocks, n2, 10, 3)
+    for b in range(net.n_blocks):  # a loop over IO blocks
+        kk = np.flatnonzero(ix.io[b] >= 0)
+        Nbar[ix.io[b, kk]] += np.transpose(io_sum[b][:, kk, :], (1, 0, 2))
+    Nbar = Nbar.reshape(n1, 3 * n2)
     return Linearisation(N1, Nbar, N2, K1, K2, cost, img, groups, ce)
 
 
@@ -138,7 +196,7 @@ def reduce_normals(lin: Linearisation, damping: float = 0.0) -> Reduced:
     n1, n2 = N1.shape[0], N2.shape[0]
     M = np.linalg.inv(N2)
     Nb = lin.Nbar.reshape(n1, n2, 3)
-    B = np.einsum("kab,pkb->kap", M, Nb)  # (n2, 3, n1)
+    B = M @ np.transpose(Nb, (1, 2, 0))  # (n2, 3, n1) = N2_j⁻¹ N̄_jᵀ
     S = N1 - lin.Nbar @ B.reshape(3 * n2, n1)
     MK2 = np.einsum("kab,kb->ka", M, lin.K2)
     k = lin.K1 - lin.Nbar @ MK2.ravel()

@@ -148,16 +148,9 @@ def atomic_write_json(path, obj):
 
 
 def format_csv(header: list[str], columns: list) -> str:
-    """CSV text from a header and equal-length columns (numbers in repr precision)."""
+    """CSV text from a header and equal-length columns (floats with 12 significant
+    digits). One %-format per row: the fastest way Python has to print a table."""
     cols = [np.asarray(c) for c in columns]
-    n = len(cols[0]) if cols else 0
-    out = [", ".join(header)]
-    fmt = []
-    for c in cols:
-        if c.dtype.kind in "fc":
-            fmt.append(lambda x: f"{x:.12g}")
-        else:
-            fmt.append(str)
-    for i in range(n):
-        out.append(", ".join(f(c[i]) for f, c in zip(fmt, cols)))
-    return "\n".join(out) + "\n"
+    fmt = ", ".join("%.12g" if c.dtype.kind == "f" else "%s" for c in cols)
+    rows = zip(*(c.tolist() for c in cols))
+    return ", ".join(header) + "\n" + "".join(fmt % r + "\n" for r in rows)

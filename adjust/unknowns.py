@@ -10,7 +10,7 @@ observation, Marshall eq. 4.18); X2 holds every other object point as an indepen
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,6 +29,7 @@ class UnknownIndex:
     n1: int               # size of X1
     n2: int               # number of X2 point blocks
     labels: list          # name of every X1 unknown
+    cache: dict = field(default_factory=dict, repr=False)  # index structures, see normals
 
     @property
     def n_unknowns(self) -> int:

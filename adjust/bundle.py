@@ -9,14 +9,21 @@ Step control: a full Gauss-Newton step is tried first; if it does not lower v'Pv
 step is recomputed with Marquardt damping λ·diag(N) (λ from 1e-4, ×10 per rejection,
 ÷10 after each accepted step, dropping to 0 below 1e-8).
 
-Convergence: the iteration stops when the last accepted step moved the unknowns by
-less than ``tolerance`` of their standard deviations, measured as
-``sqrt(Δᵀ N Δ / u) < tolerance`` (Δ the step, u the number of unknowns; ΔᵀNΔ is the
-decrease of v'Pv the step predicts), or when ``max_iterations`` is reached
-(``converged`` is then false). When v'Pv no longer changes in double precision
-(relative change below 1e-15) a step below 1e3·``tolerance`` is accepted as converged
-too: the step is then at the rounding floor of the problem. The default 1e-10 leaves
-residuals and sigma0 converged to about 1e-10 relative.
+Convergence: the iteration stops when the unknowns have settled to within
+``tolerance`` of their standard deviations. The size of a step is measured as
+``sqrt(Δᵀ N Δ / u)`` (Δ the step, u the number of unknowns; ΔᵀNΔ is the decrease of
+v'Pv the step predicts), and the iteration has converged when
+
+* the last step was below ``tolerance``; or
+* the steps are contracting (each below half the one before, the last below 1e-2) and
+  the next step extrapolated from the observed rate, step_k² / step_(k-1), is below
+  ``tolerance`` (Gauss-Newton on a noisy problem converges linearly, at a rate set by
+  the residuals); or
+* v'Pv no longer changes in double precision (relative change below 1e-15) and the
+  step is below 1e3·``tolerance`` (the rounding floor of the problem).
+
+After ``max_iterations`` it stops with ``converged`` false. The default tolerance 1e-5
+leaves the unknowns within 1e-5 standard deviations of the minimum.
 
 A free network is solved in a computational base (``adjust.datum.computational_base``),
 moved at the end by the similarity transformation that fits the chosen points to their
@@ -33,9 +40,9 @@ import scipy.linalg as sla
 
 from .auxiliary_observations import apply_attitude_update
 from .datum import DatumSpec, computational_base, helmert_fit, transform_state
+from .network import Network, State
 from .diagnostics import explain_singular, precheck
 from .errors import AdjustmentError
-from .network import Network, State
 from .normals import Linearisation, Reduced, back_substitute, linearise, reduce_normals
 from .unknowns import UnknownIndex, build_unknown_index
 
@@ -43,7 +50,7 @@ from .unknowns import UnknownIndex, build_unknown_index
 @dataclass
 class SolverOptions:
     max_iterations: int = 30
-    tolerance: float = 1e-7
+    tolerance: float = 1e-5
     damping: bool = True
     verbose: bool = False
 
@@ -69,6 +76,8 @@ class Solution:
     n_unknowns: int
     datum_defect: int
     history: list = field(default_factory=list)
+    lin_state: State | None = None   # the state ``lin`` was formed at (computational frame)
+    frame: np.ndarray = field(default_factory=lambda: np.eye(3))  # s·R: lin_state -> state
 
     @property
     def sigma0(self) -> float:
@@ -156,6 +165,7 @@ def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
         raise AdjustmentError("the approximate values put points behind or on the plane of a camera")
     lam = 0.0
     history = [lin.cost]
+    steps: list[float] = []
     converged = False
     iterations = 0
     n_unk = max(ix.n_unknowns, 1)
@@ -179,19 +189,26 @@ def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
         if progress:
             progress(iterations, lin.cost, step)
         lam = 0.0 if lam < 1e-8 else lam / 10
+        steps.append(step)
         floor = abs(history[-2] - history[-1]) <= 1e-15 * history[-2] and step < 1e3 * options.tolerance
-        if lam == 0 and (step < options.tolerance or floor):
+        # the next step, extrapolated from the observed rate of convergence
+        remaining = step * step / steps[-2] if len(steps) > 1 and steps[-2] > 0 else np.inf
+        contracting = len(steps) > 1 and step < 0.5 * steps[-2] and step < 1e-2
+        if lam == 0 and (step < options.tolerance or floor or (contracting and remaining < options.tolerance)):
             converged = True
             break
+    red, cho, d, _, _ = _solve(lin, ix, net, 0.0, "final solution")
+    lin_state, frame = st, np.eye(3)
     if free:
+        # move the solution onto the approximations of the chosen points; residuals are
+        # invariant, cofactors are rotated on output (adjust.covariance)
         pts = np.arange(net.n_points) if datum.inner_points is None else np.asarray(datum.inner_points)
         s, R, t = helmert_fit(st.xyz[pts], initial.xyz[pts], scale=not scale_defined)
         st = transform_state(st, s, R, t)
-        ix = build_unknown_index(net, computational_base(net, st, scale_defined))
-        lin = linearise(net, st, ix, obs_xy, obs_cov)
-    red, cho, d, _, _ = _solve(lin, ix, net, 0.0, "final solution")
+        frame = s * R
     n_obs = count_observations(net)
     defect = (6 if scale_defined else 7) if free else 0
     n_unknowns = ix.n_unknowns + (int(np.count_nonzero(ix.eo < 0)) if free else 0)
     return Solution(net, st, initial, ix, datum, lin, red, cho, d, iterations, converged,
-                    lin.cost, n_obs - n_unknowns + defect, n_obs, n_unknowns, defect, history)
+                    lin.cost, n_obs - n_unknowns + defect, n_obs, n_unknowns, defect, history,
+                    lin_state, frame)

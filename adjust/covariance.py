@@ -33,7 +33,8 @@ class Cofactors:
     covariances)."""
 
     def __init__(self, sol: Solution):
-        net, st = sol.net, sol.state
+        net = sol.net
+        st = sol.lin_state if sol.lin_state is not None else sol.state
         self.sol = sol
         n1c = sol.ix.n1
         Qc = sla.cho_solve(sol.cho, np.eye(n1c), check_finite=False) / sol.scale[:, None] / sol.scale[None, :]
@@ -83,15 +84,30 @@ class Cofactors:
             self.U1 = E7 @ Y
             self.V = E7 @ CQC @ E7.T
             self.G1, self.Gp = G1, Gp
+        # output frame: cofactors were formed at lin_state; the solution was moved from
+        # there by X -> s R X + t. Positions rotate and scale, camera-frame rotation
+        # increments and interior parameters do not.
+        F = np.asarray(sol.frame, float)
+        self.F = F
+        T1 = np.eye(n1)
+        for rows in [ix.eo[j, 3:] for j in range(net.n_images)] + [ix.point_x1[i] for i in
+                                                                     np.unique(np.nonzero(sel)[0])]:
+            if np.all(rows >= 0):
+                T1[np.ix_(rows, rows)] = F
+        self.T1 = T1
 
     # -- blocks ---------------------------------------------------------------------
+    def _out(self, Q: np.ndarray) -> np.ndarray:
+        """(..., 3, 3) point cofactors into the output frame: F Q Fᵀ."""
+        return self.F @ Q @ self.F.T
+
     def params(self) -> np.ndarray:
         """Cofactors of the X1 unknowns (interior, exterior, coupled points)."""
         Q = self.Q11
-        if self.G1 is None:
-            return Q
-        G1, U1 = self.G1, self.U1
-        return Q - G1 @ U1 - U1.T @ G1.T + G1 @ self.V @ G1.T
+        if self.G1 is not None:
+            G1, U1 = self.G1, self.U1
+            Q = Q - G1 @ U1 - U1.T @ G1.T + G1 @ self.V @ G1.T
+        return self.T1 @ Q @ self.T1.T
 
     def point_blocks(self) -> np.ndarray:
         """(n_points, 3, 3) cofactors of every object point (total error propagation)."""
@@ -101,7 +117,7 @@ class Cofactors:
         if self.G1 is not None:
             GU = np.einsum("kag,kgb->kab", self.Gp, self.U)
             Q = Q - GU - np.swapaxes(GU, 1, 2) + np.einsum("kag,gh,kbh->kab", self.Gp, self.V, self.Gp)
-        return Q
+        return self._out(Q)
 
     def limiting_point_blocks(self) -> np.ndarray:
         """(n_points, 3, 3) cofactors by limiting error propagation, Q = N2_j⁻¹
@@ -118,7 +134,7 @@ class Cofactors:
             keep = np.flatnonzero(ix.point_x1[i] >= 0)
             block[np.ix_(keep, keep)] = np.linalg.inv(Nii)
             out[i] = block
-        return out
+        return self._out(out)
 
     def joint(self, points) -> np.ndarray:
         """Full (3k, 3k) cofactor matrix of the chosen points (indices), in order."""
@@ -132,7 +148,8 @@ class Cofactors:
             G = self.Gp[p].reshape(3 * k, -1)
             U = np.swapaxes(self.U[p], 0, 1).reshape(self.V.shape[0], 3 * k)
             Q = Q - G @ U - U.T @ G.T + G @ self.V @ G.T
-        return Q
+        Fk = np.kron(np.eye(k), self.F)
+        return Fk @ Q @ Fk.T
 
     def point_param_cross(self, point: int) -> np.ndarray:
         """(n1, 3) cofactors between the X1 unknowns and one object point."""
@@ -140,4 +157,4 @@ class Cofactors:
         if self.G1 is not None:
             G1, Gk, Uk = self.G1, self.Gp[point], self.U[point]
             Q = Q - G1 @ Uk - self.U1.T @ Gk.T + G1 @ self.V @ Gk.T
-        return Q
+        return self.T1 @ Q @ self.F.T

@@ -86,7 +86,9 @@ def lambda_max(cofactors, variance_factor: float) -> float:
         return float("nan")
     op = LinearOperator((3 * n, 3 * n), matvec=matvec, dtype=float)
     w = eigsh(op, k=1, which="LA", return_eigenvectors=False, tol=1e-8, maxiter=5000)
-    return float(w[0] * variance_factor)
+    # the output frame scales (never rotates away) eigenvalues by s²
+    s2 = float(np.linalg.det(cofactors.F)) ** (2.0 / 3.0)
+    return float(w[0] * variance_factor * s2)
 
 
 def distance_sigma(cov6: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> float:

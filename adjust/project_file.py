@@ -337,7 +337,7 @@ def load_project(path) -> Project:
                   residual_space=space)
     st = doc.get("solver", {})
     solver = SolverOptions(max_iterations=int(ctx.number(st, "max_iterations", "[solver]", 30, True)),
-                           tolerance=ctx.number(st, "tolerance", "[solver]", 1e-7, True))
+                           tolerance=ctx.number(st, "tolerance", "[solver]", 1e-5, True))
     out = doc.get("output", {})
     cov = out.get("covariance", "a_posteriori")
     if cov not in ("a_posteriori", "a_priori"):

@@ -155,12 +155,13 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
 
     # global measures
     mm = MM_PER_UNIT.get(units, float("nan"))
-    zc = np.abs(img["zc"])
+    zc = np.abs(img["zc"]) * float(np.linalg.det(sol.frame)) ** (1.0 / 3.0)  # into the output frame
     c_obs = st.io[net.image_block[net.obs_image], 0]
     scale_number = float(np.mean(zc * mm / c_obs)) if np.isfinite(mm) else None
     sig_img_mm = float(np.sqrt(np.mean(np.einsum("kii->k", net.observations_mm()[1]) / 2)))
     sig_img_mm *= np.sqrt(vf)
-    gm = global_measures(Qpts, st.xyz, free, scale_number, sig_img_mm)
+    # q = sigma_c / (S sigma) with sigma_c and the image precision in the same unit
+    gm = global_measures(Qpts, st.xyz, free, scale_number, sig_img_mm / mm if np.isfinite(mm) else None)
     if np.isfinite(mm):
         for k in ("sigma_c", "sigma_xy", "sigma_z", "range_c", "range_xy", "range_z"):
             gm[f"{k}_mm"] = gm[k] * mm

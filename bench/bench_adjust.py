@@ -64,7 +64,7 @@ def run(label, net, initial, repeat):
     print(f"{label}: {net.n_images} images, {net.n_points} points, {len(net.obs_point)} image "
           f"observations ({len(net.obs_point) / net.n_points:.1f} rays per point), 10 interior "
           f"parameters free, free network")
-    best = None
+    best, totals = None, []
     for r in range(repeat):
         t0 = time.perf_counter()
         sol = adjust(net, initial)
@@ -73,9 +73,10 @@ def run(label, net, initial, repeat):
         t2 = time.perf_counter()
         row = (t1 - t0, t2 - t1, t2 - t0, sol.iterations)
         best = row if best is None or row[2] < best[2] else best
+        totals.append(row[2])
         print(f"  run {r + 1}: adjustment {row[0]:.3f} s ({row[3]} iterations), covariance and "
               f"measures {row[1]:.3f} s, total {row[2]:.3f} s")
-    print(f"  best: total {best[2]:.3f} s (target < 1 s); sigma0 = {sol.sigma0:.4f}, "
+    print(f"  best: total {best[2]:.3f} s, median {np.median(totals):.3f} s (target < 1 s); sigma0 = {sol.sigma0:.4f}, "
           f"redundancy {sol.redundancy}, unknowns {sol.n_unknowns}")
 
 
@@ -83,7 +84,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--images", type=int, default=50)
     ap.add_argument("--points", type=int, default=2000)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     rng = np.random.default_rng(1)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "

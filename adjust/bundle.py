@@ -43,7 +43,8 @@ from .datum import DatumSpec, computational_base, helmert_fit, transform_state
 from .network import Network, State
 from .diagnostics import explain_singular, precheck
 from .errors import AdjustmentError
-from .normals import Linearisation, Reduced, back_substitute, linearise, reduce_normals
+from .normals import (Linearisation, Reduced, SingularPointBlocks, back_substitute, linearise,
+                      reduce_normals)
 from .unknowns import UnknownIndex, build_unknown_index
 
 
@@ -127,12 +128,14 @@ def factor(S: np.ndarray, ix: UnknownIndex, net: Network, what: str):
 
 
 def _solve(lin: Linearisation, ix, net, damping: float, what: str):
-    red = reduce_normals(lin, damping)
-    if not np.all(np.isfinite(red.M)):
-        bad = np.flatnonzero(~np.isfinite(red.M).all(axis=(1, 2)))
-        ids = [net.point_ids[i] for i in ix.slot_points[bad][:5]]
-        raise AdjustmentError(f"{what}: the normal equations of point(s) {', '.join(ids)} are "
-                              f"singular (rays nearly parallel or too few)")
+    try:
+        red = reduce_normals(lin, damping)
+    except SingularPointBlocks as exc:
+        ids = [net.point_ids[i] for i in ix.slot_points[exc.slots]]
+        more = f" and {len(ids) - 5} more" if len(ids) > 5 else ""
+        raise AdjustmentError(f"{what}: the normal equations of point(s) {', '.join(ids[:5])}{more} "
+                              f"are singular: their rays are parallel (images taken from the "
+                              f"same place?) or too few") from None
     cho, d = factor(red.S, ix, net, what)
     dx1 = sla.cho_solve(cho, red.k / d, check_finite=False) / d
     dx2 = back_substitute(lin, red, dx1)
@@ -155,6 +158,12 @@ def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
         raise AdjustmentError("datum 'free' (inner constraints) cannot be combined with control, "
                               "fixed coordinates or exterior orientation observations; "
                               "use datum 'control' or remove them")
+    if free and datum.inner_points is not None:
+        sub = initial.xyz[np.asarray(datum.inner_points)]
+        spread = np.linalg.svd(sub - sub.mean(axis=0), compute_uv=False) if len(sub) >= 3 else np.zeros(1)
+        if len(sub) < 3 or spread[1] < 1e-9 * max(spread[0], 1e-300):
+            raise AdjustmentError("inner constraints need at least three points not on one line "
+                                  f"(datum points: {len(sub)})")
     fixed_eo = computational_base(net, initial, scale_defined) if free else None
     ix = build_unknown_index(net, fixed_eo)
     precheck(net, initial, ix, free, scale_defined)

@@ -14,7 +14,7 @@ import numpy as np
 from .datum import datum_defect
 from .errors import AdjustmentError
 from .network import FIXED, Network, State
-from .unknowns import UnknownIndex
+from .unknowns import UnknownIndex, unknown_name
 
 
 def _ids(ids, limit=5) -> str:
@@ -68,7 +68,7 @@ def explain_singular(S: np.ndarray, ix: UnknownIndex, net: Network, what: str) -
     zero = np.flatnonzero(d <= 1e-300)
     if len(zero):
         return (f"{what}: {len(zero)} unknown(s) have no observations: "
-                f"{_ids([label(ix.labels[i], net) for i in zero])}")
+                f"{_ids([unknown_name(ix.labels[i], net) for i in zero])}")
     Ss = S / d[:, None] / d[None, :]
     w, V = np.linalg.eigh(Ss)
     small = np.flatnonzero(w < 1e-12 * w.max())
@@ -76,17 +76,8 @@ def explain_singular(S: np.ndarray, ix: UnknownIndex, net: Network, what: str) -
         small = np.array([0])
     v = V[:, small[0]]
     order = np.argsort(-np.abs(v))[:6]
-    names = [label(ix.labels[i], net) for i in order if abs(v[i]) > 0.1]
+    names = [unknown_name(ix.labels[i], net) for i in order if abs(v[i]) > 0.1]
     return (f"{what}: the reduced normal equations are singular or nearly so "
             f"({len(small)} eigenvalue(s) below 1e-12 of the largest, smallest {w[0]:.1e}); "
             f"the unknowns most involved: {', '.join(names)} — they are not separable "
             f"with this network (correlated parameters or too little geometry)")
-
-
-def label(lbl, net: Network) -> str:
-    kind, i, name = lbl
-    if kind == "io":
-        return f"{name} of camera {net.block_label(i)}"
-    if kind == "eo":
-        return f"{name} of image {net.image_ids[i]}"
-    return f"{name} of point {net.point_ids[i]}"

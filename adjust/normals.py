@@ -176,6 +176,22 @@ def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
     return Linearisation(N1, Nbar, N2, K1, K2, cost, img, groups, ce)
 
 
+class SingularPointBlocks(ValueError):
+    """Some 3x3 point blocks N2_j cannot be inverted; ``slots`` says which."""
+
+    def __init__(self, slots: np.ndarray):
+        super().__init__(f"{len(slots)} singular point block(s)")
+        self.slots = slots
+
+
+def singular_point_blocks(N2: np.ndarray, threshold: float = 1e-12) -> np.ndarray:
+    """X2 blocks whose Jacobi-scaled determinant is below ``threshold`` (rays parallel,
+    or a point seen from one place only)."""
+    d = np.sqrt(np.maximum(np.einsum("kii->ki", N2), 1e-300))
+    det = np.linalg.det(N2 / d[:, :, None] / d[:, None, :])
+    return np.flatnonzero(~(det > threshold))
+
+
 @dataclass
 class Reduced:
     S: np.ndarray       # reduced normals (n1, n1)
@@ -194,6 +210,9 @@ def reduce_normals(lin: Linearisation, damping: float = 0.0) -> Reduced:
         N1 = N1 + damping * np.diag(np.diag(N1))
         N2 = N2 + damping * np.einsum("kii->ki", N2)[:, :, None] * np.eye(3)
     n1, n2 = N1.shape[0], N2.shape[0]
+    bad = singular_point_blocks(N2)
+    if len(bad):
+        raise SingularPointBlocks(bad)
     M = np.linalg.inv(N2)
     Nb = lin.Nbar.reshape(n1, n2, 3)
     B = M @ np.transpose(Nb, (1, 2, 0))  # (n2, 3, n1) = N2_j⁻¹ N̄_jᵀ

@@ -82,12 +82,12 @@ def lambda_max(cofactors, variance_factor: float) -> float:
             y += np.einsum("kag,g->ka", G, V @ Gx)
         return y.ravel()
 
-    if 3 * n <= 3:
-        return float("nan")
+    s2 = float(np.linalg.det(cofactors.F)) ** (2.0 / 3.0)
+    if 3 * n <= 300:  # small: the dense matrix is cheap and ARPACK is not needed
+        return float(np.linalg.eigvalsh(cofactors.joint(np.arange(n))).max() * variance_factor)
     op = LinearOperator((3 * n, 3 * n), matvec=matvec, dtype=float)
     w = eigsh(op, k=1, which="LA", return_eigenvectors=False, tol=1e-8, maxiter=5000)
     # the output frame scales (never rotates away) eigenvalues by s²
-    s2 = float(np.linalg.det(cofactors.F)) ** (2.0 / 3.0)
     return float(w[0] * variance_factor * s2)
 
 

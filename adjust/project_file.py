@@ -19,7 +19,7 @@ from .datum import DatumSpec
 from .errors import InputError
 from .network import FIXED, FREE, WEIGHTED, CameraSetup, Network, State
 from .rotation import rotation_from_opk
-from .tables import first_row, read_table
+from .tables import first_row, is_number, read_table
 
 
 @dataclass
@@ -36,6 +36,7 @@ class Project:
     joint_points: list = field(default_factory=list)
     check_points: dict = field(default_factory=dict)
     units: str = "m"
+    distance_pairs: list = field(default_factory=list)
 
 
 class _Ctx:
@@ -133,9 +134,26 @@ def load_project(path) -> Project:
     if not isinstance(ot, dict):
         ctx.fail("[observations]", "section is missing")
     ofile = ctx.file(ot, "file", "[observations]")
+    cov_cols = ("sigma_x_px", "sigma_y_px", "rho_xy")
     obs = read_table(ofile, [("image", "id"), ("point", "id"), ("x_px", "float"), ("y_px", "float"),
-                             ("sigma_px", "float")], optional=("sigma_px",),
+                             ("sigma_px", "float")] + [(c, "float") for c in cov_cols],
+                     optional=("sigma_px",) + cov_cols, by_name_only=cov_cols,
                      aliases={"x_px": ("x", "u"), "y_px": ("y", "v"), "sigma_px": ("sigma", "sxy")})
+    cov_px = None
+    if any(c in obs for c in cov_cols):
+        missing = [c for c in cov_cols if c not in obs]
+        if missing:
+            raise InputError(f"{ofile}: a 2x2 covariance needs the columns {', '.join(cov_cols)}; "
+                             f"missing {', '.join(missing)}")
+        sx, sy, rho = obs["sigma_x_px"], obs["sigma_y_px"], obs["rho_xy"]
+        bad = np.flatnonzero((sx <= 0) | (sy <= 0) | (np.abs(rho) >= 1))
+        if len(bad):
+            raise InputError(f"{ofile}:{obs['_line'][bad[0]]}: fields 'sigma_x_px', 'sigma_y_px', "
+                             f"'rho_xy': sigmas must be positive and |rho| < 1")
+        cov_px = np.zeros((len(sx), 2, 2))
+        cov_px[:, 0, 0], cov_px[:, 1, 1] = sx**2, sy**2
+        cov_px[:, 0, 1] = cov_px[:, 1, 0] = rho * sx * sy
+        obs["sigma_px"] = np.sqrt(0.5 * (sx**2 + sy**2))
     if "sigma_px" not in obs:
         sig = ctx.number(ot, "sigma_px", "[observations]")
         obs["sigma_px"] = np.full(len(obs["image"]), sig)
@@ -180,7 +198,7 @@ def load_project(path) -> Project:
     if ct is not None:
         cfile = ctx.file(ct, "file", "[control]")
         row = first_row(cfile)
-        has_label = len(row) > 1 and not _num(row[1]) and "x" not in [f.lower() for f in row]
+        has_label = len(row) > 1 and not is_number(row[1]) and "x" not in [f.lower() for f in row]
         cols = [("id", "id")] + ([("label", "text")] if has_label else []) + [
             ("X", "float"), ("Y", "float"), ("Z", "float"), ("sigma", "float")]
         control = read_table(cfile, cols, optional=("label", "sigma"),
@@ -328,7 +346,7 @@ def load_project(path) -> Project:
                 ctx.fail("[datum] field 'fixed'", "fixed points need coordinates ([points] or [control])")
 
     net = Network(setups, image_ids, image_camera, point_ids, oi, op,
-                  np.stack([obs["x_px"], obs["y_px"]], 1), obs["sigma_px"],
+                  np.stack([obs["x_px"], obs["y_px"]], 1), obs["sigma_px"] if cov_px is None else cov_px,
                   control_point=c_pts, control_xyz=c_xyz, control_cov=c_cov, fixed_coordinates=fixed,
                   position_image=pos[0], position_xyz=pos[1], position_cov=pos[2],
                   attitude_image=att[0], attitude_R=att[1], attitude_sigma=att[2],
@@ -346,17 +364,14 @@ def load_project(path) -> Project:
     for p in joint:
         if p not in point_index:
             ctx.fail("[output] field 'joint_points'", f"point '{p}' is not observed")
+    pairs = []
+    for entry in out.get("distances", []):
+        if not (isinstance(entry, list) and len(entry) == 2 and all(str(e) in point_index for e in entry)):
+            ctx.fail("[output] field 'distances'", f"entries must be [point id, point id] of observed points, got {entry!r}")
+        pairs.append((point_index[str(entry[0])], point_index[str(entry[1])]))
     units = str(doc.get("project", {}).get("units", "m"))
     return Project(path, net, known_xyz, known, initial_eo, DatumSpec("free" if dtype == "free" else "absolute", inner),
-                   solver, space, cov, joint, check_points, units)
-
-
-def _num(s: str) -> bool:
-    try:
-        float(s)
-        return True
-    except ValueError:
-        return False
+                   solver, space, cov, joint, check_points, units, pairs)
 
 
 def auto_minimal_constraints(xyz: np.ndarray, known: np.ndarray, obs_point: np.ndarray,

@@ -14,11 +14,11 @@ import numpy as np
 from .bundle import Solution
 from .camera import IO_NAMES, IO_UNITS
 from .covariance import Cofactors
-from .network import FIXED, FREE
-from .precision import (ellipsoids, global_measures, lambda_max, parameter_significance,
+from .precision import (distance_sigma, ellipsoids, global_measures, lambda_max, parameter_significance,
                         variance_factor_test)
 from .rotation import opk_from_rotation, rotation_from_vector
 from .tables import atomic_write_json, atomic_write_text, format_csv
+from .unknowns import unknown_name
 
 MM_PER_UNIT = {"m": 1000.0, "mm": 1.0, "cm": 10.0, "km": 1e6}
 
@@ -47,7 +47,12 @@ def opk_sigmas(R: np.ndarray, Q_theta: np.ndarray) -> np.ndarray:
 
 
 def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = "m",
-                  joint_points: list | None = None, elapsed: float | None = None) -> Results:
+                  joint_points: list | None = None, elapsed: float | None = None,
+                  distance_pairs: list | None = None) -> Results:
+    """Everything ``kembla adjust`` writes, computed in memory (docs/files.md).
+
+    ``distance_pairs``: extra (point index, point index) pairs whose adjusted distance
+    and standard error are reported besides the distance observations."""
     t0 = time.perf_counter()
     net, st = sol.net, sol.state
     cf = Cofactors(sol)
@@ -145,14 +150,20 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
         d = st.xyz[net.control_point] - net.control_xyz
         tables["control_residuals.csv"] = format_csv(
             ["point", "vX", "vY", "vZ"], [np.array(net.point_ids)[net.control_point], d[:, 0], d[:, 1], d[:, 2]])
-    if len(net.distance_value):
-        a, b = net.distance_points[:, 0], net.distance_points[:, 1]
+    pairs = [tuple(p) for p in net.distance_points] + [tuple(p) for p in (distance_pairs or [])]
+    if pairs:
+        # adjusted distances and their standard errors (Marshall 1989 eq. 6.22)
+        nd = len(net.distance_value)
+        a = np.array([p[0] for p in pairs])
+        b = np.array([p[1] for p in pairs])
         dist = np.linalg.norm(st.xyz[a] - st.xyz[b], axis=1)
+        sig = np.array([distance_sigma(cf.joint([i, k]) * vf, st.xyz[i], st.xyz[k]) for i, k in pairs])
+        observed = np.concatenate([net.distance_value, np.full(len(pairs) - nd, np.nan)])
+        sig_obs = np.concatenate([net.distance_sigma, np.full(len(pairs) - nd, np.nan)])
         tables["distances.csv"] = format_csv(
-            ["from", "to", "observed", "adjusted", "residual", "sigma"],
-            [np.array(net.point_ids)[a], np.array(net.point_ids)[b], net.distance_value, dist,
-             dist - net.distance_value, net.distance_sigma])
-
+            ["from", "to", "observed", "sigma_observed", "adjusted", "sigma_adjusted", "residual"],
+            [np.array(net.point_ids)[a], np.array(net.point_ids)[b], observed, sig_obs, dist, sig,
+             dist - observed])
     # global measures
     mm = MM_PER_UNIT.get(units, float("nan"))
     zc = np.abs(img["zc"]) * float(np.linalg.det(sol.frame)) ** (1.0 / 3.0)  # into the output frame
@@ -189,7 +200,7 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
         "residuals": groups,
         "cost_history": sol.history,
     }
-    arrays = {"covariance.npz": {"labels": np.array([_label(l, net) for l in ix.labels]),
+    arrays = {"covariance.npz": {"labels": np.array([unknown_name(lbl, net, key=True) for lbl in ix.labels]),
                                  "parameters": Qp * vf}}
     if joint_points:
         idx = [net.point_ids.index(p) for p in joint_points]
@@ -197,15 +208,6 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
         arrays["covariance.npz"]["joint"] = cf.joint(idx) * vf
     summary["timing_s"] = {"adjustment": elapsed, "covariance_and_measures": time.perf_counter() - t0}
     return Results(summary, tables, arrays)
-
-
-def _label(lbl, net) -> str:
-    kind, i, name = lbl
-    if kind == "io":
-        return f"io:{net.block_label(i)}:{name}"
-    if kind == "eo":
-        return f"eo:{net.image_ids[i]}:{name}"
-    return f"point:{net.point_ids[i]}:{name}"
 
 
 def write_results(res: Results, out_dir):

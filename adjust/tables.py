@@ -24,7 +24,7 @@ import numpy as np
 from .errors import InputError
 
 
-def _is_number(s: str) -> bool:
+def is_number(s: str) -> bool:
     try:
         float(s)
         return True
@@ -33,12 +33,14 @@ def _is_number(s: str) -> bool:
 
 
 def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] = (),
-               aliases: dict[str, tuple[str, ...]] | None = None) -> dict[str, np.ndarray]:
+               aliases: dict[str, tuple[str, ...]] | None = None,
+               by_name_only: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
     """Read a CSV table.
 
     ``columns``: (name, kind) pairs in positional order, kind "id" (text), "float" or
     "text". Columns named in ``optional`` may be missing (by position: only at the end).
     ``aliases``: other accepted header spellings of a column name.
+    ``by_name_only``: optional columns read only from a file with a header.
     Returns name -> array (ids and text as str arrays) plus ``_line`` (line numbers).
     """
     path = Path(path)
@@ -62,7 +64,7 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
     if rows:
         first = rows[0]
         numeric_pos = [i for i, (_, k) in enumerate(columns) if k == "float" and i < len(first)]
-        if any(not _is_number(first[i]) for i in numeric_pos):
+        if any(not is_number(first[i]) for i in numeric_pos):
             header = [h.lower() for h in first]
             order = []
             for name in names:
@@ -82,7 +84,7 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
     if order == list(range(len(names))):
         width = len(rows[0])
         for i, name in enumerate(names):
-            present[name] = i < width
+            present[name] = i < width and name not in by_name_only
     for row, n in zip(rows, lines):
         if len(row) < need:
             raise InputError(f"{path}:{n}: expected at least {need} fields "

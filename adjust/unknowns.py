@@ -85,3 +85,13 @@ def build_unknown_index(net: Network, fixed_eo: np.ndarray | None = None) -> Unk
     uncoupled[net.coupled_points()] = False
     slot[uncoupled] = np.arange(int(uncoupled.sum()))
     return UnknownIndex(io, eo, point_x1, slot, fixed, counter, int(uncoupled.sum()), labels)
+
+
+def unknown_name(label: tuple, net, key: bool = False) -> str:
+    """Name an X1 unknown from its label: for people ("K1 of camera C1") or as a key
+    for files ("io:C1:K1", "eo:IMAGE:rx", "point:ID:X")."""
+    kind, i, name = label
+    owner = {"io": net.block_label, "eo": lambda k: net.image_ids[k], "pt": lambda k: net.point_ids[k]}[kind](i)
+    if key:
+        return f"{'point' if kind == 'pt' else kind}:{owner}:{name}"
+    return f"{name} of {({'io': 'camera', 'eo': 'image', 'pt': 'point'})[kind]} {owner}"

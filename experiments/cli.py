@@ -33,7 +33,8 @@ def _adjust(args) -> int:
     t1 = time.perf_counter()
     sol = adjust(project.net, state, project.datum, project.solver, progress=progress)
     elapsed = time.perf_counter() - t1
-    res = build_results(sol, project.covariance, project.units, project.joint_points, elapsed)
+    res = build_results(sol, project.covariance, project.units, project.joint_points, elapsed,
+                        project.distance_pairs)
     write_results(res, args.out)
     s = res.summary
     say(f"  {'converged' if sol.converged else 'NOT converged'} in {sol.iterations} iterations; "

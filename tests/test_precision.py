@@ -49,7 +49,7 @@ def test_distance_sigma_against_monte_carlo(rng):
 
 
 def test_lambda_max_equals_dense_eigenvalue(rng):
-    sim = convergent_network(rng, n_points=30, n_images=6)
+    sim = convergent_network(rng, n_points=120, n_images=6)  # 360 unknowns: Lanczos
     sol = adjust(sim.net, sim.initial)
     cf = Cofactors(sol)
     Q = cf.joint(np.arange(sim.net.n_points))

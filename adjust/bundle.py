@@ -53,7 +53,6 @@ class SolverOptions:
     max_iterations: int = 30
     tolerance: float = 1e-5
     damping: bool = True
-    verbose: bool = False
 
 
 @dataclass

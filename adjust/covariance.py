@@ -50,7 +50,6 @@ class Cofactors:
         E = np.zeros((npts, 3, n1))
         Mp = np.zeros((npts, 3, 3))
         slots = ix.slot_points
-        E[slots[:, None], np.arange(3)[None, :], :] = 0.0
         E_unc = np.zeros((len(slots), 3, n1))
         E_unc[:, :, m] = -sol.red.B
         E[slots] = E_unc

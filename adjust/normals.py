@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .auxiliary_observations import Group, auxiliary_groups, control_blocks
+from .auxiliary_observations import auxiliary_groups, control_blocks
 from .collinearity import image_equations
 from .network import Network, State
 from .unknowns import UnknownIndex
@@ -145,7 +145,7 @@ def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
         N1 += scatter_square(n1, g.idx, np.einsum("kri,krj->kij", g.J, g.J))
         K1 -= scatter_vector(n1, g.idx.ravel(), np.einsum("kri,kr->ki", g.J, g.e).ravel())
     # point blocks Σ J_ptᵀ J_pt and N̄ = Σ J16ᵀ J_pt, from one transposed copy
-    up, su, img_u = struct["up"], struct["su"], struct["img_u"]
+    up, su = struct["up"], struct["su"]
     Ju, eu = (J, e) if struct["all_up"] else (J[up], e[up])
     JT = np.swapaxes(Ju, 1, 2)  # (m_u, 19, 2), a view
     Jp = Ju[:, :, 16:]

@@ -1,0 +1,1 @@
+"""Studies, the command line, comparisons and reports: composes adjust, render and measure."""

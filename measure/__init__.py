@@ -1,0 +1,1 @@
+"""Measuring target image coordinates with OpenCV (issue 5)."""

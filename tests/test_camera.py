@@ -48,7 +48,7 @@ def test_plain_arithmetic_runs_on_python_floats():
 
 
 def test_correction_runs_on_drjit_arrays():
-    dr = pytest.importorskip("drjit")
+    pytest.importorskip("drjit")
     from drjit.scalar import ArrayXf64 as Arr  # CPU, no LLVM needed
     cam = DBAT_LIKE
     x = np.array([0.3, -2.0, 3.4])

@@ -10,7 +10,7 @@ from adjust.bundle import SolverOptions, adjust, factor
 from adjust.covariance import Cofactors
 from adjust.datum import DatumSpec
 from adjust.errors import AdjustmentError
-from adjust.network import FREE, CameraSetup
+from adjust.network import CameraSetup
 from adjust.simulate import convergent_network, default_camera, simulate_observations
 from adjust.unknowns import build_unknown_index
 

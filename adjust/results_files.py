@@ -113,7 +113,7 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
     Qpts = cf.point_blocks() * vf
     Qlep = cf.limiting_point_blocks() * vf
     free = ~net.fixed_coordinates
-    axes, _ = ellipsoids(Qpts)
+    axes, dirs = ellipsoids(Qpts)
     sd = np.sqrt(np.maximum(np.einsum("kii->ki", Qpts), 0.0))
     sl = np.sqrt(np.maximum(np.einsum("kii->ki", Qlep), 0.0))
     kind = np.full(net.n_points, "free", dtype=object)
@@ -122,10 +122,12 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
     kind[net.fixed_coordinates.all(axis=1)] = "fixed"
     points_csv = format_csv(
         ["point", "X", "Y", "Z", "sigma_X", "sigma_Y", "sigma_Z", "cov_XY", "cov_XZ", "cov_YZ",
-         "lep_sigma_X", "lep_sigma_Y", "lep_sigma_Z", "axis_a", "axis_b", "axis_c", "rays", "kind"],
+         "lep_sigma_X", "lep_sigma_Y", "lep_sigma_Z", "axis_a", "axis_b", "axis_c",
+         "a_X", "a_Y", "a_Z", "b_X", "b_Y", "b_Z", "rays", "kind"],
         [np.array(net.point_ids), st.xyz[:, 0], st.xyz[:, 1], st.xyz[:, 2], sd[:, 0], sd[:, 1], sd[:, 2],
          Qpts[:, 0, 1], Qpts[:, 0, 2], Qpts[:, 1, 2], sl[:, 0], sl[:, 1], sl[:, 2],
-         axes[:, 0], axes[:, 1], axes[:, 2], net.rays_per_point(), kind.astype(str)])
+         axes[:, 0], axes[:, 1], axes[:, 2], dirs[:, 0, 0], dirs[:, 1, 0], dirs[:, 2, 0],
+         dirs[:, 0, 1], dirs[:, 1, 1], dirs[:, 2, 1], net.rays_per_point(), kind.astype(str)])
 
     # residuals
     img = sol.lin.image
@@ -150,6 +152,23 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
         d = st.xyz[net.control_point] - net.control_xyz
         tables["control_residuals.csv"] = format_csv(
             ["point", "vX", "vY", "vZ"], [np.array(net.point_ids)[net.control_point], d[:, 0], d[:, 1], d[:, 2]])
+    groups_by_name = {g.name: g for g in sol.lin.groups}
+    if "position" in groups_by_name or "attitude" in groups_by_name:
+        # exterior orientation observations: estimated minus observed
+        rows = np.unique(np.concatenate([net.position_image, net.attitude_image]))
+        dpos = np.full((len(rows), 3), np.nan)
+        datt = np.full((len(rows), 3), np.nan)
+        where = {j: k for k, j in enumerate(rows)}
+        for k, j in enumerate(net.position_image):
+            dpos[where[j]] = st.X0[j] - net.position_xyz[k]
+        if len(net.attitude_image):
+            from .rotation import vector_from_rotation
+            psi = vector_from_rotation(st.R[net.attitude_image] @ np.swapaxes(net.attitude_R, 1, 2))
+            for k, j in enumerate(net.attitude_image):
+                datt[where[j]] = np.degrees(psi[k])
+        tables["exterior_residuals.csv"] = format_csv(
+            ["image", "vX0", "vY0", "vZ0", "v_rx_deg", "v_ry_deg", "v_rz_deg"],
+            [np.array(net.image_ids)[rows], dpos[:, 0], dpos[:, 1], dpos[:, 2], datt[:, 0], datt[:, 1], datt[:, 2]])
     pairs = [tuple(p) for p in net.distance_points] + [tuple(p) for p in (distance_pairs or [])]
     if pairs:
         # adjusted distances and their standard errors (Marshall 1989 eq. 6.22)

@@ -18,7 +18,7 @@ from .camera import IO_NAMES, Camera
 from .datum import DatumSpec
 from .errors import InputError
 from .network import FIXED, FREE, WEIGHTED, CameraSetup, Network, State
-from .rotation import rotation_from_opk
+from .rotation import rotation_from_atk, rotation_from_opk
 from .tables import first_row, is_number, read_table
 
 
@@ -276,8 +276,6 @@ def load_project(path) -> Project:
                 c_cov = s[:, None, None] ** 2 * np.eye(3)
         else:
             check_points = {p: known_xyz[point_index[p]] for p in ids}
-    if dtype == "control" and control is None:
-        ctx.fail("[datum]", "type 'control' needs a [control] section")
 
     # exterior orientation: approximations and/or observations
     initial_eo = None
@@ -286,9 +284,14 @@ def load_project(path) -> Project:
     et = doc.get("exterior")
     if et is not None:
         efile = ctx.file(et, "file", "[exterior]")
-        eo = read_table(efile, [("image", "id"), ("X0", "float"), ("Y0", "float"), ("Z0", "float"),
-                                ("omega_deg", "float"), ("phi_deg", "float"), ("kappa_deg", "float"),
-                                ("sigma_xyz", "float"), ("sigma_deg", "float")],
+        angles = et.get("angles", "omega_phi_kappa")
+        names = {"omega_phi_kappa": ("omega_deg", "phi_deg", "kappa_deg"),
+                 "azimuth_tilt_kappa": ("azimuth_deg", "tilt_deg", "kappa_deg")}.get(angles)
+        if names is None:
+            ctx.fail("[exterior] field 'angles'", "must be 'omega_phi_kappa' or 'azimuth_tilt_kappa'")
+        to_matrix = rotation_from_opk if angles == "omega_phi_kappa" else rotation_from_atk
+        eo = read_table(efile, [("image", "id"), ("X0", "float"), ("Y0", "float"), ("Z0", "float")]
+                        + [(n, "float") for n in names] + [("sigma_xyz", "float"), ("sigma_deg", "float")],
                         optional=("sigma_xyz", "sigma_deg"))
         R = np.tile(np.eye(3), (len(image_ids), 1, 1))
         X0 = np.zeros((len(image_ids), 3))
@@ -297,7 +300,7 @@ def load_project(path) -> Project:
         rows = [k for k, i in enumerate(eo["image"]) if i in local]
         j = np.array([local[eo["image"][k]] for k in rows], dtype=int)
         X0[j] = np.stack([eo["X0"], eo["Y0"], eo["Z0"]], 1)[rows]
-        R[j] = rotation_from_opk(*(np.radians(eo[n][rows]) for n in ("omega_deg", "phi_deg", "kappa_deg")))
+        R[j] = to_matrix(*(np.radians(eo[n][rows]) for n in names))
         have[j] = True
         if have.all():
             initial_eo = (R, X0)

@@ -1,7 +1,7 @@
 """The ``kembla`` command line.
 
-Subcommands: ``adjust`` (bundle adjustment of a project file). Later issues add
-``design``, ``render``, ``measure``, ``study`` and ``demo``.
+Subcommands: ``adjust`` (bundle adjustment of a project file) and ``design`` (network
+design and pre-analysis). Later issues add ``render``, ``measure``, ``study`` and ``demo``.
 
 Bad input gives one line on stderr naming file, field and problem, and exit status 2;
 nothing is written unless the whole computation succeeded.
@@ -46,6 +46,40 @@ def _adjust(args) -> int:
     return 0 if sol.converged else 1
 
 
+def _design(args) -> int:
+    from pathlib import Path
+
+    from adjust.design.design_file import load_design
+    from adjust.design.preanalysis import analyse
+    from adjust.tables import atomic_write_json
+
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    design = load_design(args.design)
+    say(f"kembla design: {design.name}: {len(design.targets.ids)} targets, {len(design.stations)} stations")
+    t0 = time.perf_counter()
+    result = analyse(design)
+    s = result.summary
+    say(f"  visibility: " + ", ".join(f"{k} {v}" for k, v in s["visibility"]["reasons"].items() if v))
+    say(f"  {s['n_targets_adjusted']} targets in two or more images, {s['n_observations']} observations; "
+        f"datum {s['datum']}")
+    say(f"  sigma_c = {s['sigma_c_mm']:.4g} mm (XY {s['sigma_xy_mm']:.4g}, Z {s['sigma_z_mm']:.4g}), "
+        f"q = {s['q']:.2f}, 1 : {s['proportional_precision']:,.0f}; limiting error propagation "
+        f"sigma_c = {s['limiting']['sigma_c_mm']:.4g} mm")
+    out = Path(args.out)
+    if args.optimise:
+        from experiments.design_optimise import optimise
+        s["optimised"] = optimise(design, say)
+    pictures = []
+    if not args.no_pictures:
+        from experiments.design_plots import draw_all
+        pictures = draw_all(design, result, out)
+    s["pictures"] = [str(p.name) for p in pictures]
+    s["timing_s"] = time.perf_counter() - t0
+    atomic_write_json(out / "summary.json", s)
+    say(f"  wrote {out}/summary.json" + (f" and {len(pictures)} pictures" if pictures else ""))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="kembla",
@@ -59,6 +93,16 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_adjust)
+    p = sub.add_parser("design", help="network design and pre-analysis of a design file",
+                       description="Plan a network from DESIGN.toml (docs/design-file.md): visibility, "
+                                   "simulated observations, expected precision, pictures.")
+    p.add_argument("design", metavar="DESIGN.toml")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--optimise", action="store_true",
+                   help="choose the fewest candidate stations that meet the precision criterion")
+    p.add_argument("--no-pictures", action="store_true", help="skip the plots")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=_design)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

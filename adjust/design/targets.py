@@ -1,0 +1,114 @@
+"""Circular targets on the object surface, each with its outward normal.
+
+``grid``: a regular grid on every planar face (facet) of the mesh, optionally only on
+faces looking in given directions; ``random``: uniformly over the surface (seeded);
+``file``: a CSV of id, X, Y, Z, nx, ny, nz.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+
+@dataclass
+class Targets:
+    ids: list
+    xyz: np.ndarray      # (n, 3)
+    normal: np.ndarray   # (n, 3) unit outward normals
+    diameter: float      # object units
+
+
+def _facets(mesh: trimesh.Trimesh):
+    """Groups of coplanar faces (trimesh's facets plus lone triangles) and their normals."""
+    groups = [np.asarray(f) for f in mesh.facets]
+    used = np.zeros(len(mesh.faces), bool)
+    for g in groups:
+        used[g] = True
+    groups += [np.array([i]) for i in np.flatnonzero(~used)]
+    normals = np.array([mesh.face_normals[g[0]] for g in groups])
+    return groups, normals
+
+
+def grid_targets(mesh: trimesh.Trimesh, spacing: float, margin: float,
+                 facing: list | None = None, max_angle_deg: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
+    """Grid points with ``spacing`` on every facet (kept ``margin`` inside its edges),
+    on facets whose normal is within ``max_angle_deg`` of one of ``facing`` (all when None)."""
+    groups, normals = _facets(mesh)
+    pts, nrm = [], []
+    dirs = None if facing is None else np.asarray(facing, float).reshape(-1, 3)
+    if dirs is not None:
+        dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    cos_lim = np.cos(np.radians(max_angle_deg))
+    for g, n in zip(groups, normals):  # a loop over faces of the object
+        if dirs is not None and not np.any(dirs @ n >= cos_lim):
+            continue
+        tri = mesh.triangles[g]  # (k, 3, 3)
+        a = np.cross(n, [0.0, 0.0, 1.0])
+        if np.linalg.norm(a) < 1e-6:
+            a = np.cross(n, [0.0, 1.0, 0.0])
+        e1 = a / np.linalg.norm(a)
+        e2 = np.cross(n, e1)
+        o = tri[0, 0]
+        uv = np.stack([(tri - o) @ e1, (tri - o) @ e2], axis=-1)  # (k, 3, 2)
+        lo, hi = uv.reshape(-1, 2).min(0) + margin, uv.reshape(-1, 2).max(0) - margin
+        if np.any(hi < lo):
+            continue
+        nu = int(np.floor((hi[0] - lo[0]) / spacing)) + 1
+        nv = int(np.floor((hi[1] - lo[1]) / spacing)) + 1
+        su = lo[0] + 0.5 * ((hi[0] - lo[0]) - (nu - 1) * spacing) + spacing * np.arange(nu)
+        sv = lo[1] + 0.5 * ((hi[1] - lo[1]) - (nv - 1) * spacing) + spacing * np.arange(nv)
+        P = np.stack(np.meshgrid(su, sv), -1).reshape(-1, 2)
+        inside = np.zeros(len(P), bool)
+        for t in uv:  # triangles of this face: barycentric test vectorised over points
+            v0, v1, v2 = t
+            d = (v1[1] - v2[1]) * (v0[0] - v2[0]) + (v2[0] - v1[0]) * (v0[1] - v2[1])
+            if abs(d) < 1e-15:
+                continue
+            l1 = ((v1[1] - v2[1]) * (P[:, 0] - v2[0]) + (v2[0] - v1[0]) * (P[:, 1] - v2[1])) / d
+            l2 = ((v2[1] - v0[1]) * (P[:, 0] - v2[0]) + (v0[0] - v2[0]) * (P[:, 1] - v2[1])) / d
+            inside |= (l1 >= -1e-12) & (l2 >= -1e-12) & (1 - l1 - l2 >= -1e-12)
+        P = P[inside]
+        pts.append(o + P[:, :1] * e1 + P[:, 1:] * e2)
+        nrm.append(np.repeat(n[None], len(P), 0))
+    if not pts:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    xyz, normal = np.concatenate(pts), np.concatenate(nrm)
+    # targets on shared edges of touching parts would coincide: keep one
+    _, keep = np.unique(np.round(xyz / (1e-6 * max(spacing, 1e-9))), axis=0, return_index=True)
+    keep.sort()
+    return xyz[keep], normal[keep]
+
+
+def cube_array(size: float, centre, with_centre: bool = True):
+    """Marshall's (1989) chapter 8-9 target array: the 8 corners and 12 edge midpoints of
+    a cube of side ``size`` (Marshall §9.1, figure 9.1), plus its centre (21 targets).
+    Normals point away from the cube centre (such targets are seen from every side)."""
+    g = np.array(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1], indexing="ij")).reshape(3, -1).T
+    zeros = (g == 0).sum(axis=1)
+    keep = (zeros <= 1) | ((zeros == 3) & with_centre)
+    g = g[keep]
+    xyz = np.asarray(centre, float) + 0.5 * size * g
+    n = g.astype(float)
+    n[(n == 0).all(axis=1)] = (0, 0, 1)
+    return xyz, n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def random_targets(mesh: trimesh.Trimesh, count: int, seed: int):
+    pts, face = trimesh.sample.sample_surface_even(mesh, count, seed=seed)
+    return np.asarray(pts), mesh.face_normals[face]
+
+
+def spread_subset(xyz: np.ndarray, count: int) -> np.ndarray:
+    """Indices of ``count`` points spread over the set (farthest-point sampling from the
+    point farthest from the centroid)."""
+    first = int(np.argmax(np.linalg.norm(xyz - xyz.mean(0), axis=1)))
+    chosen = [first]
+    d = np.linalg.norm(xyz - xyz[first], axis=1)
+    for _ in range(count - 1):  # a loop over chosen points (few)
+        nxt = int(np.argmax(d))
+        chosen.append(nxt)
+        d = np.minimum(d, np.linalg.norm(xyz - xyz[nxt], axis=1))
+    return np.array(chosen)

@@ -1,0 +1,145 @@
+"""Network design and pre-analysis (issue 3): the design factors Marshall (1989) ch. 9
+establishes, checked on kembla's simulation, and visibility."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from adjust.design.design_file import load_design
+from adjust.design.preanalysis import analyse
+from adjust.design.visibility import OCCLUDED, VISIBLE
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CUBE = """
+[design]
+name = "t"
+seed = 3
+[camera]
+catalogue = "jena_umk_10_1318"
+[object]
+shape = "box"
+extents = [0.2, 0.2, 0.2]
+[targets]
+layout = "cube_array"
+size = 5.0
+diameter = 0.05
+[visibility]
+all_visible = true
+margin_px = 5000
+[analysis]
+datum = "{datum}"
+{extra}
+"""
+
+
+def design(tmp_path, rings, datum="free", extra="", name="d.toml"):
+    text = CUBE.format(datum=datum, extra=extra)
+    for n, conv, dist in rings:
+        text += f"\n[[ring]]\nn = {n}\nconvergence_deg = {conv}\ndistance = {dist}\naxis = [0, 0, 1]\nstart_deg = 45\n"
+    p = tmp_path / name
+    p.write_text(text)
+    return load_design(p)
+
+
+def test_sigma_c_falls_as_one_over_root_m(tmp_path):
+    s = {m: analyse(design(tmp_path, [(m, 90, 8.0)])).summary["sigma_c_mm"] for m in (4, 8, 16)}
+    assert s[8] / s[4] == pytest.approx(np.sqrt(4 / 8), rel=0.15)
+    assert s[16] / s[4] == pytest.approx(np.sqrt(4 / 16), rel=0.15)
+
+
+def test_120_degrees_is_most_nearly_isotropic(tmp_path):
+    ratio = {}
+    for conv in (80, 120, 160):
+        s = analyse(design(tmp_path, [(4, conv, 8.0)])).summary
+        ratio[conv] = abs(np.log(s["sigma_xy_mm"] / s["sigma_z_mm"]))
+    assert min(ratio, key=ratio.get) == 120, ratio
+
+
+def test_limiting_error_propagation(tmp_path):
+    free = analyse(design(tmp_path, [(8, 90, 8.0)])).summary
+    # strong network: LEP within 10 % of the free network
+    assert free["limiting"]["sigma_c_mm"] == pytest.approx(free["sigma_c_mm"], rel=0.10)
+    mini = analyse(design(tmp_path, [(8, 90, 8.0)], datum="minimal")).summary  # seven held coordinates
+    # ... and it underestimates total error propagation with minimal constraints
+    assert mini["limiting"]["sigma_c_mm"] < mini["sigma_c_mm"]
+    assert mini["sigma_c_mm"] > 1.2 * free["sigma_c_mm"]
+
+
+def test_network_strength_factor_of_a_strong_convergent_network(tmp_path):
+    s = analyse(design(tmp_path, [(4, 90, 8.0)])).summary
+    assert 0.5 <= s["q"] <= 1.5
+
+
+def test_targets_behind_the_object_or_an_obstruction_are_not_observed(tmp_path):
+    p = tmp_path / "occ.toml"
+    p.write_text("""
+[camera]
+catalogue = "machine_vision_2mp"
+[object]
+shape = "box"
+extents = [1.0, 1.0, 1.0]
+centre = [0, 0, 0.5]
+[[obstruction]]
+shape = "pole"
+at = [0.0, -2.0, 0.0]
+radius = 0.15
+height = 3.0
+[targets]
+layout = "grid"
+spacing = 0.25
+diameter = 0.02
+[[ring]]
+n = 6
+convergence_deg = 120
+distance = 4.0
+axis = [0, 0, 1]
+start_deg = 0
+[visibility]
+max_incidence_deg = 89
+[analysis]
+datum = "free"
+""")
+    d = load_design(p)
+    a = analyse(d)
+    vis = a.visibility
+    xyz, X0 = d.targets.xyz, np.array([s.X0 for s in d.stations])
+    # independent check: a target seen by a station must not have the cube between them
+    # (sample the sight line; points strictly inside the cube are blocked)
+    img, tgt = np.nonzero(vis.visible)
+    t = np.linspace(0.02, 0.98, 200)
+    line = xyz[tgt, None, :] + t[None, :, None] * (X0[img, None, :] - xyz[tgt, None, :])
+    inside = np.all(np.abs(line - [0, 0, 0.5]) < 0.5 - 1e-6, axis=2)
+    assert not inside.any()
+    # the pole in front of the station looking from -Y hides some front-face targets
+    j = int(np.argmin(X0[:, 1]))
+    assert (vis.reason[j] == OCCLUDED).sum() > 0
+    # targets on the far faces are never seen by that station
+    back = d.targets.normal[:, 1] > 0.9
+    assert not vis.visible[j, back].any()
+    assert (vis.reason == VISIBLE).sum() == a.summary["visibility"]["reasons"]["visible"]
+
+
+def run_design(path):
+    p = subprocess.run([sys.executable, "-m", "experiments.cli", "design", str(path), "--out",
+                        str(path.parent / "out"), "--no-pictures"], capture_output=True, text=True, cwd=ROOT)
+    return p.returncode, p.stderr
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("jena_umk_10_1318", "no_such_camera"), "unknown camera 'no_such_camera'"),
+    (("convergence_deg = 90", "convergence_deg = 200"), "field 'convergence_deg': must lie between 0.0 and 180.0"),
+    (("distance = 8.0", "distance = 0.05"), "lies inside the object or an obstruction"),
+    (("margin_px = 5000", "margin_px = 70000"), "no target is visible in two images"),
+])
+def test_bad_design_files(tmp_path, edit, message):
+    d = design(tmp_path, [(4, 90, 8.0)])
+    text = d.path.read_text().replace(*edit)
+    d.path.write_text(text)
+    rc, err = run_design(d.path)
+    lines = [ln for ln in err.splitlines() if ln.startswith("kembla design: error")]
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert message in lines[0], lines[0]

@@ -67,7 +67,7 @@ def _design(args) -> int:
         f"sigma_c = {s['limiting']['sigma_c_mm']:.4g} mm")
     out = Path(args.out)
     if args.optimise:
-        from experiments.design_optimise import optimise
+        from adjust.design.optimise import optimise
         s["optimised"] = optimise(design, say)
     pictures = []
     if not args.no_pictures:

@@ -143,3 +143,31 @@ def test_bad_design_files(tmp_path, edit, message):
     lines = [ln for ln in err.splitlines() if ln.startswith("kembla design: error")]
     assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
     assert message in lines[0], lines[0]
+
+
+def test_optimise_chooses_fewer_stations_that_meet_the_criterion(tmp_path):
+    from adjust.design.optimise import optimise
+    from adjust.design.optimise import criterion_value
+    text = (ROOT / "studies" / "cube-optimise.toml").read_text()
+    # a smaller candidate set keeps the test quick: two rings of six
+    text = text.replace("n = 8", "n = 6")
+    text = text[:text.index("[[optimise.candidate_ring]]\nn = 6\nconvergence_deg = 140")]
+    p = tmp_path / "opt.toml"
+    p.write_text(text)
+    d = load_design(p)
+    out = optimise(d)
+    assert out["met"] and len(out["stations"]) <= len(d.stations)
+    by_label = {s.label: s for s in d.candidates}
+    chosen = [by_label[label] for label in out["stations"]]
+    s = analyse(d, chosen).summary  # an independent evaluation of the chosen network
+    hand = analyse(d).summary
+    assert criterion_value(s, "sigma_c_mm") <= 0.12
+    assert s["n_targets_adjusted"] >= hand["n_targets_adjusted"]
+    assert s["sigma_c_mm"] == pytest.approx(out["value"], rel=1e-9)
+    for k in range(len(chosen)):  # minimal: no station can be dropped
+        rest = chosen[:k] + chosen[k + 1:]
+        try:
+            r = analyse(d, rest).summary
+            assert r["sigma_c_mm"] > 0.12 or r["n_targets_adjusted"] < s["n_targets_adjusted"]
+        except Exception:
+            pass

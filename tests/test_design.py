@@ -171,3 +171,49 @@ def test_optimise_chooses_fewer_stations_that_meet_the_criterion(tmp_path):
             assert r["sigma_c_mm"] > 0.12 or r["n_targets_adjusted"] < s["n_targets_adjusted"]
         except Exception:
             pass
+
+
+def test_aerial_block_normal_strip_explicit_station_and_mesh_file(tmp_path):
+    import trimesh
+    trimesh.creation.box(extents=[40.0, 30.0, 1.0]).export(tmp_path / "site.stl")
+    p = tmp_path / "a.toml"
+    p.write_text("""
+[camera]
+catalogue = "digital_24mp_24mm"
+[object]
+shape = "file"
+path = "site.stl"
+[targets]
+layout = "grid"
+spacing = 5.0
+diameter = 0.3
+facing = [[0, 0, 1]]
+[aerial]
+flying_height = 60.0
+overlap = 0.6
+sidelap = 0.3
+[[normal]]
+n = 3
+base_distance_ratio = 0.3
+distance = 60.0
+axis = [0, 0, 1]
+[[station]]
+position = [0.0, 0.0, 80.0]
+atk_deg = [0.0, -90.0, 0.0]
+label = "nadir"
+[analysis]
+datum = "free"
+""")
+    d = load_design(p)
+    cam = d.cameras["digital_24mp_24mm"].camera
+    along = cam.format_mm[0] * 60.0 / cam.c
+    aerial = [s for s in d.stations if s.label.startswith("A")]
+    xs = sorted({round(s.X0[0], 6) for s in aerial})
+    assert np.allclose(np.diff(xs), 0.4 * along)  # 60 % forward overlap
+    normal = [s for s in d.stations if s.label.startswith("N")]
+    assert np.allclose(np.diff([s.X0[0] for s in normal]), 0.3 * 60.0) or \
+        np.allclose(np.abs(np.diff([s.X0[1] for s in normal])), 0.3 * 60.0)
+    nadir = next(s for s in d.stations if s.label == "nadir")
+    assert np.allclose(nadir.R.T @ [0, 0, -1], [0, 0, -1], atol=1e-12)  # tilt -90°: looking down
+    a = analyse(d)
+    assert a.summary["n_targets_adjusted"] == len(d.targets.ids)

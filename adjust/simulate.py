@@ -64,11 +64,14 @@ def visible_pairs(cam: Camera, R, X0, xyz, margin_px: float = 0.0):
 
 
 def simulate_observations(net_template: Network, truth: State, cameras: list[Camera],
-                          sigma_px: float, rng: np.random.Generator) -> tuple[Network, np.ndarray]:
-    """A copy of the network with image observations = exact projection + N(0, σ²)."""
+                          sigma_px, rng: np.random.Generator) -> tuple[Network, np.ndarray]:
+    """A copy of the network with image observations = exact projection + N(0, σ²);
+    ``sigma_px`` one value or one per observation (0: no noise)."""
     uv, _ = project_state(net_template, truth, cameras)
-    noise = rng.normal(0.0, sigma_px, size=uv.shape)
-    net = replace(net_template, obs_uv=uv + noise, obs_cov_px=np.full(len(uv), float(sigma_px)))
+    sig = np.broadcast_to(np.asarray(sigma_px, float), (len(uv),))
+    noise = rng.normal(0.0, 1.0, size=uv.shape) * sig[:, None]
+    cov = np.where(sig > 0, sig, 1.0)  # a zero-noise simulation still needs weights
+    net = replace(net_template, obs_uv=uv + noise, obs_cov_px=cov.copy())
     return net, noise
 
 

@@ -55,18 +55,9 @@ def _network(design, stations, vis, keep, rng):
     X0 = np.array([s.X0 for s in stations])
     truth = State.from_network(tmpl, R, X0, design.targets.xyz[keep])
     cams = [st.camera for st in setups]
-    if design.noise:
-        net, _ = simulate_observations(tmpl, truth, cams, 1.0, rng)
-        net.obs_uv = (net.obs_uv - _exact(tmpl, truth, cams)) * sig[:, None] + _exact(tmpl, truth, cams)
-    else:
-        net, _ = simulate_observations(tmpl, truth, cams, 0.0, rng)
+    net, _ = simulate_observations(tmpl, truth, cams, sig if design.noise else 0.0, rng)
     net.obs_cov_px = sig[:, None, None] ** 2 * np.eye(2)
     return net, truth, remap
-
-
-def _exact(net, truth, cams):
-    from ..simulate import project_state
-    return project_state(net, truth, cams)[0]
 
 
 def _with_datum(design, net, truth, remap, datum):

@@ -133,7 +133,8 @@ def run_design(path):
     (("jena_umk_10_1318", "no_such_camera"), "unknown camera 'no_such_camera'"),
     (("convergence_deg = 90", "convergence_deg = 200"), "field 'convergence_deg': must lie between 0.0 and 180.0"),
     (("distance = 8.0", "distance = 0.05"), "lies inside the object or an obstruction"),
-    (("margin_px = 5000", "margin_px = 70000"), "no target is visible in two images"),
+    (("all_visible = true\nmargin_px = 5000", "margin_px = 70000"), "no target is visible in two images"),
+    (("margin_px = 5000", "margin_px = -5"), "field 'margin_px': must not be negative"),
 ])
 def test_bad_design_files(tmp_path, edit, message):
     d = design(tmp_path, [(4, 90, 8.0)])

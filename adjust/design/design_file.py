@@ -46,6 +46,7 @@ class Design:
     subsets: dict = field(default_factory=dict)     # name -> target indices, measures reported
     candidates: list = field(default_factory=list)  # for --optimise
     criterion: dict = field(default_factory=dict)
+    diameter: float | None = None   # D of the proportional precision (default: largest distance)
 
     @property
     def triangles(self) -> np.ndarray:
@@ -180,7 +181,8 @@ def load_design(path) -> Design:
                                         ctx.num(r, "distance", w, positive=True),
                                         ctx.vec(r, "centre", w, default=list(centre)),
                                         ctx.vec(r, "axis", w, default=[0, -1, 0]), r.get("kappa_deg", []),
-                                        r.get("camera", default_cam), f"N{k + 1}.")
+                                        r.get("camera", default_cam), f"N{k + 1}.",
+                                        ctx.vec(r, "direction", w) if "direction" in r else None)
     if "aerial" in doc:
         a = doc["aerial"]
         w = "[aerial]"
@@ -260,6 +262,12 @@ def load_design(path) -> Design:
     if fixed and datum == "free":
         ctx.fail("[analysis] field 'fixed'", "held coordinates need datum 'minimal' or 'control'")
     vis = doc.get("visibility", {})
+    for key in ("margin_px", "min_diameter_px"):
+        if key in vis and ctx.num(vis, key, "[visibility]") < 0:
+            ctx.fail(f"[visibility] field '{key}'", f"must not be negative, got {vis[key]!r}")
+    if "max_incidence_deg" in vis:
+        ctx.num(vis, "max_incidence_deg", "[visibility]", lo=0.0, hi=180.0)
+    diameter_D = ctx.num(an, "diameter", "[analysis]", positive=True) if "diameter" in an else None
     cands = []
     opt = doc.get("optimise", {})
     for k, r in enumerate(opt.get("candidate_ring", [])):
@@ -275,4 +283,4 @@ def load_design(path) -> Design:
                   mesh, obstructions, targets, stations, control, control_sigma, bars, datum,
                   float(vis.get("margin_px", 10.0)), float(vis.get("max_incidence_deg", 75.0)),
                   float(vis.get("min_diameter_px", 0.0)), bool(vis.get("all_visible", False)),
-                  bool(an.get("noise", True)), fixed, inner, subsets, cands, criterion)
+                  bool(an.get("noise", True)), fixed, inner, subsets, cands, criterion, diameter_D)

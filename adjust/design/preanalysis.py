@@ -100,16 +100,28 @@ def _bars(design, net, truth, remap):
     return replace(net, distance_points=p, distance_value=d, distance_sigma=np.array([s for *_, s in pairs]))
 
 
-def _measures(sol, cf, net, mm, sigma_image_mm):
+def _measures(sol, cf, net, mm, sigma_image_mm, diameter=None, free=None):
     Q = cf.point_blocks()
     lep = cf.limiting_point_blocks()
-    free = ~net.fixed_coordinates
+    free = ~net.fixed_coordinates if free is None else free
     zc = np.abs(sol.lin.image["zc"])
     c = sol.state.io[net.image_block[net.obs_image], 0]
     S = float(np.mean(zc * mm / c))
     tep_m = global_measures(Q, sol.state.xyz, free, S, sigma_image_mm / mm)
     lep_m = global_measures(lep, sol.state.xyz, free, S, sigma_image_mm / mm)
+    if diameter:
+        for m in (tep_m, lep_m):
+            m["diameter"] = diameter
+            m["proportional_precision"] = diameter / m["sigma_c"]
     return Q, lep, tep_m, lep_m, S
+
+
+def _mm(m: dict, mm: float) -> dict:
+    """Means and ranges in mm, with q and the proportional precision."""
+    out = {f"{k}_mm": m[k] * mm for k in ("sigma_c", "sigma_xy", "sigma_z", "range_xy", "range_z")}
+    out["q"] = m.get("q")
+    out["proportional_precision"] = m["proportional_precision"]
+    return out
 
 
 def analyse(design, stations=None, rng: np.random.Generator | None = None, datum: str | None = None) -> Analysis:
@@ -134,7 +146,7 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
     cf = Cofactors(sol)
     mm = MM_PER_UNIT.get(design.units, 1000.0)
     sig_img = float(np.mean([design.cameras[s.camera].sigma_image_mm for s in stations]))
-    Q, lep, tep_m, lep_m, S = _measures(sol, cf, net, mm, sig_img)
+    Q, lep, tep_m, lep_m, S = _measures(sol, cf, net, mm, sig_img, design.diameter)
     sd = np.sqrt(np.maximum(np.einsum("kii->ki", Q), 0)) * mm
     sl = np.sqrt(np.maximum(np.einsum("kii->ki", lep), 0)) * mm
     counts = {REASONS[k]: int((vis.reason == k).sum()) for k in range(len(REASONS))}
@@ -156,8 +168,7 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
         "q": tep_m["q"],
         "proportional_precision": tep_m["proportional_precision"],
         "lambda_max_mm2": lambda_max(cf, 1.0) * mm * mm,
-        "limiting": {k: lep_m[k.replace("_mm", "")] * mm for k in
-                     ("sigma_c_mm", "sigma_xy_mm", "sigma_z_mm", "range_xy_mm", "range_z_mm")},
+        "limiting": _mm(lep_m, mm),
         "sigma0_simulated": sol.sigma0,
         "visibility": {"reasons": counts,
                        "rays_per_target": {t.ids[k]: int(n) for k, n in enumerate(vis.rays_per_target())},
@@ -170,7 +181,9 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
     free_sol = sol if datum == "free" else adjust(net0, truth, DatumSpec("free"), SolverOptions(tolerance=1e-8))
     free_cf = cf if datum == "free" else Cofactors(free_sol)
     Qf = free_cf.point_blocks()
-    fm = global_measures(Qf, free_sol.state.xyz)
+    fm = global_measures(Qf, free_sol.state.xyz, None, S, sig_img / mm)
+    if design.diameter:
+        fm["proportional_precision"] = design.diameter / fm["sigma_c"]
     pairs = spread_subset(truth.xyz, min(4, net.n_points))
     dist = []
     for a in range(len(pairs)):
@@ -179,6 +192,11 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
             dist.append({"from": net.point_ids[i], "to": net.point_ids[k],
                          "length": float(np.linalg.norm(truth.xyz[i] - truth.xyz[k])),
                          "sigma_mm": distance_sigma(cf.joint([i, k]), sol.state.xyz[i], sol.state.xyz[k]) * mm})
+    if net.fixed_coordinates.any():
+        # Marshall's tables count held coordinates, at zero variance, in their means
+        allc = np.ones_like(net.fixed_coordinates)
+        _, _, t_all, l_all, _ = _measures(sol, cf, net, mm, sig_img, design.diameter, allc)
+        summary["with_held_coordinates"] = {"total": _mm(t_all, mm), "limiting": _mm(l_all, mm)}
     summary["subsets"] = {}
     for name, idx in design.subsets.items():
         k = remap[idx]
@@ -189,7 +207,6 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
                                     "sigma_xy_mm": gm["sigma_xy"] * mm, "sigma_z_mm": gm["sigma_z"] * mm,
                                     "range_xy_mm": gm["range_xy"] * mm, "range_z_mm": gm["range_z"] * mm,
                                     "max_sigma_mm": sk.max(axis=0).tolist() if len(k) else []}
-    summary["free_network"] = {"sigma_c_mm": fm["sigma_c"] * mm, "sigma_xy_mm": fm["sigma_xy"] * mm,
-                               "sigma_z_mm": fm["sigma_z"] * mm}
+    summary["free_network"] = _mm(fm, mm)
     summary["distances"] = dist
     return Analysis(net, truth, vis, keep, sol, cf, summary)

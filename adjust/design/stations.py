@@ -58,10 +58,14 @@ def ring(n: int, convergence_deg: float, distance: float, centre, axis=(0.0, -1.
 
 
 def normal_strip(n: int, base_distance_ratio: float, distance: float, centre, axis=(0.0, -1.0, 0.0),
-                 kappa_deg=(), camera: str = "", label: str = "normal") -> list[Station]:
-    """``n`` stations on a line across ``axis``, base B = ratio·distance apart, camera
-    axes parallel (the "normal" case), the strip centred on the object."""
+                 kappa_deg=(), camera: str = "", label: str = "normal", direction=None) -> list[Station]:
+    """``n`` stations on a line across ``axis`` (along ``direction`` when given), base
+    B = ratio·distance apart, camera axes parallel (the "normal" case), the strip
+    centred on the object."""
     a, e1, _ = _basis(axis)
+    if direction is not None:
+        e1 = np.asarray(direction, float) - np.dot(direction, a) * a
+        e1 /= np.linalg.norm(e1)
     B = base_distance_ratio * distance
     out = []
     for k in range(n):

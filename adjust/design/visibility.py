@@ -40,9 +40,11 @@ class Visibility:
 def visibility(cameras: list[Camera], R: np.ndarray, X0: np.ndarray, xyz: np.ndarray, normal: np.ndarray,
                diameter: float, triangles: np.ndarray, margin_px: float = 10.0,
                max_incidence_deg: float = 75.0, min_diameter_px: float = 0.0,
-               format_only: bool = False) -> Visibility:
+               all_visible: bool = False) -> Visibility:
     """Visibility of every target in every image (``cameras[j]`` is image j's camera).
-    ``format_only``: only the format test (SIMPAC's "all points on all photographs")."""
+    ``all_visible``: SIMPAC's "all object points imaged on all photographs": every target
+    in front of the camera counts as visible, whatever the format, its normal or the
+    object in between."""
     n_img, n_t = len(R), len(xyz)
     reason = np.full((n_img, n_t), VISIBLE)
     d = X0[:, None, :] - xyz[None, :, :]  # target -> camera
@@ -57,11 +59,14 @@ def visibility(cameras: list[Camera], R: np.ndarray, X0: np.ndarray, xyz: np.nda
         front = Xc[:, 2] < 0
         with np.errstate(divide="ignore", invalid="ignore"):
             uv[j] = cam.project(Xc)
+        if all_visible:
+            reason[j, ~front] = OUTSIDE_FORMAT
+            continue
         inside = front & (uv[j, :, 0] > margin_px) & (uv[j, :, 0] < cam.width_px - margin_px) \
             & (uv[j, :, 1] > margin_px) & (uv[j, :, 1] < cam.height_px - margin_px)
         reason[j, ~inside] = OUTSIDE_FORMAT
         dpx[j] = diameter * cam.c / np.maximum(-Xc[:, 2], 1e-12) / cam.pixel_pitch_mm[0] * np.maximum(cosi[j], 0)
-    if format_only:
+    if all_visible:
         return Visibility(reason, inc, dpx, uv)
     reason[(reason == VISIBLE) & (cosi <= 0)] = BACK_FACING
     reason[(reason == VISIBLE) & (inc > max_incidence_deg)] = BEYOND_INCIDENCE

@@ -59,7 +59,7 @@ def _design(args) -> int:
     t0 = time.perf_counter()
     result = analyse(design)
     s = result.summary
-    say(f"  visibility: " + ", ".join(f"{k} {v}" for k, v in s["visibility"]["reasons"].items() if v))
+    say("  visibility: " + ", ".join(f"{k} {v}" for k, v in s["visibility"]["reasons"].items() if v))
     say(f"  {s['n_targets_adjusted']} targets in two or more images, {s['n_observations']} observations; "
         f"datum {s['datum']}")
     say(f"  sigma_c = {s['sigma_c_mm']:.4g} mm (XY {s['sigma_xy_mm']:.4g}, Z {s['sigma_z_mm']:.4g}), "

@@ -80,6 +80,23 @@ def _design(args) -> int:
     return 0
 
 
+def _render(args) -> int:
+    from render.study import render_study
+
+    def progress(k, n, label, how):
+        if not args.quiet:
+            bar = "#" * int(30 * k / n)
+            print(f"\r  [{bar:<30}] {k}/{n} {label}: {how}" + " " * 10, end="" if k < n else "\n",
+                  file=sys.stderr, flush=True)
+
+    t0 = time.perf_counter()
+    info = render_study(args.study, args.out, args.noiseless, progress)
+    if not args.quiet:
+        print(f"kembla render: {info['images']} images with {info['variant']} in "
+              f"{time.perf_counter() - t0:.1f} s; wrote {args.out}/images, truth/", file=sys.stderr)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="kembla",
@@ -103,6 +120,14 @@ def main(argv=None) -> int:
     p.add_argument("--no-pictures", action="store_true", help="skip the plots")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_design)
+    p = sub.add_parser("render", help="render the photographs and truth of a study",
+                       description="Render STUDY.toml (a design file with a [render] section, docs/render.md): "
+                                   "16-bit PNG images, truth/cameras.json and truth/targets.csv.")
+    p.add_argument("study", metavar="STUDY.toml")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--noiseless", action="store_true", help="no sensor noise")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=_render)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

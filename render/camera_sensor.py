@@ -1,0 +1,114 @@
+"""A Mitsuba sensor that traces every pixel sample through kembla's camera model.
+
+A film sample at (s, t) ∈ [0, 1]² of the rendered window maps to the pixel position
+u = u0 + s·w, v = v0 + t·h of the full format (box filter, 100 % fill factor), then to
+measured image coordinates (mm), then through the Fraser correction of
+``adjust.camera`` — the very function the adjustment uses — to the ideal image point,
+whose ray leaves the projection centre: distortion is exact, with no resampling. The
+measured-to-ideal direction is the correction itself, so no iteration is needed here.
+
+Optional thin-lens defocus: the ray starts on a lens disc of diameter c/N and passes
+through the point where the pinhole ray meets the plane of focus.
+
+All camera values are held as opaque Dr.Jit variables, so kernels compiled for one
+window or image are reused for the next (only the values change).
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from adjust.camera import correction
+
+_REGISTRY: dict[str, "KemblaSensor"] = {}
+
+
+def _opaque(value: float):
+    v = mi.Float(value)
+    if dr.is_jit_v(mi.Float):
+        dr.make_opaque(v)
+    return v
+
+
+class KemblaSensor(mi.Sensor):
+    """Python sensor plugin ``kembla_camera``; configure it with :meth:`set_camera` and
+    :meth:`set_window`."""
+
+    def __init__(self, props):
+        mi.Sensor.__init__(self, props)
+        _REGISTRY[props.get("key", "default")] = self
+        self.values = {}
+        self.mm_per_unit = float(props.get("mm_per_unit", 1000.0))
+
+    # -- configuration ------------------------------------------------------------------
+    def set_camera(self, camera, R, X0, f_number: float = 0.0, focus_distance: float = 0.0):
+        """Interior orientation (an ``adjust.camera.Camera``), R_cam_world and X0."""
+        vals = {"c": camera.c, "xp": camera.xp, "yp": camera.yp, "px": camera.pixel_pitch_mm[0],
+                "py": camera.pixel_pitch_mm[1], "W": camera.width_px, "H": camera.height_px,
+                "aperture": 0.0 if not f_number else camera.c / f_number / self.mm_per_unit / 2.0,
+                "focus": float(focus_distance)}
+        for name, v in zip(("K1", "K2", "K3", "P1", "P2", "B1", "B2"), camera.io_vector()[3:]):
+            vals[name] = v
+        for i in range(3):
+            vals[f"X0{i}"] = X0[i]
+            for j in range(3):
+                vals[f"R{i}{j}"] = R[i][j]
+        self.values.update({k: _opaque(float(v)) for k, v in vals.items()})
+        self.has_lens = bool(f_number) and focus_distance > 0
+
+    def set_window(self, u0: float, v0: float, width: float, height: float):
+        self.values.update({"u0": _opaque(u0), "v0": _opaque(v0), "ww": _opaque(width), "wh": _opaque(height)})
+
+    # -- Mitsuba interface ----------------------------------------------------------------
+    def needs_aperture_sample(self):
+        return getattr(self, "has_lens", False)
+
+    def sample_ray(self, time, sample1, sample2, sample3, active=True):
+        p = self.values
+        u = p["u0"] + sample2.x * p["ww"]
+        v = p["v0"] + sample2.y * p["wh"]
+        xb = (u - 0.5 * p["W"]) * p["px"] - p["xp"]
+        yb = (0.5 * p["H"] - v) * p["py"] - p["yp"]
+        dx, dy = correction(xb, yb, p["K1"], p["K2"], p["K3"], p["P1"], p["P2"], p["B1"], p["B2"])
+        cx, cy, cz = xb + dx, yb + dy, -p["c"]  # ray direction in the camera frame
+        ox, oy, oz = mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)
+        if getattr(self, "has_lens", False):
+            # point on the plane of focus (depth `focus` along the axis), seen from the lens
+            t = p["focus"] / p["c"]
+            fx, fy, fz = cx * t, cy * t, cz * t
+            d2 = mi.warp.square_to_uniform_disk_concentric(sample3) * p["aperture"]
+            ox, oy = d2.x, d2.y  # lens point, camera frame, object units
+            cx, cy, cz = fx - ox, fy - oy, fz
+        # world = R_cam_worldᵀ · camera
+        R = [[p[f"R{i}{j}"] for j in range(3)] for i in range(3)]
+        wx = R[0][0] * cx + R[1][0] * cy + R[2][0] * cz
+        wy = R[0][1] * cx + R[1][1] * cy + R[2][1] * cz
+        wz = R[0][2] * cx + R[1][2] * cy + R[2][2] * cz
+        px_ = p["X00"] + R[0][0] * ox + R[1][0] * oy
+        py_ = p["X01"] + R[0][1] * ox + R[1][1] * oy
+        pz_ = p["X02"] + R[0][2] * ox + R[1][2] * oy
+        d = dr.normalize(mi.Vector3f(wx, wy, wz))
+        ray = mi.Ray3f(mi.Point3f(px_, py_, pz_), d, time, [])
+        return ray, mi.Spectrum(1.0)
+
+    def sample_ray_differential(self, time, sample1, sample2, sample3, active=True):
+        ray, w = self.sample_ray(time, sample1, sample2, sample3, active)
+        return mi.RayDifferential3f(ray), w
+
+    def bbox(self):
+        return mi.ScalarBoundingBox3f()
+
+    def to_string(self):
+        return "KemblaSensor[]"
+
+
+def register() -> None:
+    """Register the plugin ``kembla_camera`` with the current variant (once)."""
+    if getattr(register, "_done", None) != mi.variant():
+        mi.register_sensor("kembla_camera", lambda props: KemblaSensor(props))
+        register._done = mi.variant()
+
+
+def sensor(key: str = "default") -> KemblaSensor:
+    return _REGISTRY[key]

@@ -1,0 +1,98 @@
+"""Rendering the photographs of a study: full frames or crop windows, noiseless linear
+radiance (the sensor model is applied afterwards, ``render.sensor_model``)."""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class RenderSettings:
+    """The ``[render]`` section of a study file (docs/render.md)."""
+
+    spp: int = 16
+    material: str = "retro"            # retro | printed
+    target_radiance: float = 1.0       # retro targets
+    dark_reflectance: float = 0.05     # the object behind retro targets
+    object_reflectance: float = 0.8    # the white surface of printed targets
+    dot_reflectance: float = 0.03      # printed dots
+    flash_intensity: float = 1.0       # point light at the projection centre (W/sr, scene units)
+    ambient: float = 0.0               # constant environment radiance
+    offset: float | None = None        # disc above the surface (object units); default 1e-4 of the extent
+    crop: bool = True                  # render windows around the targets only
+    window_margin_px: int = 4
+    psf_sigma_px: float = 0.0          # Gaussian point-spread function, linear radiance
+    f_number: float = 0.0              # thin-lens defocus (0: pinhole)
+    focus_distance: float = 0.0        # object units
+    exr: bool = False
+    seed: int = 1
+    variant: str | None = None
+    sensor: dict = field(default_factory=dict)
+
+
+class Renderer:
+    """Holds one Mitsuba scene of a design and renders any window of any station."""
+
+    def __init__(self, design, settings: RenderSettings, folder: Path | None = None):
+        from .variant import choose_variant
+        self.variant = choose_variant(settings.variant)
+        import mitsuba as mi
+        from . import camera_sensor
+        from .scene import scene_dict
+        camera_sensor.register()
+        self.mi = mi
+        self.design, self.settings = design, settings
+        from adjust.results_files import MM_PER_UNIT
+        self.mm_per_unit = MM_PER_UNIT.get(design.units, 1000.0)
+        ext = float(np.ptp(design.targets.xyz, axis=0).max()) or 1.0
+        if settings.offset is None:
+            settings.offset = 1e-4 * ext
+        self.folder = Path(folder or tempfile.mkdtemp(prefix="kembla-render-"))
+        self._scene_dict = lambda w, h: scene_dict(design, settings, self._sensor_props(w, h), self.folder)
+        self._scenes = {}
+
+    def _sensor_props(self, w, h):
+        fmt = "luminance" if self.variant.endswith("mono") else "rgb"
+        return {"type": "kembla_camera", "key": f"{id(self)}:{w}x{h}", "mm_per_unit": self.mm_per_unit,
+                "film": {"type": "hdrfilm", "width": int(w), "height": int(h), "rfilter": {"type": "box"},
+                         "pixel_format": fmt, "sample_border": False},
+                "sampler": {"type": "stratified", "sample_count": int(self.settings.spp)}}
+
+    def _scene(self, w, h):
+        key = (int(w), int(h))
+        if key not in self._scenes:  # one scene per window size: kernels are reused within it
+            from . import camera_sensor
+            scene = self.mi.load_dict(self._scene_dict(*key))
+            self._scenes[key] = (scene, self.mi.traverse(scene), camera_sensor.sensor(f"{id(self)}:{key[0]}x{key[1]}"))
+        return self._scenes[key]
+
+    def render_window(self, camera, R, X0, u0: int, v0: int, w: int, h: int, seed: int) -> np.ndarray:
+        """Linear radiance of the pixels [u0, u0 + w) x [v0, v0 + h), (h, w)."""
+        scene, params, sensor = self._scene(w, h)
+        s = self.settings
+        sensor.set_camera(camera, R, X0, s.f_number, s.focus_distance)
+        sensor.set_window(float(u0), float(v0), float(w), float(h))
+        params["flash.position"] = [float(x) for x in X0]
+        params.update()
+        img = np.array(self.mi.render(scene, seed=int(seed), spp=int(s.spp)), dtype=np.float64)
+        return img[..., 0] if img.ndim == 3 and img.shape[2] == 1 else img.reshape(h, w, -1).mean(axis=2)
+
+    def render_image(self, camera, R, X0, seed: int, windows=None) -> np.ndarray:
+        """The full format (H, W): rendered everywhere, or only in ``windows`` ((k, 4)
+        arrays of u0, v0, w, h; zero elsewhere). Applies the point-spread function."""
+        from scipy.ndimage import gaussian_filter
+        H, W = camera.height_px, camera.width_px
+        if windows is None:
+            img = self.render_window(camera, R, X0, 0, 0, W, H, seed)
+            return gaussian_filter(img, self.settings.psf_sigma_px) if self.settings.psf_sigma_px else img
+        img = np.zeros((H, W))
+        for k, (u0, v0, w, h) in enumerate(np.asarray(windows, int)):  # a loop over windows
+            part = self.render_window(camera, R, X0, u0, v0, w, h, seed * 100003 + k)
+            if self.settings.psf_sigma_px:
+                part = gaussian_filter(part, self.settings.psf_sigma_px)
+            img[v0:v0 + h, u0:u0 + w] = part
+        return img

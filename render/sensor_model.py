@@ -1,0 +1,83 @@
+"""EMVA 1288 camera model applied to the noiseless linear render.
+
+Per pixel: mean photons μ_p = exposure · L (``photons_per_radiance`` · radiance);
+electrons = Poisson(η μ_p (1 + PRNU)) + Poisson(dark current · exposure time) + DSNU;
+saturation at the full-well capacity; read noise N(0, σ_d²) in electrons; digital
+numbers DN = round(K · e + offset) clipped to [0, 2^bits − 1]; optional JPEG. PRNU and
+DSNU are fixed-pattern maps drawn once from ``pattern_seed``; the temporal noise from
+the seed of each exposure, separately from the render, so many noise draws can reuse
+one render.
+
+The photon transfer relation tested in tests/test_sensor_model.py: the temporal
+variance of DN is σ_DN² = K² σ_d² + σ_q² + K (μ_DN − offset − K μ_dark), with slope K
+(the gain) and intercept K² σ_d² + 1/12 (EMVA 1288 eq. 9).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class SensorModel:
+    quantum_efficiency: float = 0.6
+    photons_per_radiance: float = 40000.0   # photons per pixel per unit rendered radiance
+    full_well_e: float = 20000.0
+    dark_current_e_s: float = 10.0
+    exposure_s: float = 0.01
+    read_noise_e: float = 5.0
+    gain_dn_per_e: float = 0.2              # K
+    offset_dn: float = 100.0
+    bits: int = 16
+    prnu: float = 0.005                     # relative, 1 sigma
+    dsnu_e: float = 1.0                     # electrons, 1 sigma
+    pattern_seed: int = 7
+    jpeg_quality: int | None = None
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "[render.sensor]") -> "SensorModel":
+        from adjust.errors import InputError
+        known = cls.__dataclass_fields__
+        for k, v in d.items():
+            if k not in known:
+                raise InputError(f"{where}: unknown field '{k}' (known: {', '.join(known)})")
+            if k not in ("jpeg_quality", "bits", "pattern_seed") and (
+                    isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0):
+                raise InputError(f"{where} field '{k}': must be a non-negative number, got {v!r}")
+        m = cls(**d)
+        if not 8 <= int(m.bits) <= 16:
+            raise InputError(f"{where} field 'bits': must be 8 to 16, got {m.bits!r}")
+        return m
+
+    @property
+    def max_dn(self) -> int:
+        return 2 ** int(self.bits) - 1
+
+    def patterns(self, shape):
+        rng = np.random.default_rng(self.pattern_seed)
+        return 1.0 + self.prnu * rng.standard_normal(shape), self.dsnu_e * rng.standard_normal(shape)
+
+    def expose(self, radiance: np.ndarray, rng: np.random.Generator, noiseless: bool = False):
+        """Digital numbers (uint16) and the saturation mask of one exposure."""
+        prnu, dsnu = self.patterns(radiance.shape)
+        mean_e = self.quantum_efficiency * self.photons_per_radiance * np.maximum(radiance, 0.0)
+        dark = self.dark_current_e_s * self.exposure_s
+        if noiseless:
+            e = mean_e + dark
+        else:
+            e = rng.poisson(mean_e * prnu).astype(float) + rng.poisson(dark, radiance.shape) + dsnu
+        saturated = e >= self.full_well_e
+        e = np.minimum(e, self.full_well_e)
+        if not noiseless:
+            e = e + rng.normal(0.0, self.read_noise_e, radiance.shape)
+        dn = np.clip(np.round(self.gain_dn_per_e * e + self.offset_dn), 0, self.max_dn)
+        saturated |= dn >= self.max_dn
+        dn = dn.astype(np.uint16)
+        if self.jpeg_quality:
+            import cv2
+            img8 = np.clip(dn / 256 if self.bits > 8 else dn, 0, 255).astype(np.uint8)
+            ok, buf = cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, int(self.jpeg_quality)])
+            dn = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE).astype(np.uint16)
+        return dn, saturated

@@ -1,0 +1,156 @@
+"""``kembla render``: photographs and truth of a study (a design file with a
+``[render]`` section, docs/render.md).
+
+Writes ``DIR/images/<image id>.png`` (16-bit), ``DIR/truth/cameras.json`` and
+``DIR/truth/targets.csv`` (columns of ../shared/DESIGN.md). Noiseless renders are kept
+in ``DIR/cache/`` under a hash of everything that affects their pixels, so a rerun
+reuses finished images and an interrupted run resumes; the sensor noise is applied
+afterwards from its own seed. Same inputs, same seed: same bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from adjust.design.visibility import visibility
+from adjust.errors import InputError
+from adjust.rotation import opk_from_rotation
+from adjust.tables import atomic_write_json, atomic_write_text, format_csv
+
+from .renderer import RenderSettings
+from .sensor_model import SensorModel
+from .truth import target_truth, truth_rows
+
+CACHE_VERSION = "kembla-render-1"
+
+
+def load_settings(path: Path) -> RenderSettings:
+    doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    r = dict(doc.get("render", {}))
+    known = RenderSettings.__dataclass_fields__
+    for k in r:
+        if k not in known:
+            raise InputError(f"{path}: [render]: unknown field '{k}' (known: {', '.join(known)})")
+    if r.get("material", "retro") not in ("retro", "printed"):
+        raise InputError(f"{path}: [render] field 'material': must be 'retro' or 'printed'")
+    spp = r.get("spp", 16)
+    if not isinstance(spp, int) or spp < 1:
+        raise InputError(f"{path}: [render] field 'spp': must be a positive whole number, got {spp!r}")
+    s = RenderSettings(**r)
+    SensorModel.from_dict(s.sensor, f"{path}: [render.sensor]")
+    return s
+
+
+def _digest(*parts) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        if isinstance(p, np.ndarray):
+            h.update(np.ascontiguousarray(p, dtype=np.float64).tobytes())
+        else:
+            h.update(json.dumps(p, sort_keys=True, default=str).encode())
+    return h.hexdigest()[:32]
+
+
+def windows_for(proj_ell, axes_px, visible, size, width, height):
+    """Fixed-size windows (u0, v0, size, size) centred on the visible target images,
+    kept inside the format."""
+    c = np.round(proj_ell[visible]).astype(int)
+    u0 = np.clip(c[:, 0] - size // 2, 0, max(width - size, 0))
+    v0 = np.clip(c[:, 1] - size // 2, 0, max(height - size, 0))
+    return np.stack([u0, v0, np.full(len(c), size), np.full(len(c), size)], axis=1)
+
+
+def _write_png(path: Path, dn: np.ndarray):
+    import cv2
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    if not cv2.imwrite(str(tmp), dn):
+        raise OSError(f"cannot write {path}")
+    os.replace(tmp, path)
+
+
+def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: None) -> dict:
+    from adjust.design.design_file import load_design
+    from .renderer import Renderer
+    study_path = Path(study_path)
+    design = load_design(study_path)
+    settings = load_settings(study_path)
+    sensor = SensorModel.from_dict(settings.sensor)
+    out = Path(out)
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    (out / "truth").mkdir(parents=True, exist_ok=True)
+    (out / "cache").mkdir(parents=True, exist_ok=True)
+    renderer = Renderer(design, settings, out / "cache" / "scene")
+    t = design.targets
+    from .scene import disc_centres
+    centres = disc_centres(t, settings.offset)
+    stations = design.stations
+    cams = [design.cameras[s.camera].camera for s in stations]
+    R = np.array([s.R for s in stations])
+    X0 = np.array([s.X0 for s in stations])
+    vis = visibility(cams, R, X0, centres, t.normal, t.diameter, design.triangles, design.margin_px,
+                     design.max_incidence_deg, design.min_diameter_px, design.all_visible)
+    rows, cam_json = [], []
+    truths = [target_truth(cams[j], R[j], X0[j], centres, t.normal, 0.5 * t.diameter) for j in range(len(stations))]
+    big = max((float(np.nanmax(np.where(vis.visible[j], tr[2][:, 0], np.nan))) for j, tr in enumerate(truths)
+               if vis.visible[j].any()), default=4.0)
+    size = int(8 * np.ceil((2 * (big + settings.window_margin_px + 3 * settings.psf_sigma_px) + 2) / 8))
+    scene_key = _digest(CACHE_VERSION, renderer.variant, design.object_mesh.vertices, design.object_mesh.faces,
+                        [m.vertices.tolist() for m in design.obstructions], centres, t.normal, t.diameter,
+                        {k: v for k, v in settings.__dict__.items() if k not in ("sensor", "exr")})
+    for j, st in enumerate(stations):  # a loop over images
+        cam = cams[j]
+        proj, ell, axes = truths[j]
+        visible = vis.visible[j]
+        key = _digest(scene_key, cam.io_vector(), [cam.width_px, cam.height_px, *cam.pixel_pitch_mm], R[j], X0[j],
+                      settings.seed, j, size if settings.crop else 0)
+        cache = out / "cache" / f"{key}.npy"
+        if cache.exists():
+            radiance = np.load(cache)
+            how = "cached"
+        else:
+            wins = windows_for(ell, axes, visible, size, cam.width_px, cam.height_px) if settings.crop else None
+            radiance = renderer.render_image(cam, R[j], X0[j], settings.seed * 7919 + j, wins).astype(np.float32)
+            tmp = cache.with_name(f".{cache.stem}.tmp.npy")
+            np.save(tmp, radiance)
+            os.replace(tmp, cache)
+            how = f"rendered ({'full frame' if wins is None else f'{len(wins)} windows of {size} px'})"
+        rng = np.random.default_rng([settings.seed, 1000003, j])
+        dn, sat = sensor.expose(radiance.astype(np.float64), rng, noiseless)
+        _write_png(out / "images" / f"{st.label}.png", dn)
+        # saturation per target: any saturated pixel within its ellipse's bounding box
+        r = np.ceil(axes[:, 0]).astype(int) + 1
+        cu, cv = np.round(ell[:, 0]).astype(int), np.round(ell[:, 1]).astype(int)
+        sat_t = np.zeros(len(t.ids), bool)
+        integral = np.pad(np.cumsum(np.cumsum(sat, 0), 1), ((1, 0), (1, 0)))
+        ok = visible & np.isfinite(ell).all(axis=1)
+        u0 = np.clip(cu - r, 0, cam.width_px)
+        u1 = np.clip(cu + r + 1, 0, cam.width_px)
+        v0 = np.clip(cv - r, 0, cam.height_px)
+        v1 = np.clip(cv + r + 1, 0, cam.height_px)
+        cnt = integral[v1, u1] - integral[v0, u1] - integral[v1, u0] + integral[v0, u0]
+        sat_t[ok] = cnt[ok] > 0
+        rows.append(truth_rows(st.label, t.ids, proj, ell, axes, vis.reason[j], vis.incidence_deg[j], sat_t))
+        omega, phi, kappa = opk_from_rotation(R[j])
+        cam_json.append({"id": st.label, "camera": cam.id,
+                         "interior": {n: float(v) for n, v in zip(("c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2"),
+                                                                   cam.io_vector())},
+                         "width_px": cam.width_px, "height_px": cam.height_px,
+                         "pixel_pitch_mm": list(cam.pixel_pitch_mm),
+                         "X0": X0[j].tolist(), "R_cam_world": R[j].tolist(),
+                         "omega_phi_kappa_deg": [float(np.degrees(a)) for a in (omega, phi, kappa)]})
+        progress(j + 1, len(stations), st.label, how)
+    cols = ["image", "point", "proj_u", "proj_v", "ellipse_u", "ellipse_v", "ecc_u", "ecc_v", "visible", "reason",
+            "radius_px", "incidence_deg", "semi_major_px", "semi_minor_px", "saturated"]
+    table = {c: np.concatenate([r[c] for r in rows]) for c in cols}
+    atomic_write_text(out / "truth" / "targets.csv",
+                      format_csv(cols, [table[c].astype(str) if table[c].dtype == object else table[c] for c in cols]))
+    atomic_write_json(out / "truth" / "cameras.json",
+                      {"units": design.units, "target_diameter": t.diameter, "disc_offset": settings.offset,
+                       "variant": renderer.variant, "images": cam_json})
+    return {"images": len(stations), "variant": renderer.variant, "window_px": size if settings.crop else None}

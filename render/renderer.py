@@ -94,5 +94,9 @@ class Renderer:
             part = self.render_window(camera, R, X0, u0, v0, w, h, seed * 100003 + k)
             if self.settings.psf_sigma_px:
                 part = gaussian_filter(part, self.settings.psf_sigma_px)
-            img[v0:v0 + h, u0:u0 + w] = part
+            # windows may reach past the format: keep the part inside it
+            a0, b0 = max(u0, 0), max(v0, 0)
+            a1, b1 = min(u0 + w, W), min(v0 + h, H)
+            if a1 > a0 and b1 > b0:
+                img[b0:b1, a0:a1] = part[b0 - v0:b1 - v0, a0 - u0:a1 - u0]
         return img

@@ -25,7 +25,7 @@ from adjust.tables import atomic_write_json, atomic_write_text, format_csv
 
 from .renderer import RenderSettings
 from .sensor_model import SensorModel
-from .truth import target_truth, truth_rows
+from .truth import image_centroid, target_truth, truth_rows
 
 CACHE_VERSION = "kembla-render-1"
 
@@ -135,7 +135,9 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
         v1 = np.clip(cv + r + 1, 0, cam.height_px)
         cnt = integral[v1, u1] - integral[v0, u1] - integral[v1, u0] + integral[v0, u0]
         sat_t[ok] = cnt[ok] > 0
-        rows.append(truth_rows(st.label, t.ids, proj, ell, axes, vis.reason[j], vis.incidence_deg[j], sat_t))
+        with np.errstate(all="ignore"):
+            cen = image_centroid(cam, R[j], X0[j], centres, t.normal, 0.5 * t.diameter)
+        rows.append(truth_rows(st.label, t.ids, proj, ell, axes, vis.reason[j], vis.incidence_deg[j], sat_t, cen))
         omega, phi, kappa = opk_from_rotation(R[j])
         cam_json.append({"id": st.label, "camera": cam.id,
                          "interior": {n: float(v) for n, v in zip(("c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2"),
@@ -146,7 +148,7 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
                          "omega_phi_kappa_deg": [float(np.degrees(a)) for a in (omega, phi, kappa)]})
         progress(j + 1, len(stations), st.label, how)
     cols = ["image", "point", "proj_u", "proj_v", "ellipse_u", "ellipse_v", "ecc_u", "ecc_v", "visible", "reason",
-            "radius_px", "incidence_deg", "semi_major_px", "semi_minor_px", "saturated"]
+            "radius_px", "incidence_deg", "semi_major_px", "semi_minor_px", "saturated", "centroid_u", "centroid_v"]
     table = {c: np.concatenate([r[c] for r in rows]) for c in cols}
     atomic_write_text(out / "truth" / "targets.csv",
                       format_csv(cols, [table[c].astype(str) if table[c].dtype == object else table[c] for c in cols]))

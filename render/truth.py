@@ -46,7 +46,28 @@ def target_truth(camera, R, X0, centres, normals, radius):
     return proj, ell, np.sort(axes_px, axis=1)[:, ::-1]
 
 
-def truth_rows(image_id, point_ids, proj, ell, axes_px, vis_reason, incidence, saturated):
+def image_centroid(camera, R, X0, centres, normals, radius, n: int = 512):
+    """Exact area centroid (pixels) of each disc's image through the lens model: the
+    disc rim is projected and distorted point by point and the polygon's centroid taken
+    (shoelace formula; error O(n⁻²)). Under strong distortion it differs from the
+    distorted ellipse centre by a second-order term, about ½ ∂²Δ · ρ²/4 for an image of
+    radius ρ: what a perfect centroid of the rendered image measures."""
+    e1, e2 = _plane_basis(normals)
+    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    rim = centres[:, None, :] + radius * (np.cos(th)[None, :, None] * e1[:, None, :]
+                                          + np.sin(th)[None, :, None] * e2[:, None, :])
+    Xc = (rim - X0) @ R.T
+    uv = camera.project(Xc.reshape(-1, 3)).reshape(len(centres), n, 2)
+    x, y = uv[..., 0], uv[..., 1]
+    xn, yn = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+    cross = x * yn - xn * y
+    area = 0.5 * cross.sum(axis=1)
+    cx = ((x + xn) * cross).sum(axis=1) / (6 * area)
+    cy = ((y + yn) * cross).sum(axis=1) / (6 * area)
+    return np.stack([cx, cy], axis=1)
+
+
+def truth_rows(image_id, point_ids, proj, ell, axes_px, vis_reason, incidence, saturated, centroid):
     """Rows of truth/targets.csv for one image (columns of ../shared/DESIGN.md plus
     semi-axes and saturation)."""
     return {
@@ -56,4 +77,5 @@ def truth_rows(image_id, point_ids, proj, ell, axes_px, vis_reason, incidence, s
         "visible": (vis_reason == 0).astype(int), "reason": np.array([REASONS[r] for r in vis_reason], dtype=object),
         "radius_px": np.sqrt(axes_px[:, 0] * axes_px[:, 1]), "incidence_deg": incidence,
         "semi_major_px": axes_px[:, 0], "semi_minor_px": axes_px[:, 1], "saturated": saturated.astype(int),
+        "centroid_u": centroid[:, 0], "centroid_v": centroid[:, 1],
     }

@@ -98,6 +98,10 @@ def _camera(ctx, t, where) -> CatalogueCamera:
                              ctx.num(t, "sigma_px", where, 0.1, positive=True))
     if "id" in t:
         cam = replace(cam, camera=replace(cam.camera, id=str(t["id"])))
+    # interior orientation of the simulated camera: principal point and lens distortion
+    io = {n: ctx.num(t, n, where) for n in IO_NAMES[1:] if n in t}
+    if io:
+        cam = replace(cam, camera=replace(cam.camera, **io))
     return cam
 
 

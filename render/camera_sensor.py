@@ -56,6 +56,7 @@ class KemblaSensor(mi.Sensor):
                 vals[f"R{i}{j}"] = R[i][j]
         self.values.update({k: _opaque(float(v)) for k, v in vals.items()})
         self.has_lens = bool(f_number) and focus_distance > 0
+        self.m_needs_sample_3 = self.has_lens  # the integrator reads this flag, not the method
 
     def set_window(self, u0: float, v0: float, width: float, height: float):
         self.values.update({"u0": _opaque(u0), "v0": _opaque(v0), "ww": _opaque(width), "wh": _opaque(height)})

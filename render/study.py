@@ -123,6 +123,11 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
         rng = np.random.default_rng([settings.seed, 1000003, j])
         dn, sat = sensor.expose(radiance.astype(np.float64), rng, noiseless)
         _write_png(out / "images" / f"{st.label}.png", dn)
+        if settings.exr:  # the noiseless linear radiance, float32 (Mitsuba's EXR writer)
+            import mitsuba as mi
+            tmp = out / "images" / f".{st.label}.tmp.exr"
+            mi.Bitmap(np.ascontiguousarray(radiance, dtype=np.float32)).write(str(tmp))
+            os.replace(tmp, out / "images" / f"{st.label}.exr")
         # saturation per target: any saturated pixel within its ellipse's bounding box
         r = np.ceil(axes[:, 0]).astype(int) + 1
         cu, cv = np.round(ell[:, 0]).astype(int), np.round(ell[:, 1]).astype(int)

@@ -212,3 +212,36 @@ def test_kembla_render_files_cache_and_determinism(tmp_path):
     assert "cached" in p2.stderr and images[0].read_bytes() == first  # same inputs: same bytes
     p3 = run("--noiseless")
     assert p3.returncode == 0 and images[0].read_bytes() != first
+
+
+def test_thin_lens_defocus_blurs_what_is_out_of_focus(renderer_cls):
+    Renderer, RenderSettings = renderer_cls
+    d = load_design(STUDY)
+    cam, st = d.cameras["ci256"].camera, d.stations[0]
+    dist = float(np.linalg.norm(st.X0 - d.targets.xyz.mean(axis=0)))
+    peaks = {}
+    for name, focus in (("pinhole", 0.0), ("in focus", dist), ("out of focus", 0.15 * dist)):
+        # f/0.5: a blur circle of about 6 px for the out-of-focus case
+        s = RenderSettings(spp=64, crop=False, f_number=0.5 if focus else 0.0, focus_distance=focus)
+        img = Renderer(d, s).render_image(cam, st.R, st.X0, 3)
+        peaks[name] = ((img > 0.99).sum(), img.sum())  # fully covered (sharp) pixels, total light
+    # the total light is the same; defocus spreads it (few fully bright pixels left),
+    # focus keeps it sharp
+    assert peaks["out of focus"][1] == pytest.approx(peaks["pinhole"][1], rel=0.05)
+    assert peaks["out of focus"][0] < 0.2 * peaks["pinhole"][0]
+    assert peaks["in focus"][0] > 0.9 * peaks["pinhole"][0]
+
+
+@pytest.mark.parametrize("line, message", [
+    ("spp = 0", "field 'spp': must be a positive whole number"),
+    ('spp = 16\nmaterial = "velvet"', "field 'material': must be 'retro' or 'printed'"),
+    ("colour = 3", "unknown field 'colour'"),
+])
+def test_bad_render_sections(tmp_path, line, message):
+    text = STUDY.read_text().replace('material = "retro"\n', "").replace("spp = 16", line)
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    r = subprocess.run([sys.executable, "-m", "experiments.cli", "render", str(p), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert message in r.stderr

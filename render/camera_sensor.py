@@ -59,7 +59,22 @@ class KemblaSensor(mi.Sensor):
         self.m_needs_sample_3 = self.has_lens  # the integrator reads this flag, not the method
 
     def set_window(self, u0: float, v0: float, width: float, height: float):
-        self.values.update({"u0": _opaque(u0), "v0": _opaque(v0), "ww": _opaque(width), "wh": _opaque(height)})
+        """Render the pixels [u0, u0 + width) x [v0, v0 + height) of the format."""
+        self.set_tiles([u0], [v0], width, height, 1, 1)
+
+    def set_tiles(self, u0, v0, width: float, height: float, cols: int, rows: int):
+        """Render many equal windows at once: the film is a mosaic of ``cols`` x ``rows``
+        tiles of ``width`` x ``height`` pixels, tile k showing the window at (u0[k], v0[k])."""
+        n = cols * rows
+        u = list(map(float, u0)) + [0.0] * (n - len(u0))
+        v = list(map(float, v0)) + [0.0] * (n - len(v0))
+        if dr.is_jit_v(mi.Float):
+            tu, tv = mi.Float(u), mi.Float(v)
+            dr.make_opaque(tu, tv)
+        else:  # scalar variants: plain lists, indexed per sample
+            tu, tv = u, v
+        self.values.update({"tu": tu, "tv": tv, "ww": _opaque(width), "wh": _opaque(height),
+                            "cols": _opaque(cols), "rows": _opaque(rows)})
 
     # -- Mitsuba interface ----------------------------------------------------------------
     def needs_aperture_sample(self):
@@ -67,8 +82,18 @@ class KemblaSensor(mi.Sensor):
 
     def sample_ray(self, time, sample1, sample2, sample3, active=True):
         p = self.values
-        u = p["u0"] + sample2.x * p["ww"]
-        v = p["v0"] + sample2.y * p["wh"]
+        # which tile of the mosaic, and where in it
+        gx, gy = sample2.x * p["cols"], sample2.y * p["rows"]
+        tx = dr.minimum(dr.floor(gx), p["cols"] - 1.0)
+        ty = dr.minimum(dr.floor(gy), p["rows"] - 1.0)
+        if dr.is_jit_v(mi.Float):
+            k = mi.UInt32(ty * p["cols"] + tx)
+            u = dr.gather(mi.Float, p["tu"], k) + (gx - tx) * p["ww"]
+            v = dr.gather(mi.Float, p["tv"], k) + (gy - ty) * p["wh"]
+        else:
+            k = int(ty * p["cols"] + tx)
+            u = p["tu"][k] + (gx - tx) * p["ww"]
+            v = p["tv"][k] + (gy - ty) * p["wh"]
         xb = (u - 0.5 * p["W"]) * p["px"] - p["xp"]
         yb = (0.5 * p["H"] - v) * p["py"] - p["yp"]
         dx, dy = correction(xb, yb, p["K1"], p["K2"], p["K3"], p["P1"], p["P2"], p["B1"], p["B2"])

@@ -81,6 +81,25 @@ class Renderer:
         img = np.array(self.mi.render(scene, seed=int(seed), spp=int(s.spp)), dtype=np.float64)
         return img[..., 0] if img.ndim == 3 and img.shape[2] == 1 else img.reshape(h, w, -1).mean(axis=2)
 
+    def render_tiles(self, camera, R, X0, u0, v0, w: int, h: int, seed: int, max_tiles: int = 1024):
+        """Many windows of w x h pixels in one render call (a mosaic film): (k, h, w)."""
+        out = []
+        for start in range(0, len(u0), max_tiles):  # batches of tiles (usually one)
+            uu, vv = u0[start:start + max_tiles], v0[start:start + max_tiles]
+            cols = int(np.ceil(np.sqrt(len(uu))))
+            rows = int(np.ceil(len(uu) / cols))
+            scene, params, sensor = self._scene(cols * w, rows * h)
+            s = self.settings
+            sensor.set_camera(camera, R, X0, s.f_number, s.focus_distance)
+            sensor.set_tiles(uu, vv, w, h, cols, rows)
+            params["flash.position"] = [float(x) for x in X0]
+            params.update()
+            img = np.array(self.mi.render(scene, seed=int(seed) + start, spp=int(s.spp)), dtype=np.float64)
+            img = img.reshape(rows * h, cols * w, -1).mean(axis=2)
+            mosaic = img.reshape(rows, h, cols, w).transpose(0, 2, 1, 3).reshape(rows * cols, h, w)
+            out.append(mosaic[:len(uu)])
+        return np.concatenate(out, axis=0)
+
     def render_image(self, camera, R, X0, seed: int, windows=None) -> np.ndarray:
         """The full format (H, W): rendered everywhere, or only in ``windows`` ((k, 4)
         arrays of u0, v0, w, h; zero elsewhere). Applies the point-spread function."""
@@ -90,8 +109,13 @@ class Renderer:
             img = self.render_window(camera, R, X0, 0, 0, W, H, seed)
             return gaussian_filter(img, self.settings.psf_sigma_px) if self.settings.psf_sigma_px else img
         img = np.zeros((H, W))
-        for k, (u0, v0, w, h) in enumerate(np.asarray(windows, int)):  # a loop over windows
-            part = self.render_window(camera, R, X0, u0, v0, w, h, seed * 100003 + k)
+        windows = np.asarray(windows, int).reshape(-1, 4)
+        if len(windows) == 0:
+            return img
+        size_w, size_h = int(windows[:, 2].max()), int(windows[:, 3].max())
+        tiles = self.render_tiles(camera, R, X0, windows[:, 0], windows[:, 1], size_w, size_h, seed)
+        for (u0, v0, _, _), part in zip(windows, tiles):  # paste the tiles (a loop over windows)
+            w, h = size_w, size_h
             if self.settings.psf_sigma_px:
                 part = gaussian_filter(part, self.settings.psf_sigma_px)
             # windows may reach past the format: keep the part inside it

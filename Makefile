@@ -24,6 +24,7 @@ test: setup
 
 bench: setup
 	$(BIN)/python bench/bench_adjust.py
+	$(BIN)/python bench/bench_render.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

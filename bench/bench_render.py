@@ -28,8 +28,8 @@ height_px = {h}
 pixel_pitch_mm = {pitch}
 [object]
 shape = "plate"
-width = 2.2
-height = 1.5
+width = 2.0
+height = 2.0
 thickness = 0.01
 [targets]
 layout = "grid"
@@ -37,7 +37,7 @@ spacing = 0.2
 diameter = 0.03
 facing = [[0, -1, 0]]
 [[station]]
-position = [0.0, -2.4, 0.0]
+position = [0.0, -3.2, 0.0]
 look_at = [0.0, 0.0, 0.0]
 label = "S1"
 [analysis]
@@ -72,11 +72,13 @@ def main():
     print(f"image {cam.width_px} x {cam.height_px} ({n_px / 1e6:.1f} Mpx), {len(d.targets.ids)} targets, "
           f"{args.spp} spp")
 
-    def timed(label, fn, samples):
+    def timed(label, fn, samples, repeat=2):
         fn()  # first call compiles the kernels
-        t0 = time.perf_counter()
-        out = fn()
-        dt = time.perf_counter() - t0
+        dt = np.inf
+        for _ in range(repeat):  # best of two: this machine's timings vary
+            t0 = time.perf_counter()
+            out = fn()
+            dt = min(dt, time.perf_counter() - t0)
         print(f"  {label}: {dt:.2f} s, {samples / dt / 1e6:.1f} M samples/s")
         return dt, out
 

@@ -60,7 +60,8 @@ class KemblaSensor(mi.Sensor):
 
     def set_window(self, u0: float, v0: float, width: float, height: float):
         """Render the pixels [u0, u0 + width) x [v0, v0 + height) of the format."""
-        self.set_tiles([u0], [v0], width, height, 1, 1)
+        self.values.update({"u0": _opaque(u0), "v0": _opaque(v0), "ww": _opaque(width), "wh": _opaque(height)})
+        self.mosaic = False
 
     def set_tiles(self, u0, v0, width: float, height: float, cols: int, rows: int):
         """Render many equal windows at once: the film is a mosaic of ``cols`` x ``rows``
@@ -75,6 +76,7 @@ class KemblaSensor(mi.Sensor):
             tu, tv = u, v
         self.values.update({"tu": tu, "tv": tv, "ww": _opaque(width), "wh": _opaque(height),
                             "cols": _opaque(cols), "rows": _opaque(rows)})
+        self.mosaic = True
 
     # -- Mitsuba interface ----------------------------------------------------------------
     def needs_aperture_sample(self):
@@ -82,7 +84,16 @@ class KemblaSensor(mi.Sensor):
 
     def sample_ray(self, time, sample1, sample2, sample3, active=True):
         p = self.values
-        # which tile of the mosaic, and where in it
+        if not getattr(self, "mosaic", False):
+            u = p["u0"] + sample2.x * p["ww"]
+            v = p["v0"] + sample2.y * p["wh"]
+        else:
+            u, v = self._mosaic_pixel(sample2)
+        return self._ray(u, v, time, sample3)
+
+    def _mosaic_pixel(self, sample2):
+        """Pixel position of a film sample when the film is a mosaic of windows."""
+        p = self.values
         gx, gy = sample2.x * p["cols"], sample2.y * p["rows"]
         tx = dr.minimum(dr.floor(gx), p["cols"] - 1.0)
         ty = dr.minimum(dr.floor(gy), p["rows"] - 1.0)
@@ -94,11 +105,16 @@ class KemblaSensor(mi.Sensor):
             k = int(ty * p["cols"] + tx)
             u = p["tu"][k] + (gx - tx) * p["ww"]
             v = p["tv"][k] + (gy - ty) * p["wh"]
+        return u, v
+
+    def _ray(self, u, v, time, sample3):
+        """The ray of pixel position (u, v): pixel -> measured mm -> ideal (correction) -> world."""
+        p = self.values
         xb = (u - 0.5 * p["W"]) * p["px"] - p["xp"]
         yb = (0.5 * p["H"] - v) * p["py"] - p["yp"]
         dx, dy = correction(xb, yb, p["K1"], p["K2"], p["K3"], p["P1"], p["P2"], p["B1"], p["B2"])
         cx, cy, cz = xb + dx, yb + dy, -p["c"]  # ray direction in the camera frame
-        ox, oy, oz = mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)
+        ox, oy = mi.Float(0.0), mi.Float(0.0)
         if getattr(self, "has_lens", False):
             # point on the plane of focus (depth `focus` along the axis), seen from the lens
             t = p["focus"] / p["c"]

@@ -245,3 +245,26 @@ def test_bad_render_sections(tmp_path, line, message):
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert message in r.stderr
+
+
+def test_printed_dots_are_dark_on_a_white_surface(renderer_cls):
+    Renderer, RenderSettings = renderer_cls
+    from render.scene import disc_centres
+    from render.truth import target_truth
+    d = load_design(STUDY)
+    s = RenderSettings(spp=16, crop=False, material="printed", ambient=0.2)
+    r = Renderer(d, s)
+    cam, st = d.cameras["ci256"].camera, d.stations[0]
+    img = r.render_image(cam, st.R, st.X0, 1)
+    _, ell, axes = target_truth(cam, st.R, st.X0, disc_centres(d.targets, s.offset), d.targets.normal,
+                                0.5 * d.targets.diameter)
+    facing = d.targets.normal @ (st.X0 - d.targets.xyz.mean(axis=0)) > 0
+    inside = facing & (ell[:, 0] > 5) & (ell[:, 0] < cam.width_px - 5) & (ell[:, 1] > 5) & (ell[:, 1] < cam.height_px - 5)
+    inside &= axes[:, 1] > 1.5
+    u, v = np.floor(ell[inside]).astype(int).T  # pixel i covers [i, i + 1)
+    dots = img[v, u]
+    side = np.minimum(u + np.ceil(axes[inside, 0]).astype(int) + 2, cam.width_px - 1)
+    ring = img[v, side]
+    assert len(dots) >= 5
+    # dark dots, bright paper beside them (a few neighbours fall on another dot or the edge)
+    assert np.mean(dots < 0.3 * ring) > 0.9 and np.all(dots < 0.3 * np.median(ring))

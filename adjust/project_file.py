@@ -20,6 +20,7 @@ from .errors import InputError
 from .network import FIXED, FREE, WEIGHTED, CameraSetup, Network, State
 from .rotation import rotation_from_atk, rotation_from_opk
 from .tables import first_row, is_number, read_table
+from .toml_fields import TomlFields
 
 
 @dataclass
@@ -39,34 +40,7 @@ class Project:
     distance_pairs: list = field(default_factory=list)
 
 
-class _Ctx:
-    def __init__(self, path: Path):
-        self.path = path
-
-    def fail(self, where: str, what: str):
-        raise InputError(f"{self.path}: {where}: {what}")
-
-    def file(self, table: dict, key: str, where: str) -> Path:
-        val = table.get(key)
-        if not isinstance(val, str) or not val:
-            self.fail(where, f"field '{key}' must name a file")
-        p = (self.path.parent / val).resolve()
-        if not p.is_file():
-            self.fail(f"{where} field '{key}'", f"file not found: {val}")
-        return p
-
-    def number(self, table: dict, key: str, where: str, default=None, positive=False):
-        val = table.get(key, default)
-        if val is None:
-            self.fail(where, f"field '{key}' is missing")
-        if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val):
-            self.fail(f"{where} field '{key}'", f"must be a finite number, got {val!r}")
-        if positive and val <= 0:
-            self.fail(f"{where} field '{key}'", f"must be positive, got {val!r}")
-        return float(val)
-
-
-def _camera(ctx: _Ctx, i: int, t: dict) -> CameraSetup:
+def _camera(ctx: TomlFields, i: int, t: dict) -> CameraSetup:
     where = f"[[camera]] #{i + 1}"
     cid = str(t.get("id", f"camera{i + 1}"))
     w = ctx.number(t, "width_px", where, positive=True)
@@ -120,7 +94,7 @@ def load_project(path) -> Project:
         doc = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: not valid TOML: {exc}") from None
-    ctx = _Ctx(path)
+    ctx = TomlFields(path)
     cams = doc.get("camera")
     if not isinstance(cams, list) or not cams:
         ctx.fail("[[camera]]", "at least one camera is required")

@@ -14,6 +14,7 @@ import trimesh
 from ..camera import IO_NAMES
 from ..errors import InputError
 from ..tables import read_table
+from ..toml_fields import TomlFields
 from . import objects, stations as st_gen
 from .catalogue import CATALOGUE, CatalogueCamera, digital_camera
 from .intersect import points_inside
@@ -54,34 +55,6 @@ class Design:
         return np.concatenate([m.triangles for m in meshes], axis=0)
 
 
-class _Ctx:
-    def __init__(self, path):
-        self.path = path
-
-    def fail(self, where, what):
-        raise InputError(f"{self.path}: {where}: {what}")
-
-    def num(self, t, key, where, default=None, positive=False, lo=None, hi=None):
-        v = t.get(key, default)
-        if v is None:
-            self.fail(where, f"field '{key}' is missing")
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-            self.fail(f"{where} field '{key}'", f"must be a number, got {v!r}")
-        if positive and v <= 0:
-            self.fail(f"{where} field '{key}'", f"must be positive, got {v!r}")
-        if (lo is not None and v <= lo) or (hi is not None and v >= hi):
-            self.fail(f"{where} field '{key}'", f"must lie between {lo} and {hi} (exclusive), got {v!r}")
-        return float(v)
-
-    def vec(self, t, key, where, n=3, default=None):
-        v = t.get(key, default)
-        if v is None:
-            self.fail(where, f"field '{key}' is missing")
-        if not (isinstance(v, list) and len(v) == n and all(isinstance(x, (int, float)) for x in v)):
-            self.fail(f"{where} field '{key}'", f"must be a list of {n} numbers, got {v!r}")
-        return np.asarray(v, float)
-
-
 def _camera(ctx, t, where) -> CatalogueCamera:
     if "catalogue" in t:
         name = t["catalogue"]
@@ -89,17 +62,17 @@ def _camera(ctx, t, where) -> CatalogueCamera:
             ctx.fail(f"{where} field 'catalogue'", f"unknown camera '{name}' (known: {', '.join(CATALOGUE)})")
         cam = CATALOGUE[name]
         if "sigma_image_um" in t:
-            cam = replace(cam, sigma_image_mm=ctx.num(t, "sigma_image_um", where, positive=True) / 1000)
+            cam = replace(cam, sigma_image_mm=ctx.number(t, "sigma_image_um", where, positive=True) / 1000)
     else:
-        cam = digital_camera(str(t.get("id", "camera")), ctx.num(t, "c", where, positive=True),
-                             int(ctx.num(t, "width_px", where, positive=True)),
-                             int(ctx.num(t, "height_px", where, positive=True)),
-                             ctx.num(t, "pixel_pitch_mm", where, positive=True),
-                             ctx.num(t, "sigma_px", where, 0.1, positive=True))
+        cam = digital_camera(str(t.get("id", "camera")), ctx.number(t, "c", where, positive=True),
+                             int(ctx.number(t, "width_px", where, positive=True)),
+                             int(ctx.number(t, "height_px", where, positive=True)),
+                             ctx.number(t, "pixel_pitch_mm", where, positive=True),
+                             ctx.number(t, "sigma_px", where, 0.1, positive=True))
     if "id" in t:
         cam = replace(cam, camera=replace(cam.camera, id=str(t["id"])))
     # interior orientation of the simulated camera: principal point and lens distortion
-    io = {n: ctx.num(t, n, where) for n in IO_NAMES[1:] if n in t}
+    io = {n: ctx.number(t, n, where) for n in IO_NAMES[1:] if n in t}
     if io:
         cam = replace(cam, camera=replace(cam.camera, **io))
     return cam
@@ -113,7 +86,7 @@ def load_design(path) -> Design:
         raise InputError(f"{path}: file not found") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: not valid TOML: {exc}") from None
-    ctx = _Ctx(path)
+    ctx = TomlFields(path)
     meta = doc.get("design", {})
     seed = int(meta.get("seed", 1))
     # cameras
@@ -137,19 +110,19 @@ def load_design(path) -> Design:
                     for k, o in enumerate(doc.get("obstruction", []))]
     # targets
     tt = doc.get("targets", {})
-    diameter = ctx.num(tt, "diameter", "[targets]", positive=True)
+    diameter = ctx.number(tt, "diameter", "[targets]", positive=True)
     layout = tt.get("layout", "grid")
     if layout == "grid":
-        xyz, nrm = grid_targets(mesh, ctx.num(tt, "spacing", "[targets]", positive=True),
+        xyz, nrm = grid_targets(mesh, ctx.number(tt, "spacing", "[targets]", positive=True),
                                 float(tt.get("margin", diameter)), tt.get("facing"),
                                 float(tt.get("max_angle_deg", 30.0)))
         ids = [str(i + 1) for i in range(len(xyz))]
     elif layout == "cube_array":
-        xyz, nrm = cube_array(ctx.num(tt, "size", "[targets]", positive=True),
-                              ctx.vec(tt, "centre", "[targets]", default=[0, 0, 0]), bool(tt.get("with_centre", True)))
+        xyz, nrm = cube_array(ctx.number(tt, "size", "[targets]", positive=True),
+                              ctx.vector(tt, "centre", "[targets]", default=[0, 0, 0]), bool(tt.get("with_centre", True)))
         ids = [str(i + 1) for i in range(len(xyz))]
     elif layout == "random":
-        xyz, nrm = random_targets(mesh, int(ctx.num(tt, "count", "[targets]", positive=True)), seed)
+        xyz, nrm = random_targets(mesh, int(ctx.number(tt, "count", "[targets]", positive=True)), seed)
         ids = [str(i + 1) for i in range(len(xyz))]
     elif layout == "file":
         f = (path.parent / str(tt.get("file", ""))).resolve()
@@ -172,38 +145,38 @@ def load_design(path) -> Design:
     stations = []
     for k, r in enumerate(doc.get("ring", [])):
         w = f"[[ring]] #{k + 1}"
-        stations += st_gen.ring(int(ctx.num(r, "n", w, positive=True)),
-                                ctx.num(r, "convergence_deg", w, lo=0.0, hi=180.0),
-                                ctx.num(r, "distance", w, positive=True),
-                                ctx.vec(r, "centre", w, default=list(centre)), ctx.vec(r, "axis", w, default=[0, -1, 0]),
+        stations += st_gen.ring(int(ctx.number(r, "n", w, positive=True)),
+                                ctx.number(r, "convergence_deg", w, lo=0.0, hi=180.0),
+                                ctx.number(r, "distance", w, positive=True),
+                                ctx.vector(r, "centre", w, default=list(centre)), ctx.vector(r, "axis", w, default=[0, -1, 0]),
                                 float(r.get("start_deg", 0.0)), r.get("kappa_deg", []), r.get("camera", default_cam),
                                 f"R{k + 1}.")
     for k, r in enumerate(doc.get("normal", [])):
         w = f"[[normal]] #{k + 1}"
-        stations += st_gen.normal_strip(int(ctx.num(r, "n", w, 2, positive=True)),
-                                        ctx.num(r, "base_distance_ratio", w, positive=True),
-                                        ctx.num(r, "distance", w, positive=True),
-                                        ctx.vec(r, "centre", w, default=list(centre)),
-                                        ctx.vec(r, "axis", w, default=[0, -1, 0]), r.get("kappa_deg", []),
+        stations += st_gen.normal_strip(int(ctx.number(r, "n", w, 2, positive=True)),
+                                        ctx.number(r, "base_distance_ratio", w, positive=True),
+                                        ctx.number(r, "distance", w, positive=True),
+                                        ctx.vector(r, "centre", w, default=list(centre)),
+                                        ctx.vector(r, "axis", w, default=[0, -1, 0]), r.get("kappa_deg", []),
                                         r.get("camera", default_cam), f"N{k + 1}.",
-                                        ctx.vec(r, "direction", w) if "direction" in r else None)
+                                        ctx.vector(r, "direction", w) if "direction" in r else None)
     if "aerial" in doc:
         a = doc["aerial"]
         w = "[aerial]"
         cam = cameras[a.get("camera", default_cam)].camera
-        H = ctx.num(a, "flying_height", w, positive=True)
+        H = ctx.number(a, "flying_height", w, positive=True)
         fw, fh = cam.format_mm
         ext = np.ptp(xyz, axis=0)
-        stations += st_gen.aerial_block(ctx.vec(a, "centre", w, default=list(centre)), H,
+        stations += st_gen.aerial_block(ctx.vector(a, "centre", w, default=list(centre)), H,
                                         a.get("ground_size", [float(ext[0]), float(ext[1])]),
-                                        (fw * H / cam.c, fh * H / cam.c), ctx.num(a, "overlap", w, 0.6, lo=0, hi=1),
-                                        ctx.num(a, "sidelap", w, 0.2, lo=-1, hi=1), a.get("kappa_deg", []),
+                                        (fw * H / cam.c, fh * H / cam.c), ctx.number(a, "overlap", w, 0.6, lo=0, hi=1),
+                                        ctx.number(a, "sidelap", w, 0.2, lo=-1, hi=1), a.get("kappa_deg", []),
                                         a.get("camera", default_cam), "A")
     for k, s in enumerate(doc.get("station", [])):
         w = f"[[station]] #{k + 1}"
         if not any(key in s for key in ("atk_deg", "opk_deg", "look_at")):
             ctx.fail(w, "give 'atk_deg', 'opk_deg' or 'look_at'")
-        stations.append(st_gen.explicit(ctx.vec(s, "position", w), s.get("camera", default_cam),
+        stations.append(st_gen.explicit(ctx.vector(s, "position", w), s.get("camera", default_cam),
                                         s.get("atk_deg"), s.get("opk_deg"),
                                         s.get("look_at"), float(s.get("kappa_deg", 0.0)), s.get("label", f"S{k + 1}")))
     if not stations:
@@ -227,10 +200,10 @@ def load_design(path) -> Design:
             ctx.fail("[control] field 'points'", f"unknown target '{bad[0]}'")
         control = np.array([index[str(p)] for p in ct["points"]], dtype=int)
     elif "count" in ct:
-        control = spread_subset(xyz, int(ctx.num(ct, "count", "[control]", positive=True)))
+        control = spread_subset(xyz, int(ctx.number(ct, "count", "[control]", positive=True)))
     else:
         control = np.zeros(0, int)
-    control_sigma = None if ct.get("fixed", False) else (ctx.num(ct, "sigma", "[control]", positive=True)
+    control_sigma = None if ct.get("fixed", False) else (ctx.number(ct, "sigma", "[control]", positive=True)
                                                           if len(control) else None)
     bars = []
     for k, b in enumerate(doc.get("scale_bar", [])):
@@ -238,7 +211,7 @@ def load_design(path) -> Design:
         for end in ("from", "to"):
             if str(b.get(end, "")) not in index:
                 ctx.fail(f"{w} field '{end}'", f"unknown target '{b.get(end)}'")
-        bars.append((index[str(b["from"])], index[str(b["to"])], ctx.num(b, "sigma", w, positive=True)))
+        bars.append((index[str(b["from"])], index[str(b["to"])], ctx.number(b, "sigma", w, positive=True)))
     an = doc.get("analysis", {})
     datum = an.get("datum", "control" if len(control) else "free")
     if datum not in ("free", "minimal", "control"):
@@ -267,18 +240,18 @@ def load_design(path) -> Design:
         ctx.fail("[analysis] field 'fixed'", "held coordinates need datum 'minimal' or 'control'")
     vis = doc.get("visibility", {})
     for key in ("margin_px", "min_diameter_px"):
-        if key in vis and ctx.num(vis, key, "[visibility]") < 0:
+        if key in vis and ctx.number(vis, key, "[visibility]") < 0:
             ctx.fail(f"[visibility] field '{key}'", f"must not be negative, got {vis[key]!r}")
     if "max_incidence_deg" in vis:
-        ctx.num(vis, "max_incidence_deg", "[visibility]", lo=0.0, hi=180.0)
-    diameter_D = ctx.num(an, "diameter", "[analysis]", positive=True) if "diameter" in an else None
+        ctx.number(vis, "max_incidence_deg", "[visibility]", lo=0.0, hi=180.0)
+    diameter_D = ctx.number(an, "diameter", "[analysis]", positive=True) if "diameter" in an else None
     cands = []
     opt = doc.get("optimise", {})
     for k, r in enumerate(opt.get("candidate_ring", [])):
         w = f"[[optimise.candidate_ring]] #{k + 1}"
-        cands += st_gen.ring(int(ctx.num(r, "n", w, positive=True)), ctx.num(r, "convergence_deg", w, lo=0, hi=180),
-                             ctx.num(r, "distance", w, positive=True), ctx.vec(r, "centre", w, default=list(centre)),
-                             ctx.vec(r, "axis", w, default=[0, -1, 0]), float(r.get("start_deg", 0.0)),
+        cands += st_gen.ring(int(ctx.number(r, "n", w, positive=True)), ctx.number(r, "convergence_deg", w, lo=0, hi=180),
+                             ctx.number(r, "distance", w, positive=True), ctx.vector(r, "centre", w, default=list(centre)),
+                             ctx.vector(r, "axis", w, default=[0, -1, 0]), float(r.get("start_deg", 0.0)),
                              r.get("kappa_deg", []), r.get("camera", default_cam), f"C{k + 1}.")
     criterion = {"measure": opt.get("measure", "sigma_c_mm"), "target": opt.get("target")}
     if criterion["measure"] not in ("sigma_c_mm", "worst_point_mm", "lambda_max"):

@@ -268,3 +268,35 @@ def test_printed_dots_are_dark_on_a_white_surface(renderer_cls):
     assert len(dots) >= 5
     # dark dots, bright paper beside them (a few neighbours fall on another dot or the edge)
     assert np.mean(dots < 0.3 * ring) > 0.8 and np.all(dots < 0.3 * np.median(ring))
+
+
+def test_point_spread_function_keeps_the_light(renderer_cls):
+    Renderer, RenderSettings = renderer_cls
+    d = load_design(STUDY)
+    cam, st = d.cameras["ci256"].camera, d.stations[0]
+    sharp = Renderer(d, RenderSettings(spp=16, crop=False)).render_image(cam, st.R, st.X0, 1)
+    blurred = Renderer(d, RenderSettings(spp=16, crop=False, psf_sigma_px=1.5)).render_image(cam, st.R, st.X0, 1)
+    assert blurred.sum() == pytest.approx(sharp.sum(), rel=0.01)
+    assert (blurred > 0.99).sum() < 0.2 * (sharp > 0.99).sum()  # spread: few fully bright pixels left
+
+
+def test_jpeg_compression_changes_the_image(rng):
+    from render.sensor_model import SensorModel
+    flat = np.zeros((64, 64))
+    flat[20:40, 20:40] = 1.0
+    plain, _ = SensorModel(bits=8, gain_dn_per_e=0.01).expose(flat, np.random.default_rng(1))
+    jpeg, _ = SensorModel(bits=8, gain_dn_per_e=0.01, jpeg_quality=30).expose(flat, np.random.default_rng(1))
+    assert jpeg.shape == plain.shape and jpeg.max() <= 255 and not np.array_equal(jpeg, plain)
+    assert np.abs(jpeg.astype(float) - plain).mean() < 10  # compressed, not destroyed
+
+
+def test_exr_output(tmp_path):
+    pytest.importorskip("mitsuba")
+    text = STUDY.read_text().replace("crop = true", "crop = true\nexr = true").replace("n = 8", "n = 2")
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    r = subprocess.run([sys.executable, "-m", "experiments.cli", "render", str(p), "--out", str(tmp_path / "o"),
+                        "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stderr
+    exr = sorted((tmp_path / "o" / "images").glob("*.exr"))
+    assert len(exr) == 2 and exr[0].read_bytes()[:4] == b"\x76\x2f\x31\x01"  # OpenEXR magic number

@@ -59,6 +59,9 @@ datum = "free"
 def renderer_cls():
     pytest.importorskip("mitsuba")
     from render.renderer import Renderer, RenderSettings
+    from render.variant import choose_variant
+    if choose_variant().startswith("scalar"):  # ~10x slower: these renders would take many minutes
+        pytest.skip("Mitsuba's scalar variant only (no libLLVM >= 16): run `make setup` as root to install libllvm19")
     return Renderer, RenderSettings
 
 

@@ -97,6 +97,21 @@ def _render(args) -> int:
     return 0
 
 
+def _measure(args) -> int:
+    from measure.run import run_measure
+
+    def progress(k, n, label, how):
+        if not args.quiet:
+            bar = "#" * int(30 * k / n)
+            print(f"\r  [{bar:<30}] {k}/{n} {label}: {how}" + " " * 10, end="" if k < n else "\n",
+                  file=sys.stderr, flush=True)
+
+    failures = run_measure(args.measure, args.out, progress, lambda *a: print(*a, file=sys.stderr))
+    if not args.quiet:
+        print(f"kembla measure: wrote {args.out}/observations.csv and summary.json", file=sys.stderr)
+    return 2 if failures else 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="kembla",
@@ -128,6 +143,13 @@ def main(argv=None) -> int:
     p.add_argument("--noiseless", action="store_true", help="no sensor noise")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_render)
+    p = sub.add_parser("measure", help="find, centre and identify targets in images",
+                       description="Measure the images named by MEASURE.toml (docs/measure.md): "
+                                   "observations.csv and summary.json.")
+    p.add_argument("measure", metavar="MEASURE.toml")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=_measure)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

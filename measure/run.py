@@ -1,0 +1,159 @@
+"""``kembla measure MEASURE.toml --out DIR``: find, centre and identify the targets of
+every image and write ``DIR/observations.csv`` (``image, point, x_px, y_px, sigma_px``,
+then quality columns) and ``DIR/summary.json`` (per image: found, matched, flagged,
+rejected by reason). docs/measure.md describes the file.
+
+Identification sources: ``design`` (a design or study file: planned stations, camera
+and targets), ``truth`` (a ``kembla render`` output folder: true orientations) or
+``adjustment`` (a project file of ``kembla adjust``: adjusted orientations and points).
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from adjust.errors import InputError
+from adjust.tables import atomic_write_json, atomic_write_text, format_csv, read_table
+from adjust.toml_fields import TomlFields
+
+from .centre import ESTIMATORS, measure_centres
+from .detect import detect
+from .identify import Approximation, identify
+
+
+def _approximations(f: TomlFields, ident: dict) -> dict:
+    """image id -> Approximation."""
+    source = ident.get("source", "design")
+    if source in ("design", "truth"):
+        from adjust.design.design_file import load_design
+        design = load_design(f.file(ident, "design", "[identification]"))
+        t = design.targets
+        out = {}
+        if source == "design":
+            for s in design.stations:
+                out[s.label] = Approximation(design.cameras[s.camera].camera, s.R, s.X0, list(t.ids), t.xyz)
+            return out
+        folder = (f.path.parent / str(ident.get("truth", ""))).resolve()
+        try:
+            cams = json.loads((folder / "truth" / "cameras.json").read_text())
+        except (OSError, ValueError) as exc:
+            f.fail("[identification] field 'truth'", f"cannot read {folder}/truth/cameras.json: {exc}")
+        xyz = t.xyz + cams.get("disc_offset", 0.0) * t.normal
+        from dataclasses import replace
+        for im in cams["images"]:
+            base = design.cameras[im["camera"]].camera
+            cam = replace(base, **im["interior"])
+            out[im["id"]] = Approximation(cam, np.array(im["R_cam_world"]), np.array(im["X0"]), list(t.ids), xyz)
+        return out
+    if source == "adjustment":
+        from adjust.bundle import adjust
+        from adjust.project_file import initial_state, load_project
+        project = load_project(f.file(ident, "project", "[identification]"))
+        sol = adjust(project.net, initial_state(project), project.datum, project.solver)
+        net, st = project.net, sol.state
+        out = {}
+        for j, image_id in enumerate(net.image_ids):
+            cam = net.cameras[net.image_camera[j]].camera.with_io(st.io[net.image_block[j]])
+            out[image_id] = Approximation(cam, st.R[j], st.X0[j], list(net.point_ids), st.xyz)
+        return out
+    f.fail("[identification] field 'source'", f"must be design, truth or adjustment, got {source!r}")
+
+
+def _image_list(f: TomlFields, it: dict) -> list[tuple[str, Path]]:
+    if "file" in it:
+        path = f.file(it, "file", "[images]")
+        tab = read_table(path, [("id", "id"), ("path", "text")])
+        return [(i, (path.parent / p).resolve()) for i, p in zip(tab["id"], tab["path"])]
+    if "folder" in it:
+        folder = (f.path.parent / str(it["folder"])).resolve()
+        files = sorted(p for p in folder.glob(str(it.get("pattern", "*.png"))) if not p.name.startswith("."))
+        if not files:
+            f.fail("[images] field 'folder'", f"no images matching {it.get('pattern', '*.png')} in {folder}")
+        return [(p.stem, p) for p in files]
+    f.fail("[images]", "give 'file' (id, path) or 'folder'")
+
+
+def _read_image(path: Path, camera) -> np.ndarray:
+    import cv2
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"{path}: cannot read the image")
+    if img.size == 0:
+        raise InputError(f"{path}: the image is empty")
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.shape != (camera.height_px, camera.width_px):
+        raise InputError(f"{path}: image is {img.shape[1]} x {img.shape[0]} px, the camera "
+                         f"{camera.width_px} x {camera.height_px}")
+    return img.astype(np.float64)
+
+
+def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int:
+    """Measure every image; returns the number of images that could not be measured."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid TOML: {exc}") from None
+    f = TomlFields(path)
+    det = doc.get("detection", {})
+    polarity = det.get("polarity", "bright")
+    if polarity not in ("bright", "dark"):
+        f.fail("[detection] field 'polarity'", "must be 'bright' or 'dark'")
+    cen = doc.get("centre", {})
+    estimator = cen.get("estimator", "centroid")
+    if estimator not in ESTIMATORS:
+        f.fail("[centre] field 'estimator'", f"must be one of {', '.join(ESTIMATORS)}")
+    gain = cen.get("gain_dn_per_e")
+    ident = doc.get("identification", {})
+    gate = f.number(ident, "gate_px", "[identification]", 8.0, positive=True)
+    images = _image_list(f, doc.get("images", {}))
+    approx = _approximations(f, ident)
+    rows, summary, failures = [], {}, 0
+    for k, (image_id, ipath) in enumerate(images):  # a loop over images
+        ap = approx.get(image_id)
+        try:
+            if ap is None:
+                raise InputError(f"{ipath}: no approximate orientation for image '{image_id}'")
+            img = _read_image(ipath, ap.camera)
+        except InputError as exc:
+            say(f"kembla measure: error: {exc}")
+            summary[image_id] = {"error": str(exc)}
+            failures += 1
+            progress(k + 1, len(images), image_id, "failed")
+            continue
+        blobs = detect(img, polarity, int(det.get("block", 51)), det.get("offset"), int(det.get("min_area", 6)),
+                       int(det.get("max_area", 20000)), float(det.get("min_fill", 0.6)))
+        if len(blobs.centre):
+            half = int(min(np.ceil(blobs.bbox[:, 2:].max() / 2) + int(cen.get("margin_px", 4)), 64))
+            c = measure_centres(img, blobs.centre, half, estimator, polarity, gain)
+            di, ti, dist, flagged = identify(c.uv, ap, gate)
+        else:
+            di = ti = np.zeros(0, int)
+            dist, flagged = np.zeros(0), np.zeros(0, bool)
+        keep = ~flagged
+        if len(di):
+            rows.append({"image": np.full(keep.sum(), image_id, dtype=object),
+                         "point": np.asarray(ap.point_ids, dtype=object)[ti[keep]],
+                         "x_px": c.uv[di[keep], 0], "y_px": c.uv[di[keep], 1], "sigma_px": c.sigma[di[keep]],
+                         "peak": c.peak[di[keep]], "background": c.background[di[keep]],
+                         "noise": c.noise[di[keep]], "area_px": blobs.area[di[keep]], "match_px": dist[keep]})
+        summary[image_id] = {"found": int(len(blobs.centre)), "matched": int(keep.sum()),
+                             "flagged": int(flagged.sum()), "unmatched": int(len(blobs.centre) - len(di)),
+                             "rejected": blobs.rejected}
+        progress(k + 1, len(images), image_id, f"{keep.sum()} of {len(blobs.centre)} identified")
+    cols = ["image", "point", "x_px", "y_px", "sigma_px", "peak", "background", "noise", "area_px", "match_px"]
+    table = {c: np.concatenate([r[c] for r in rows]) if rows else np.zeros(0) for c in cols}
+    out = Path(out)
+    atomic_write_text(out / "observations.csv",
+                      format_csv(cols, [table[c].astype(str) if table[c].dtype == object else table[c] for c in cols]))
+    atomic_write_json(out / "summary.json", {"estimator": estimator, "polarity": polarity, "images": summary,
+                                             "observations": int(sum(len(r["point"]) for r in rows)),
+                                             "failed_images": failures})
+    return failures

@@ -113,6 +113,8 @@ def _ellipse_fit(w, cu, cv, peak, half, n_rays: int = 64, step: float = 0.1):
     x = np.cos(th)[None, :] * r
     y = np.sin(th)[None, :] * r
     A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=2)  # (k, rays, 6)
+    bad = ~np.isfinite(A).all(axis=(1, 2))
+    A[bad] = np.eye(6)[None, :1, :]  # any finite stand-in; those windows get NaN below
     _, _, Vt = np.linalg.svd(A)
     a, bq, c, d, e, _ = np.moveaxis(Vt[:, -1, :], 1, 0)
     det = 4 * a * c - bq * bq
@@ -124,4 +126,5 @@ def _ellipse_fit(w, cu, cv, peak, half, n_rays: int = 64, step: float = 0.1):
     gy = bq[:, None] * x + 2 * c[:, None] * y + e[:, None]
     dist = F / np.sqrt(gx * gx + gy * gy)
     sig = np.sqrt((dist**2).sum(axis=1) / max(n_rays - 5, 1)) * np.sqrt(2.0 / n_rays)
+    x0[bad] = y0[bad] = sig[bad] = np.nan
     return cu + x0, cv + y0, sig

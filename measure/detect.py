@@ -26,14 +26,15 @@ def detect(img: np.ndarray, polarity: str = "bright", block: int = 51, offset: f
     """Candidate targets in a single-channel image (any dtype).
 
     ``polarity``: "bright" (retro-reflective on dark) or "dark" (printed dots on white).
-    Threshold: pixel > local mean (box ``block``) + ``offset`` (default: 5 × the image's
-    robust noise); ``min_fill``: the component's area over that of its moment ellipse.
+    Threshold: pixel > local mean (box ``block``) + ``offset`` (default: 5 × the robust
+    noise of the image minus its local mean); ``min_fill``: the component's area over that of its moment ellipse.
     """
     a = img.astype(np.float64)
     if polarity == "dark":
         a = a.max() - a
     local = cv2.blur(a, (block, block))
-    noise = 1.4826 * np.median(np.abs(a - np.median(a))) + 1e-12
+    hp = a - local  # the robust noise of the high-passed image, not its global spread
+    noise = 1.4826 * np.median(np.abs(hp - np.median(hp))) + 1e-12
     off = 5 * noise if offset is None else offset
     mask = (a > local + off).astype(np.uint8)
     n, lab, stats, cent = cv2.connectedComponentsWithStats(mask, connectivity=8)

@@ -132,8 +132,12 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
                        int(det.get("max_area", 20000)), float(det.get("min_fill", 0.6)))
         if len(blobs.centre):
             half = int(min(np.ceil(blobs.bbox[:, 2:].max() / 2) + int(cen.get("margin_px", 4)), 64))
-            c = measure_centres(img, blobs.centre, half, estimator, polarity, gain)
-            di, ti, dist, flagged = identify(c.uv, ap, gate)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                c = measure_centres(img, blobs.centre, half, estimator, polarity, gain)
+            valid = np.flatnonzero(np.isfinite(c.uv).all(axis=1) & np.isfinite(c.sigma))
+            blobs.rejected["no centre"] = int(len(blobs.centre) - len(valid))
+            di, ti, dist, flagged = identify(c.uv[valid], ap, gate)
+            di = valid[di]
         else:
             di = ti = np.zeros(0, int)
             dist, flagged = np.zeros(0), np.zeros(0, bool)

@@ -1,0 +1,124 @@
+"""Measurement (issue 5, first part): detection and centring of rendered targets against
+the renderer's truth, identification by driveback, and the command line."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from adjust.design.design_file import load_design
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def plate_render(tmp_path_factory):
+    pytest.importorskip("mitsuba")
+    from render.renderer import Renderer, RenderSettings
+    from render.variant import choose_variant
+    if choose_variant().startswith("scalar"):
+        pytest.skip("Mitsuba's scalar variant only: too slow for this test")
+    sys.path.insert(0, str(ROOT / "tests"))
+    from test_render import PLATE
+    from adjust.design.visibility import visibility
+    from render.scene import disc_centres
+    from render.truth import target_truth
+    tmp = tmp_path_factory.mktemp("plate")
+    p = tmp / "plate.toml"
+    p.write_text(PLATE.replace("diameter = 0.07", "diameter = 0.03"))
+    d = load_design(p)
+    cam = d.cameras["distorted"].camera
+    s = RenderSettings(spp=256, crop=False, dark_reflectance=0.05)
+    r = Renderer(d, s, tmp / "scene")
+    t = d.targets
+    centres = disc_centres(t, s.offset)
+    out = []
+    for st in d.stations:
+        img = r.render_image(cam, st.R, st.X0, 3)
+        vis = visibility([cam], st.R[None], st.X0[None], centres, t.normal, t.diameter, d.triangles, 8.0, 80.0)
+        proj, ell, axes = target_truth(cam, st.R, st.X0, centres, t.normal, 0.5 * t.diameter)
+        out.append((st, img, vis.visible[0], ell, axes))
+    return d, cam, centres, out
+
+
+@pytest.mark.parametrize("estimator, limit", [("centroid", 0.01), ("squared", 0.05), ("ellipse", 0.05)])
+def test_estimators_on_noiseless_renders(plate_render, estimator, limit):
+    from measure.centre import measure_centres
+    from measure.detect import detect
+    from measure.identify import Approximation, identify
+    d, cam, centres, renders = plate_render
+    errs = []
+    for st, img, visible, ell, axes in renders:
+        blobs = detect(img, "bright")
+        half = int(np.ceil(axes[visible].max())) + 4
+        c = measure_centres(img, blobs.centre, half, estimator)
+        ap = Approximation(cam, st.R, st.X0, list(d.targets.ids), centres)
+        i, j, dist, flagged = identify(c.uv, ap, gate=3.0)
+        assert not flagged.any()
+        assert len(i) >= 0.9 * visible.sum()  # nearly every visible target found and identified
+        inside = np.flatnonzero((ell[:, 0] > 0) & (ell[:, 0] < cam.width_px) & (ell[:, 1] > 0) & (ell[:, 1] < cam.height_px))
+        assert set(j) <= set(inside)  # only targets that are in the image (some near the edge too)
+        v = visible[j]
+        errs.append(c.uv[i[v]] - ell[j[v]])
+    err = np.concatenate(errs)
+    rms = np.sqrt(np.mean(err**2))
+    print(f"{estimator}: {rms:.4f} px RMS against the truth ellipse centres ({len(err)} targets)")
+    assert rms < limit
+
+
+def test_identification_survives_perturbed_approximations(plate_render):
+    from adjust.rotation import rotation_from_vector
+    from measure.centre import measure_centres
+    from measure.detect import detect
+    from measure.identify import Approximation, identify
+    d, cam, centres, renders = plate_render
+    st, img, visible, ell, axes = renders[0]
+    blobs = detect(img, "bright")
+    c = measure_centres(img, blobs.centre, int(np.ceil(axes[visible].max())) + 4)
+    rng = np.random.default_rng(4)
+    bad = Approximation(cam, rotation_from_vector(rng.normal(0, 0.004, 3)) @ st.R, st.X0 + rng.normal(0, 0.01, 3),
+                        list(d.targets.ids), centres)
+    i, j, dist, flagged = identify(c.uv, bad, gate=8.0)
+    kept = ~flagged
+    truth_j = np.argmin(np.linalg.norm(c.uv[i][:, None] - ell[None], axis=2), axis=1)
+    assert np.all(j[kept] == truth_j[kept])  # no wrong identification survives unflagged
+    assert kept.sum() >= 0.8 * visible.sum()
+
+
+def test_kembla_measure_on_a_render_with_one_bad_image(tmp_path):
+    pytest.importorskip("mitsuba")
+    study = ROOT / "studies" / "cube-render.toml"
+    out = tmp_path / "render"
+    r = subprocess.run([sys.executable, "-m", "experiments.cli", "render", str(study), "--out", str(out), "--quiet"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr
+    (out / "images" / "R1.3.png").write_bytes(b"not a png")
+    m = tmp_path / "measure.toml"
+    m.write_text(f"""
+[images]
+folder = "{out / 'images'}"
+[identification]
+source = "truth"
+design = "{study}"
+truth = "{out}"
+gate_px = 4
+""")
+    p = subprocess.run([sys.executable, "-m", "experiments.cli", "measure", str(m), "--out", str(tmp_path / "m"),
+                        "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    errors = [ln for ln in p.stderr.splitlines() if "error" in ln]
+    assert p.returncode == 2 and len(errors) == 1 and "R1.3.png: cannot read the image" in errors[0], p.stderr
+    s = json.loads((tmp_path / "m" / "summary.json").read_text())
+    assert "error" in s["images"]["R1.3"]
+    assert all(s["images"][k]["matched"] >= 0.9 * s["images"][k]["found"] for k in s["images"] if k != "R1.3")
+    truth = {}
+    for line in (out / "truth" / "targets.csv").read_text().splitlines()[1:]:
+        f = [x.strip() for x in line.split(",")]
+        truth[(f[0], f[1])] = (float(f[4]), float(f[5]))
+    rows = [ln.split(",") for ln in (tmp_path / "m" / "observations.csv").read_text().splitlines()[1:]]
+    assert len(rows) > 100 and not any(r[0].strip() == "R1.3" for r in rows)
+    d = np.array([[float(r[2]) - truth[(r[0].strip(), r[1].strip())][0],
+                   float(r[3]) - truth[(r[0].strip(), r[1].strip())][1]] for r in rows])
+    assert np.sqrt(np.mean(d**2)) < 0.1  # noisy 16-bit images, 16 spp: well within a tenth of a pixel

@@ -7,7 +7,6 @@ problem raises :class:`~adjust.errors.InputError` naming the file and the field.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from .errors import InputError
 from .network import FIXED, FREE, WEIGHTED, CameraSetup, Network, State
 from .rotation import rotation_from_atk, rotation_from_opk
 from .tables import first_row, is_number, read_table
-from .toml_fields import TomlFields
+from .toml_fields import TomlFields, load_toml
 
 
 @dataclass
@@ -84,16 +83,7 @@ def _camera(ctx: TomlFields, i: int, t: dict) -> CameraSetup:
 
 def load_project(path) -> Project:
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc}") from None
-    try:
-        doc = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid TOML: {exc}") from None
+    doc = load_toml(path)
     ctx = TomlFields(path)
     cams = doc.get("camera")
     if not isinstance(cams, list) or not cams:

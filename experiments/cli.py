@@ -80,14 +80,20 @@ def _design(args) -> int:
     return 0
 
 
-def _render(args) -> int:
-    from render.study import render_study
-
+def _progress_bar(quiet: bool):
+    """A progress bar over images on stderr: progress(k, n, label, what)."""
     def progress(k, n, label, how):
-        if not args.quiet:
+        if not quiet:
             bar = "#" * int(30 * k / n)
             print(f"\r  [{bar:<30}] {k}/{n} {label}: {how}" + " " * 10, end="" if k < n else "\n",
                   file=sys.stderr, flush=True)
+    return progress
+
+
+def _render(args) -> int:
+    from render.study import render_study
+
+    progress = _progress_bar(args.quiet)
 
     t0 = time.perf_counter()
     info = render_study(args.study, args.out, args.noiseless, progress)
@@ -100,11 +106,7 @@ def _render(args) -> int:
 def _measure(args) -> int:
     from measure.run import run_measure
 
-    def progress(k, n, label, how):
-        if not args.quiet:
-            bar = "#" * int(30 * k / n)
-            print(f"\r  [{bar:<30}] {k}/{n} {label}: {how}" + " " * 10, end="" if k < n else "\n",
-                  file=sys.stderr, flush=True)
+    progress = _progress_bar(args.quiet)
 
     failures = run_measure(args.measure, args.out, progress, lambda *a: print(*a, file=sys.stderr))
     if not args.quiet:

@@ -11,14 +11,13 @@ and targets), ``truth`` (a ``kembla render`` output folder: true orientations) o
 from __future__ import annotations
 
 import json
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from adjust.errors import InputError
 from adjust.tables import atomic_write_json, atomic_write_text, format_csv, read_table
-from adjust.toml_fields import TomlFields
+from adjust.toml_fields import TomlFields, load_toml
 
 from .centre import ESTIMATORS, measure_centres
 from .detect import detect
@@ -95,12 +94,7 @@ def _read_image(path: Path, camera) -> np.ndarray:
 def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int:
     """Measure every image; returns the number of images that could not be measured."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid TOML: {exc}") from None
+    doc = load_toml(path)
     f = TomlFields(path)
     det = doc.get("detection", {})
     polarity = det.get("polarity", "bright")

@@ -13,7 +13,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +21,7 @@ from adjust.design.visibility import visibility
 from adjust.errors import InputError
 from adjust.rotation import opk_from_rotation
 from adjust.tables import atomic_write_json, atomic_write_text, format_csv
+from adjust.toml_fields import load_toml
 
 from .renderer import RenderSettings
 from .sensor_model import SensorModel
@@ -31,7 +31,7 @@ CACHE_VERSION = "kembla-render-1"
 
 
 def load_settings(path: Path) -> RenderSettings:
-    doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    doc = load_toml(path)
     r = dict(doc.get("render", {}))
     known = RenderSettings.__dataclass_fields__
     for k in r:

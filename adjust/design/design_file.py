@@ -4,7 +4,6 @@ relative to the file; every problem raises InputError naming file and field."""
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -14,7 +13,7 @@ import trimesh
 from ..camera import IO_NAMES
 from ..errors import InputError
 from ..tables import read_table
-from ..toml_fields import TomlFields
+from ..toml_fields import TomlFields, load_toml
 from . import objects, stations as st_gen
 from .catalogue import CATALOGUE, CatalogueCamera, digital_camera
 from .intersect import points_inside
@@ -80,12 +79,7 @@ def _camera(ctx, t, where) -> CatalogueCamera:
 
 def load_design(path) -> Design:
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid TOML: {exc}") from None
+    doc = load_toml(path)
     ctx = TomlFields(path)
     meta = doc.get("design", {})
     seed = int(meta.get("seed", 1))

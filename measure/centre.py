@@ -9,7 +9,9 @@ vectorised over the stack. Pixel (i, j) has its centre at (i + 0.5, j + 0.5)
   pixels so that partly covered edge pixels count);
 * ``squared``: the same with squared weights;
 * ``ellipse``: an ellipse fitted to sub-pixel edge points (the half-level crossing along
-  64 rays from the centroid, linear interpolation), not to integer contour pixels.
+  64 rays from the centroid, linear interpolation), not to integer contour pixels;
+* ``lsm``: least-squares template matching of a blurred-edge ellipse model
+  (``measure.lsm``), weighted by the pixel variances.
 
 Each centre carries a sigma from propagated pixel noise (centroids:
 σ_u² = Σ (∂u/∂I_i)² σ_i², σ_i² = σ_b² + K·(I_i − b) with σ_b the background noise and K
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import map_coordinates, maximum_filter
 
-ESTIMATORS = ("centroid", "squared", "ellipse")
+ESTIMATORS = ("centroid", "squared", "ellipse", "lsm")
 
 
 @dataclass
@@ -69,7 +71,7 @@ def measure_centres(img: np.ndarray, rough: np.ndarray, half: int, estimator: st
     var_i = noise[:, None, None] ** 2 + (np.maximum(w, 0) * gain_dn_per_e if gain_dn_per_e else 0.0)
     grid = np.arange(2 * half) + 0.5
     U, V = grid[None, None, :], grid[None, :, None]
-    if estimator in ("centroid", "ellipse"):
+    if estimator in ("centroid", "ellipse", "lsm"):
         s = w.sum(axis=(1, 2))
         cu = (w * U).sum(axis=(1, 2)) / s
         cv = (w * V).sum(axis=(1, 2)) / s
@@ -87,6 +89,15 @@ def measure_centres(img: np.ndarray, rough: np.ndarray, half: int, estimator: st
     sigma = np.sqrt(0.5 * (vu + vv))
     if estimator == "ellipse":
         cu, cv, sigma = _ellipse_fit(w, cu, cv, peak, half)
+    elif estimator == "lsm":
+        from .lsm import fit
+        raw = stack - b[:, None, None]
+        radius = np.sqrt(np.maximum(mask.sum(axis=(1, 2)) - 0.0, 1.0) / np.pi) - 1.0
+        var_all = noise[:, None, None] ** 2 + (np.maximum(raw, 0) * gain_dn_per_e if gain_dn_per_e else 0.0)
+        # noiseless windows: any common variance gives the same fit
+        var_all = np.maximum(var_all, 1e-12 * np.maximum(peak, 1e-300)[:, None, None] ** 2)
+        uv, sigma, _ = fit(raw, np.stack([cu, cv], 1), np.maximum(radius, 1.0), var_all)
+        cu, cv = uv[:, 0], uv[:, 1]
     return Centres(np.stack([cu + u0, cv + v0], axis=1), sigma, peak, b, noise)
 
 

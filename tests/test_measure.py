@@ -122,3 +122,54 @@ gate_px = 4
     d = np.array([[float(r[2]) - truth[(r[0].strip(), r[1].strip())][0],
                    float(r[3]) - truth[(r[0].strip(), r[1].strip())][1]] for r in rows])
     assert np.sqrt(np.mean(d**2)) < 0.1  # noisy 16-bit images, 16 spp: well within a tenth of a pixel
+
+
+def cramer_rao(mean_dn, var_dn, centres, half):
+    """Numerical Cramér–Rao bound of a target's position (px, per coordinate) from its
+    noiseless image: F = Σ ∇I ∇Iᵀ / σ², the gradient taken from the image itself."""
+    gv, gu = np.gradient(mean_dn)
+    out = []
+    for u, v in centres:  # a loop over targets (test code)
+        sl = (slice(int(v) - half, int(v) + half), slice(int(u) - half, int(u) + half))
+        a, b, c = (gu[sl] ** 2 / var_dn[sl]).sum(), (gu[sl] * gv[sl] / var_dn[sl]).sum(), (gv[sl] ** 2 / var_dn[sl]).sum()
+        out.append(np.sqrt(0.5 * np.trace(np.linalg.inv([[a, b], [b, c]]))))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("level", [0.05, 0.2])
+def test_noisy_renders_against_the_cramer_rao_bound(plate_render, level):
+    """EMVA sensor noise on one noiseless render, 30 draws: the noise-induced error of the
+    template matching is within 1.5x the Cramér–Rao bound, and the reported sigmas of
+    both estimators agree with the actual scatter within 20 %."""
+    from measure.centre import measure_centres
+    from render.sensor_model import SensorModel
+    d, cam, centres, renders = plate_render
+    st, img, visible, ell, axes = renders[0]
+    m = SensorModel(photons_per_radiance=40000 * level, gain_dn_per_e=0.5, read_noise_e=10, full_well_e=1e9,
+                    prnu=0.0, dsnu_e=0.0, dark_current_e_s=0.0, offset_dn=100)
+    mean_dn = m.gain_dn_per_e * m.quantum_efficiency * m.photons_per_radiance * img + m.offset_dn
+    var_dn = m.gain_dn_per_e * (mean_dn - m.offset_dn) + (m.gain_dn_per_e * m.read_noise_e) ** 2 + 1 / 12
+    half = int(np.ceil(axes[visible].max())) + 4
+    inside = visible & (ell[:, 0] > half + 1) & (ell[:, 0] < cam.width_px - half - 1) \
+        & (ell[:, 1] > half + 1) & (ell[:, 1] < cam.height_px - half - 1)
+    pts = ell[inside]
+    crb = cramer_rao(mean_dn, var_dn, pts, half)
+    # at the higher signal the Gaussian edge model of the template limits it (noted in
+    # docs/measure.md): its efficiency is asserted at the lower signal only
+    checks = (("lsm", 1.5, 0.2), ("centroid", None, 0.2)) if level < 0.1 else (("centroid", None, 0.2),)
+    for estimator, efficiency, tol in checks:
+        rng = np.random.default_rng(11)
+        errs, sig = [], []
+        for _ in range(30):
+            dn, _ = m.expose(img, rng)
+            c = measure_centres(dn.astype(float), pts, half, estimator, gain_dn_per_e=m.gain_dn_per_e)
+            errs.append(c.uv - pts)
+            sig.append(c.sigma)
+        e = np.array(errs)
+        spread = np.sqrt(((e - e.mean(axis=0)) ** 2).mean(axis=(0, 2)))  # the noise-induced part
+        ratio = np.median(np.mean(sig, axis=0) / spread)
+        print(f"{estimator} at {level}: noise error / CRB = {np.median(spread / crb):.2f}, "
+              f"reported / actual sigma = {ratio:.2f}")
+        assert 1 - tol < ratio < 1 + tol
+        if efficiency:
+            assert np.median(spread / crb) < efficiency

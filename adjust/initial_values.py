@@ -63,7 +63,7 @@ def resect_linear(xyz: np.ndarray, xn: np.ndarray):
     """R_cam_world and X0 from known points and normalised image coordinates."""
     centre = xyz.mean(axis=0)
     _, sv, Vt = np.linalg.svd(xyz - centre)
-    if sv[2] < 1e-3 * sv[0]:
+    if sv[2] < 2e-2 * sv[0]:  # (nearly) planar: the DLT would be ill-conditioned
         if len(xyz) < 4:
             raise AdjustmentError("resection needs at least four known points")
         e = np.stack([Vt[0], Vt[1], np.cross(Vt[0], Vt[1])])  # right-handed plane frame
@@ -91,20 +91,39 @@ def resect_linear(xyz: np.ndarray, xn: np.ndarray):
 
 
 def refine_resection(net: Network, io, R, X0, xyz, j: int, known: np.ndarray, iterations: int = 15):
-    """Gauss-Newton on the six exterior parameters of image j (points and IO held)."""
+    """Gauss-Newton on the six exterior parameters of image j (points and IO held), with
+    step halving: a step that does not lower the residuals is not taken, so a poor
+    linear start cannot run away."""
     sel = (net.obs_image == j) & known[net.obs_point]
     xy, cov = net.observations_mm()
     xy, cov = xy[sel], cov[sel]
+    blocks = net.image_block[[j] * sel.sum()]
+    zeros = np.zeros(sel.sum(), int)
+
+    def equations(Rj, X0j, jac=True):
+        return image_equations(io, Rj[None], X0j[None], xyz, blocks, zeros, net.obs_point[sel], xy, cov, jac)
+
+    def cost(Rj, X0j):
+        e = equations(Rj, X0j, False)["e"]
+        return float((e**2).sum()) if np.all(np.isfinite(e)) else np.inf
+
     Rj, X0j = R.copy(), X0.copy()
+    c0 = cost(Rj, X0j)
     for _ in range(iterations):
-        out = image_equations(io, Rj[None], X0j[None], xyz, net.image_block[[j] * sel.sum()],
-                              np.zeros(sel.sum(), int), net.obs_point[sel], xy, cov)
+        out = equations(Rj, X0j)
         J = out["J_eo"].reshape(-1, 6)
-        e = out["e"].ravel()
-        dx = np.linalg.lstsq(J, -e, rcond=None)[0]
-        Rj = rotation_from_vector(dx[:3]) @ Rj
-        X0j = X0j + dx[3:]
-        if np.abs(dx).max() < 1e-12 * max(1.0, np.abs(X0j).max()):
+        dx = np.linalg.lstsq(J, -out["e"].ravel(), rcond=None)[0]
+        t = 1.0
+        while t > 1e-4:  # backtracking
+            Rt, X0t = rotation_from_vector(t * dx[:3]) @ Rj, X0j + t * dx[3:]
+            ct = cost(Rt, X0t)
+            if ct < c0:
+                break
+            t *= 0.5
+        if t <= 1e-4:
+            break
+        Rj, X0j, c0 = Rt, X0t, ct
+        if np.abs(t * dx).max() < 1e-12 * max(1.0, np.abs(X0j).max()):
             break
     return Rj, X0j
 

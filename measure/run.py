@@ -107,6 +107,8 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
     gain = cen.get("gain_dn_per_e")
     ident = doc.get("identification", {})
     gate = f.number(ident, "gate_px", "[identification]", 8.0, positive=True)
+    # an estimated sigma below this is not credible (model errors): it is floored
+    sigma_floor = f.number(cen, "sigma_floor_px", "[centre]", 0.01, positive=True)
     images = _image_list(f, doc.get("images", {}))
     approx = _approximations(f, ident)
     rows, summary, failures = [], {}, 0
@@ -125,9 +127,21 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
         blobs = detect(img, polarity, int(det.get("block", 51)), det.get("offset"), int(det.get("min_area", 6)),
                        int(det.get("max_area", 20000)), float(det.get("min_fill", 0.6)))
         if len(blobs.centre):
-            half = int(min(np.ceil(blobs.bbox[:, 2:].max() / 2) + int(cen.get("margin_px", 4)), 64))
-            with np.errstate(invalid="ignore", divide="ignore"):
-                c = measure_centres(img, blobs.centre, half, estimator, polarity, gain)
+            # windows sized per blob, in a few size classes (one vectorised pass per class),
+            # so that a large blob's window does not take in a small one's neighbours
+            margin = int(cen.get("margin_px", 4))
+            need = np.ceil(blobs.bbox[:, 2:].max(axis=1) / 2) + margin
+            classes = np.array([6, 8, 12, 16, 24, 32, 48, 64])
+            cls = np.minimum(np.searchsorted(classes, need), len(classes) - 1)
+            uv = np.full((len(need), 2), np.nan)
+            sig, peak, bg, nz = (np.full(len(need), np.nan) for _ in range(4))
+            for q in np.unique(cls):  # a loop over window-size classes
+                sel = np.flatnonzero(cls == q)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    cq = measure_centres(img, blobs.centre[sel], int(classes[q]), estimator, polarity, gain)
+                uv[sel], sig[sel], peak[sel], bg[sel], nz[sel] = cq.uv, cq.sigma, cq.peak, cq.background, cq.noise
+            from .centre import Centres
+            c = Centres(uv, sig, peak, bg, nz)
             valid = np.flatnonzero(np.isfinite(c.uv).all(axis=1) & np.isfinite(c.sigma))
             blobs.rejected["no centre"] = int(len(blobs.centre) - len(valid))
             di, ti, dist, flagged = identify(c.uv[valid], ap, gate)
@@ -139,7 +153,8 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
         if len(di):
             rows.append({"image": np.full(keep.sum(), image_id, dtype=object),
                          "point": np.asarray(ap.point_ids, dtype=object)[ti[keep]],
-                         "x_px": c.uv[di[keep], 0], "y_px": c.uv[di[keep], 1], "sigma_px": c.sigma[di[keep]],
+                         "x_px": c.uv[di[keep], 0], "y_px": c.uv[di[keep], 1],
+                         "sigma_px": np.maximum(c.sigma[di[keep]], sigma_floor),
                          "peak": c.peak[di[keep]], "background": c.background[di[keep]],
                          "noise": c.noise[di[keep]], "area_px": blobs.area[di[keep]], "match_px": dist[keep]})
         summary[image_id] = {"found": int(len(blobs.centre)), "matched": int(keep.sum()),

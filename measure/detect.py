@@ -1,6 +1,12 @@
 """Finding candidate target images: a local (adaptive) threshold suited to uneven
 illumination, connected components, and filters on area, shape, contrast and
-saturation; rejected candidates are counted by reason."""
+saturation; rejected candidates are counted by reason.
+
+For speed on large images the local mean is taken on a 4x reduced image and
+interpolated back, the robust noise on a subsample, and components are labelled on the
+mask reduced 2x by a 2x2 maximum (targets closer than two pixels merge and fail the
+shape test); moments then come from the full-resolution mask pixels.
+"""
 
 from __future__ import annotations
 
@@ -20,6 +26,16 @@ class Blobs:
     rejected: dict = field(default_factory=dict)
 
 
+def _local_mean(a: np.ndarray, block: int) -> np.ndarray:
+    H, W = a.shape
+    f = 4 if min(H, W) >= 16 * block // 4 else 1
+    if f == 1:
+        return cv2.blur(a, (block, block))
+    small = cv2.resize(a, (W // f, H // f), interpolation=cv2.INTER_AREA)
+    k = max(3, (block // f) | 1)
+    return cv2.resize(cv2.blur(small, (k, k)), (W, H), interpolation=cv2.INTER_LINEAR)
+
+
 def detect(img: np.ndarray, polarity: str = "bright", block: int = 51, offset: float | None = None,
            min_area: int = 6, max_area: int = 20000, min_fill: float = 0.6, min_contrast: float | None = None,
            saturation: float | None = None) -> Blobs:
@@ -27,23 +43,47 @@ def detect(img: np.ndarray, polarity: str = "bright", block: int = 51, offset: f
 
     ``polarity``: "bright" (retro-reflective on dark) or "dark" (printed dots on white).
     Threshold: pixel > local mean (box ``block``) + ``offset`` (default: 5 × the robust
-    noise of the image minus its local mean); ``min_fill``: the component's area over that of its moment ellipse.
+    noise of the image minus its local mean); ``min_fill``: the component's area over
+    that of its moment ellipse.
     """
-    a = img.astype(np.float64)
+    a = np.asarray(img, dtype=np.float32)
     if polarity == "dark":
-        a = a.max() - a
-    local = cv2.blur(a, (block, block))
-    hp = a - local  # the robust noise of the high-passed image, not its global spread
-    noise = 1.4826 * np.median(np.abs(hp - np.median(hp))) + 1e-12
-    off = 5 * noise if offset is None else offset
-    mask = (a > local + off).astype(np.uint8)
-    n, lab, stats, cent = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    stats, cent = stats[1:], cent[1:] + 0.5  # OpenCV centres at integers -> ours
-    area = stats[:, cv2.CC_STAT_AREA].astype(float)
-    x, y, w, h = (stats[:, i] for i in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
-    H, W = a.shape
+        a = float(a.max()) - a
+    local = _local_mean(a, block)
+    hp = a - local
+    sub = hp[::7, ::7]
+    noise = 1.4826 * float(np.median(np.abs(sub - np.median(sub)))) + 1e-12
+    off = 5 * noise if offset is None else float(offset)
+    mask = cv2.compare(hp, off, cv2.CMP_GT)  # 255 where above
+    H, W = mask.shape
+    He, We = H - H % 2, W - W % 2
+    pooled = cv2.dilate(mask[:He, :We], np.ones((2, 2), np.uint8), anchor=(0, 0))[::2, ::2]
+    n, lab, _, _ = cv2.connectedComponentsWithStats(pooled, connectivity=8)
+    pts = cv2.findNonZero(mask[:He, :We])
     reasons = {r: 0 for r in REJECT_REASONS}
-    keep = np.ones(len(area), bool)
+    if pts is None or n <= 1:
+        return Blobs(np.zeros((0, 2)), np.zeros((0, 4), int), np.zeros(0), reasons)
+    pts = pts.reshape(-1, 2)
+    xs, ys = pts[:, 0].astype(np.int64), pts[:, 1].astype(np.int64)
+    labels = lab[ys // 2, xs // 2] - 1
+    m = n - 1
+    area = np.bincount(labels, minlength=m).astype(float)
+    mx = np.bincount(labels, xs, m) / np.maximum(area, 1)
+    my = np.bincount(labels, ys, m) / np.maximum(area, 1)
+    x0 = np.full(m, W)
+    y0 = np.full(m, H)
+    x1 = np.full(m, -1)
+    y1 = np.full(m, -1)
+    np.minimum.at(x0, labels, xs)
+    np.minimum.at(y0, labels, ys)
+    np.maximum.at(x1, labels, xs)
+    np.maximum.at(y1, labels, ys)
+    dx, dy = xs - mx[labels], ys - my[labels]
+    cxx = np.bincount(labels, dx * dx, m) / np.maximum(area, 1) + 1 / 12
+    cyy = np.bincount(labels, dy * dy, m) / np.maximum(area, 1) + 1 / 12
+    cxy = np.bincount(labels, dx * dy, m) / np.maximum(area, 1)
+    ell_area = 4 * np.pi * np.sqrt(np.maximum(cxx * cyy - cxy**2, 1e-12))
+    keep = area > 0
 
     def drop(cond, why):
         nonlocal keep
@@ -52,31 +92,17 @@ def detect(img: np.ndarray, polarity: str = "bright", block: int = 51, offset: f
 
     drop(area < min_area, "too small")
     drop(area > max_area, "too large")
-    drop((x <= 0) | (y <= 0) | (x + w >= W) | (y + h >= H), "touches border")
-    # fill factor against the moment ellipse, from second moments of each component
-    idx = np.flatnonzero(keep)
-    if len(idx):
-        ys, xs = np.nonzero(lab)
-        labels = lab[ys, xs] - 1
-        sel = np.isin(labels, idx)
-        ys, xs, labels = ys[sel], xs[sel], labels[sel]
-        m = np.bincount(labels, minlength=len(area)).astype(float)
-        mx = np.bincount(labels, xs, len(area)) / np.maximum(m, 1)
-        my = np.bincount(labels, ys, len(area)) / np.maximum(m, 1)
-        dx, dy = xs - mx[labels], ys - my[labels]
-        cxx = np.bincount(labels, dx * dx, len(area)) / np.maximum(m, 1) + 1 / 12
-        cyy = np.bincount(labels, dy * dy, len(area)) / np.maximum(m, 1) + 1 / 12
-        cxy = np.bincount(labels, dx * dy, len(area)) / np.maximum(m, 1)
-        ell_area = 4 * np.pi * np.sqrt(np.maximum(cxx * cyy - cxy**2, 1e-12))
-        drop(area / ell_area < min_fill, "not elliptical")
-        if min_contrast is not None:
-            peak = np.zeros(len(area))
-            np.maximum.at(peak, labels, a[ys, xs])
-            drop(peak - local[np.clip(np.round(cent[:, 1]).astype(int), 0, H - 1),
-                              np.clip(np.round(cent[:, 0]).astype(int), 0, W - 1)] < min_contrast, "low contrast")
-        if saturation is not None:
-            sat = np.zeros(len(area), bool)
-            np.logical_or.at(sat, labels, img[ys, xs] >= saturation)
-            drop(sat, "saturated")
+    drop((x0 <= 0) | (y0 <= 0) | (x1 >= W - 1) | (y1 >= H - 1), "touches border")
+    drop(area / ell_area < min_fill, "not elliptical")
+    if min_contrast is not None:
+        peak = np.zeros(m)
+        np.maximum.at(peak, labels, hp[ys, xs])
+        drop(peak < min_contrast, "low contrast")
+    if saturation is not None:
+        sat = np.zeros(m, bool)
+        np.logical_or.at(sat, labels, np.asarray(img)[ys, xs] >= saturation)
+        drop(sat, "saturated")
     k = np.flatnonzero(keep)
-    return Blobs(cent[k], np.stack([x[k], y[k], w[k], h[k]], 1), area[k], reasons)
+    centre = np.stack([mx[k] + 0.5, my[k] + 0.5], axis=1)
+    bbox = np.stack([x0[k], y0[k], x1[k] - x0[k] + 1, y1[k] - y0[k] + 1], axis=1)
+    return Blobs(centre, bbox, area[k], reasons)

@@ -88,7 +88,7 @@ def _read_image(path: Path, camera) -> np.ndarray:
     if img.shape != (camera.height_px, camera.width_px):
         raise InputError(f"{path}: image is {img.shape[1]} x {img.shape[0]} px, the camera "
                          f"{camera.width_px} x {camera.height_px}")
-    return img.astype(np.float64)
+    return img  # native dtype: detection works on it, windows are converted when cut
 
 
 def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int:

@@ -29,6 +29,8 @@ class Approximation:
     X0: np.ndarray
     point_ids: list
     xyz: np.ndarray         # (n, 3) approximate object coordinates
+    normals: np.ndarray | None = None   # (n, 3) target normals, when known (eccentricity)
+    diameter: float | None = None       # target diameter (object units), when known
 
 
 def predict(ap: Approximation) -> np.ndarray:
@@ -61,22 +63,31 @@ def _resect(ap: Approximation, uv: np.ndarray, idx: np.ndarray) -> Approximation
                   uv, np.full(n, 1.0))
     io = net.block_prior()[0]
     R, X0 = refine_resection(net, io, ap.R, ap.X0, ap.xyz[idx], 0, np.ones(n, bool))
-    return Approximation(ap.camera, R, X0, ap.point_ids, ap.xyz)
+    return Approximation(ap.camera, R, X0, ap.point_ids, ap.xyz, ap.normals, ap.diameter)
+
+
+def eccentricity(ap: Approximation) -> np.ndarray:
+    """Predicted eccentricity (ellipse centre − projected centre, px) of every target of
+    the approximation, from the disc's conic (``adjust.target_image``)."""
+    from adjust.target_image import target_images
+    proj, ell, _ = target_images(ap.camera, ap.R, ap.X0, ap.xyz, ap.normals, 0.5 * ap.diameter)
+    return ell - proj
 
 
 def identify(detected: np.ndarray, ap: Approximation, gate: float = 8.0, refine: bool = True):
     """Matches of detections to targets: (detection idx, target idx, distance to the
-    final prediction, flagged mask for matches beyond the refined gate)."""
+    final prediction, flagged mask for matches beyond the refined gate, and the
+    approximation after the resection)."""
     pred = predict(ap)
     i, j, dist = assign(detected, pred, gate)
     if refine and len(i) >= 6:
         try:
             ap = _resect(ap, detected[i], j)
         except Exception:  # a degenerate resection keeps the first assignment
-            return i, j, dist, np.zeros(len(i), bool)
+            return i, j, dist, np.zeros(len(i), bool), ap
         pred = predict(ap)
         i, j, dist = assign(detected, pred, gate)
         # after the resection a correct match sits within a fraction of the gate
         flagged = dist > 0.5 * gate
-        return i, j, dist, flagged
-    return i, j, dist, np.zeros(len(i), bool)
+        return i, j, dist, flagged, ap
+    return i, j, dist, np.zeros(len(i), bool), ap

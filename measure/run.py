@@ -21,7 +21,7 @@ from adjust.toml_fields import TomlFields, load_toml
 
 from .centre import ESTIMATORS, measure_centres
 from .detect import detect
-from .identify import Approximation, identify
+from .identify import Approximation, eccentricity, identify
 
 
 def _approximations(f: TomlFields, ident: dict) -> dict:
@@ -34,7 +34,8 @@ def _approximations(f: TomlFields, ident: dict) -> dict:
         out = {}
         if source == "design":
             for s in design.stations:
-                out[s.label] = Approximation(design.cameras[s.camera].camera, s.R, s.X0, list(t.ids), t.xyz)
+                out[s.label] = Approximation(design.cameras[s.camera].camera, s.R, s.X0, list(t.ids), t.xyz,
+                                             t.normal, t.diameter)
             return out
         folder = (f.path.parent / str(ident.get("truth", ""))).resolve()
         try:
@@ -46,7 +47,8 @@ def _approximations(f: TomlFields, ident: dict) -> dict:
         for im in cams["images"]:
             base = design.cameras[im["camera"]].camera
             cam = replace(base, **im["interior"])
-            out[im["id"]] = Approximation(cam, np.array(im["R_cam_world"]), np.array(im["X0"]), list(t.ids), xyz)
+            out[im["id"]] = Approximation(cam, np.array(im["R_cam_world"]), np.array(im["X0"]), list(t.ids), xyz,
+                                          t.normal, t.diameter)
         return out
     if source == "adjustment":
         from adjust.bundle import adjust
@@ -105,6 +107,7 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
     if estimator not in ESTIMATORS:
         f.fail("[centre] field 'estimator'", f"must be one of {', '.join(ESTIMATORS)}")
     gain = cen.get("gain_dn_per_e")
+    correct_ecc = bool(cen.get("correct_eccentricity", False))
     ident = doc.get("identification", {})
     gate = f.number(ident, "gate_px", "[identification]", 8.0, positive=True)
     # an estimated sigma below this is not credible (model errors): it is floored
@@ -144,8 +147,13 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
             c = Centres(uv, sig, peak, bg, nz)
             valid = np.flatnonzero(np.isfinite(c.uv).all(axis=1) & np.isfinite(c.sigma))
             blobs.rejected["no centre"] = int(len(blobs.centre) - len(valid))
-            di, ti, dist, flagged = identify(c.uv[valid], ap, gate)
+            di, ti, dist, flagged, ap_refined = identify(c.uv[valid], ap, gate)
             di = valid[di]
+            if correct_ecc:  # measured centre of the ellipse -> projected centre of the disc
+                if ap.normals is None or ap.diameter is None:
+                    raise InputError(f"{path}: [centre] field 'correct_eccentricity': needs target normals and "
+                                     f"diameter (identification source 'design' or 'truth')")
+                c.uv[di] -= eccentricity(ap_refined)[ti]
         else:
             di = ti = np.zeros(0, int)
             dist, flagged = np.zeros(0), np.zeros(0, bool)

@@ -1,12 +1,6 @@
-"""Exact truth of every target image: where the disc centre projects, where the centre
-of its image ellipse lies, and the difference (the eccentricity a perfect centroid
-still has).
-
-The image of a circle under a pinhole is the conic A = M⁻ᵀ diag(1, 1, −r²) M⁻¹ with
-M = diag(−c, −c, 1) R [e1 e2 (C − X0)] the homography from the disc plane to ideal
-image coordinates; its centre solves A₂₂ x = −a (a the last column). The centre is then
-taken through the lens model (``Camera.measured_from_ideal``) into pixels, as the
-projected disc centre is.
+"""Exact truth of every target image: the projected disc centre and the centre of its
+image ellipse (``adjust.target_image``: conic, then the lens model), their difference
+(the eccentricity), and the exact area centroid of the distorted image.
 """
 
 from __future__ import annotations
@@ -14,36 +8,12 @@ from __future__ import annotations
 import numpy as np
 
 from adjust.design.visibility import REASONS
-
-
-def _plane_basis(n):
-    a = np.where(np.abs(n[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    e1 = np.cross(n, a)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    return e1, np.cross(n, e1)
+from adjust.target_image import plane_basis, target_images
 
 
 def target_truth(camera, R, X0, centres, normals, radius):
-    """Per target: projected centre (u, v), ellipse centre (u, v), semi-axes (px),
-    all in pixels of ``camera`` for the image (R, X0)."""
-    Xc = (centres - X0) @ R.T
-    proj = camera.project(Xc)
-    e1, e2 = _plane_basis(normals)
-    cols = np.stack([e1 @ R.T, e2 @ R.T, Xc], axis=2)  # (n, 3, 3): R e1, R e2, R (C - X0)
-    M = np.diag([-camera.c, -camera.c, 1.0]) @ cols
-    Mi = np.linalg.inv(M)
-    Q = np.diag([1.0, 1.0, -radius**2])
-    A = np.swapaxes(Mi, 1, 2) @ Q @ Mi
-    A2 = A[:, :2, :2]
-    centre = -np.linalg.solve(A2, A[:, :2, 2][..., None])[..., 0]  # ideal, relative to the pp
-    # semi-axes of the ideal ellipse (mm): x'A2x = k with k = c0'A2c0 - A33
-    k = np.einsum("ka,kab,kb->k", centre, A2, centre) - A[:, 2, 2]
-    w = np.linalg.eigvalsh(A2)
-    axes_mm = np.sqrt(np.abs(k[:, None] / w))
-    x, y = camera.measured_from_ideal(centre[:, 0], centre[:, 1])
-    ell = np.stack(camera.image_to_pixel(x, y), axis=1)
-    axes_px = axes_mm / camera.pixel_pitch_mm[0]
-    return proj, ell, np.sort(axes_px, axis=1)[:, ::-1]
+    """Projected centre, ellipse centre and semi-axes (pixels): ``adjust.target_image``."""
+    return target_images(camera, R, X0, centres, normals, radius)
 
 
 def image_centroid(camera, R, X0, centres, normals, radius, n: int = 512):
@@ -52,7 +22,7 @@ def image_centroid(camera, R, X0, centres, normals, radius, n: int = 512):
     (shoelace formula; error O(n⁻²)). Under strong distortion it differs from the
     distorted ellipse centre by a second-order term, about ½ ∂²Δ · ρ²/4 for an image of
     radius ρ: what a perfect centroid of the rendered image measures."""
-    e1, e2 = _plane_basis(normals)
+    e1, e2 = plane_basis(normals)
     th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
     rim = centres[:, None, :] + radius * (np.cos(th)[None, :, None] * e1[:, None, :]
                                           + np.sin(th)[None, :, None] * e2[:, None, :])

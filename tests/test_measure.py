@@ -56,7 +56,7 @@ def test_estimators_on_noiseless_renders(plate_render, estimator, limit):
         half = int(np.ceil(axes[visible].max())) + 4
         c = measure_centres(img, blobs.centre, half, estimator)
         ap = Approximation(cam, st.R, st.X0, list(d.targets.ids), centres)
-        i, j, dist, flagged = identify(c.uv, ap, gate=3.0)
+        i, j, dist, flagged, _ = identify(c.uv, ap, gate=3.0)
         assert not flagged.any()
         assert len(i) >= 0.9 * visible.sum()  # nearly every visible target found and identified
         inside = np.flatnonzero((ell[:, 0] > 0) & (ell[:, 0] < cam.width_px) & (ell[:, 1] > 0) & (ell[:, 1] < cam.height_px))
@@ -81,7 +81,7 @@ def test_identification_survives_perturbed_approximations(plate_render):
     rng = np.random.default_rng(4)
     bad = Approximation(cam, rotation_from_vector(rng.normal(0, 0.004, 3)) @ st.R, st.X0 + rng.normal(0, 0.01, 3),
                         list(d.targets.ids), centres)
-    i, j, dist, flagged = identify(c.uv, bad, gate=8.0)
+    i, j, dist, flagged, _ = identify(c.uv, bad, gate=8.0)
     kept = ~flagged
     truth_j = np.argmin(np.linalg.norm(c.uv[i][:, None] - ell[None], axis=2), axis=1)
     assert np.all(j[kept] == truth_j[kept])  # no wrong identification survives unflagged
@@ -173,3 +173,27 @@ def test_noisy_renders_against_the_cramer_rao_bound(plate_render, level):
         assert 1 - tol < ratio < 1 + tol
         if efficiency:
             assert np.median(spread / crb) < efficiency
+
+
+def test_eccentricity_correction_moves_centres_to_the_projected_disc_centres(plate_render):
+    """With the target diameter, its normal and the orientation known, the measured
+    ellipse centre is corrected to the projected disc centre (what the collinearity
+    equations model)."""
+    from adjust.target_image import target_images
+    from measure.centre import measure_centres
+    from measure.detect import detect
+    from measure.identify import Approximation, eccentricity, identify
+    d, cam, centres, renders = plate_render
+    st, img, visible, ell, axes = renders[1]  # the tilted view: real eccentricities
+    blobs = detect(img, "bright")
+    c = measure_centres(img, blobs.centre, int(np.ceil(axes[visible].max())) + 4)
+    ap = Approximation(cam, st.R, st.X0, list(d.targets.ids), centres, d.targets.normal, d.targets.diameter)
+    i, j, _, flagged, ap2 = identify(c.uv, ap, gate=3.0)
+    proj, ell_t, _ = target_images(cam, st.R, st.X0, centres, d.targets.normal, 0.5 * d.targets.diameter)
+    true_ecc = (ell_t - proj)[j]
+    predicted = eccentricity(ap2)[j]  # from the orientation resected out of the measurements
+    assert np.abs(true_ecc).max() > 0.005
+    assert np.abs(predicted - true_ecc).max() < 0.1 * np.abs(true_ecc).max()
+    raw = c.uv[i] - proj[j]
+    fixed = c.uv[i] - predicted - proj[j]
+    assert np.sqrt(np.mean(fixed**2)) < np.sqrt(np.mean(raw**2))  # closer to the disc centres

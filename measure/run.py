@@ -27,6 +27,12 @@ from .identify import Approximation, eccentricity, identify
 def _approximations(f: TomlFields, ident: dict) -> dict:
     """image id -> Approximation."""
     source = ident.get("source", "design")
+    if source == "coded":  # resolved per image from the markers it shows (coded_approximation)
+        from adjust.design.design_file import load_design
+        design = load_design(f.file(ident, "design", "[identification]"))
+        if not design.markers:
+            f.fail("[identification] field 'source'", "'coded' needs [[marker]] entries in the design")
+        return {"__coded__": design}
     if source in ("design", "truth"):
         from adjust.design.design_file import load_design
         design = load_design(f.file(ident, "design", "[identification]"))
@@ -62,6 +68,40 @@ def _approximations(f: TomlFields, ident: dict) -> dict:
             out[image_id] = Approximation(cam, st.R[j], st.X0[j], list(net.point_ids), st.xyz)
         return out
     f.fail("[identification] field 'source'", f"must be design, truth or adjustment, got {source!r}")
+
+
+def coded_approximation(img, design, camera):
+    """Orientation of an image from the coded markers it shows: AprilTag 36h11 corners
+    (``cv2.aruco``), the markers' world corners from the design, ``cv2.solvePnP`` with
+    the camera converted to OpenCV's model. Returns None when no marker is decoded."""
+    import cv2
+    from adjust.design.design_file import marker_corners
+    from adjust.opencv_model import to_opencv
+    a = np.asarray(img, dtype=np.float64)
+    lo, hi = np.percentile(a, [1, 99])  # robust range: bright targets must not crush the tags
+    a8 = np.clip(255 * (a - lo) / max(hi - lo, 1e-12), 0, 255).astype(np.uint8)
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11))
+    corners, ids, _ = det.detectMarkers(a8)
+    if ids is None or len(ids) == 0:
+        return None
+    by_id = {m["id"]: m for m in design.markers}
+    obj, pix = [], []
+    for cset, mid in zip(corners, ids.ravel()):  # a loop over decoded markers (few)
+        if int(mid) in by_id:
+            obj.append(marker_corners(by_id[int(mid)]))
+            pix.append(cset.reshape(4, 2))
+    if not obj:
+        return None
+    ocv = to_opencv(camera)
+    ok, rvec, tvec = cv2.solvePnP(np.concatenate(obj), np.concatenate(pix).astype(np.float64), ocv.K, ocv.dist,
+                                  flags=cv2.SOLVEPNP_IPPE if len(obj) == 1 else cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        return None
+    Rcv = cv2.Rodrigues(rvec)[0]
+    R = np.diag([1.0, -1.0, -1.0]) @ Rcv  # OpenCV's camera frame is ours with y, z reversed
+    X0 = -Rcv.T @ tvec.ravel()
+    t = design.targets
+    return Approximation(camera, R, X0, list(t.ids), t.xyz, t.normal, t.diameter)
 
 
 def _image_list(f: TomlFields, it: dict) -> list[tuple[str, Path]]:
@@ -115,12 +155,21 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
     images = _image_list(f, doc.get("images", {}))
     approx = _approximations(f, ident)
     rows, summary, failures = [], {}, 0
+    coded = approx.get("__coded__")
     for k, (image_id, ipath) in enumerate(images):  # a loop over images
         ap = approx.get(image_id)
         try:
-            if ap is None:
+            if coded is not None:
+                cam0 = next(iter(coded.cameras.values())).camera
+                img = _read_image(ipath, cam0)
+                ap = coded_approximation(img, coded, cam0)
+                if ap is None:
+                    raise InputError(f"{ipath}: fewer than one coded marker decoded: no orientation for image "
+                                     f"'{image_id}'")
+            elif ap is None:
                 raise InputError(f"{ipath}: no approximate orientation for image '{image_id}'")
-            img = _read_image(ipath, ap.camera)
+            else:
+                img = _read_image(ipath, ap.camera)
         except InputError as exc:
             say(f"kembla measure: error: {exc}")
             summary[image_id] = {"error": str(exc)}

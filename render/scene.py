@@ -44,6 +44,31 @@ def _disc_transform(mi, centre, normal, radius):
     return T @ mi.ScalarTransform4f().scale([radius, radius, 1.0])
 
 
+MARKER_BORDER = 0.25  # white margin around the black square, as a fraction of its side
+
+
+def _marker_shape(mi, m, folder: Path) -> dict:
+    """A coded marker: a rectangle with the AprilTag 36h11 image as its reflectance. With
+    to_world = look_at(c, c + n, up) @ scale(-h, h, 1) the image is not mirrored (checked
+    by detection in tests/test_measure.py)."""
+    import cv2
+    side = 240
+    tag = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11),
+                                        int(m["id"]), side)
+    pad = int(round(MARKER_BORDER * side))
+    img = np.full((side + 2 * pad, side + 2 * pad), 255, np.uint8)
+    img[pad:pad + side, pad:pad + side] = tag
+    path = folder / f"marker{int(m['id'])}.png"
+    cv2.imwrite(str(path), img)
+    h = 0.5 * m["size"] * (1 + 2 * MARKER_BORDER)
+    c, n = np.asarray(m["centre"], float), np.asarray(m["normal"], float)
+    T = mi.ScalarTransform4f().look_at(origin=list(map(float, c + 1e-4 * n)), target=list(map(float, c + n)),
+                                       up=list(map(float, m["up"])))
+    return {"type": "rectangle", "to_world": T @ mi.ScalarTransform4f().scale([-h, h, 1.0]),
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "bitmap", "filename": str(path),
+                                                        "filter_type": "nearest", "raw": True}}}
+
+
 def scene_dict(design, settings, sensor_props: dict, folder: Path | None = None) -> dict:
     """The scene dictionary for ``mi.load_dict``."""
     import mitsuba as mi
@@ -52,7 +77,7 @@ def scene_dict(design, settings, sensor_props: dict, folder: Path | None = None)
     retro = settings.material == "retro"
     obj_refl = settings.object_reflectance if not retro else settings.dark_reflectance
     d = {"type": "scene",
-         "integrator": {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
+         "integrator": {"type": "direct"},  # emitter and BSDF samples, MIS (ambient light needs both)
          "sensor": sensor_props,
          "object": {"type": "ply", "filename": _mesh_file(design.object_mesh, folder, "object"),
                     "bsdf": {"type": "diffuse", "reflectance": {"type": "uniform", "value": obj_refl}}},
@@ -63,6 +88,8 @@ def scene_dict(design, settings, sensor_props: dict, folder: Path | None = None)
                                 "bsdf": {"type": "diffuse", "reflectance": {"type": "uniform", "value": 0.3}}}
     if settings.ambient > 0:
         d["ambient"] = {"type": "constant", "radiance": {"type": "uniform", "value": settings.ambient}}
+    for k, m in enumerate(getattr(design, "markers", [])):
+        d[f"marker{k}"] = _marker_shape(mi, m, folder)
     r = 0.5 * design.targets.diameter
     centres = disc_centres(design.targets, settings.offset)
     for k in range(len(centres)):  # one shape per target (a scene description, not pixels)

@@ -27,7 +27,7 @@ from .renderer import RenderSettings
 from .sensor_model import SensorModel
 from .truth import image_centroid, target_truth, truth_rows
 
-CACHE_VERSION = "kembla-render-1"
+CACHE_VERSION = "kembla-render-2"  # bump whenever the rendering of pixels changes
 
 
 def load_settings(path: Path) -> RenderSettings:
@@ -114,7 +114,9 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
             radiance = np.load(cache)
             how = "cached"
         else:
-            wins = windows_for(ell, axes, visible, size, cam.width_px, cam.height_px) if settings.crop else None
+            # coded markers lie outside the target windows: studies with markers render full frames
+            crop = settings.crop and not design.markers
+            wins = windows_for(ell, axes, visible, size, cam.width_px, cam.height_px) if crop else None
             radiance = renderer.render_image(cam, R[j], X0[j], settings.seed * 7919 + j, wins).astype(np.float32)
             tmp = cache.with_name(f".{cache.stem}.tmp.npy")
             np.save(tmp, radiance)

@@ -197,3 +197,33 @@ def test_eccentricity_correction_moves_centres_to_the_projected_disc_centres(pla
     raw = c.uv[i] - proj[j]
     fixed = c.uv[i] - predicted - proj[j]
     assert np.sqrt(np.mean(fixed**2)) < np.sqrt(np.mean(raw**2))  # closer to the disc centres
+
+
+def test_coded_markers_identify_without_approximations(tmp_path):
+    """AprilTag markers placed by the renderer give each image's orientation (solvePnP);
+    the uncoded targets are then identified by driveback, with no approximations given."""
+    pytest.importorskip("mitsuba")
+    from render.variant import choose_variant
+    if choose_variant().startswith("scalar"):
+        pytest.skip("Mitsuba's scalar variant only: too slow for this test")
+    study = ROOT / "studies" / "cube-coded.toml"
+    out = tmp_path / "render"
+    r = subprocess.run([sys.executable, "-m", "experiments.cli", "render", str(study), "--out", str(out), "--quiet"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr
+    m = tmp_path / "measure.toml"
+    m.write_text(f'[images]\nfolder = "{out / "images"}"\n[identification]\nsource = "coded"\n'
+                 f'design = "{study}"\ngate_px = 6\n')
+    from measure.run import run_measure
+    assert run_measure(m, tmp_path / "m") == 0
+    truth = {}
+    for line in (out / "truth" / "targets.csv").read_text().splitlines()[1:]:
+        f = [x.strip() for x in line.split(",")]
+        truth.setdefault(f[0], {})[f[1]] = (float(f[4]), float(f[5]), f[8] == "1")
+    rows = [[x.strip() for x in ln.split(",")] for ln in (tmp_path / "m" / "observations.csv").read_text().splitlines()[1:]]
+    visible = sum(v[2] for img in truth.values() for v in img.values())
+    assert len(rows) >= 0.9 * visible
+    for img, pid, u, v, *_ in rows:  # every id is that of the nearest true target image
+        ids = list(truth[img])
+        P = np.array([truth[img][i][:2] for i in ids])
+        assert ids[int(np.nanargmin(np.hypot(P[:, 0] - float(u), P[:, 1] - float(v))))] == pid

@@ -47,6 +47,7 @@ class Design:
     candidates: list = field(default_factory=list)  # for --optimise
     criterion: dict = field(default_factory=dict)
     diameter: float | None = None   # D of the proportional precision (default: largest distance)
+    markers: list = field(default_factory=list)  # coded markers: dicts id, centre, normal, up, size
 
     @property
     def triangles(self) -> np.ndarray:
@@ -75,6 +76,33 @@ def _camera(ctx, t, where) -> CatalogueCamera:
     if io:
         cam = replace(cam, camera=replace(cam.camera, **io))
     return cam
+
+
+def _markers(ctx, doc) -> list:
+    """``[[marker]]``: coded AprilTag 36h11 markers (id, centre, normal, up, size: the
+    side of the black square, object units) placed on the object by the renderer."""
+    out = []
+    for k, m in enumerate(doc.get("marker", [])):
+        w = f"[[marker]] #{k + 1}"
+        n = ctx.vector(m, "normal", w)
+        up = ctx.vector(m, "up", w, default=[0.0, 0.0, 1.0])
+        if np.linalg.norm(n) == 0 or np.linalg.norm(np.cross(n, up)) < 1e-6:
+            ctx.fail(w, "'normal' must be non-zero and not parallel to 'up'")
+        out.append({"id": int(ctx.number(m, "id", w)), "centre": ctx.vector(m, "centre", w),
+                    "normal": n / np.linalg.norm(n), "up": up, "size": ctx.number(m, "size", w, positive=True)})
+    return out
+
+
+def marker_corners(marker) -> np.ndarray:
+    """World coordinates of a marker's four corners in OpenCV's order (top-left,
+    top-right, bottom-right, bottom-left of the marker image)."""
+    n = marker["normal"]
+    right = np.cross(marker["up"], n) * -1.0
+    right /= np.linalg.norm(right)
+    up = np.cross(n, right)
+    h = 0.5 * marker["size"]
+    c = marker["centre"]
+    return np.array([c - h * right + h * up, c + h * right + h * up, c + h * right - h * up, c - h * right - h * up])
 
 
 def load_design(path) -> Design:
@@ -254,4 +282,5 @@ def load_design(path) -> Design:
                   mesh, obstructions, targets, stations, control, control_sigma, bars, datum,
                   float(vis.get("margin_px", 10.0)), float(vis.get("max_incidence_deg", 75.0)),
                   float(vis.get("min_diameter_px", 0.0)), bool(vis.get("all_visible", False)),
-                  bool(an.get("noise", True)), fixed, inner, subsets, cands, criterion, diameter_D)
+                  bool(an.get("noise", True)), fixed, inner, subsets, cands, criterion, diameter_D,
+                  _markers(ctx, doc))

@@ -25,7 +25,7 @@ def _model(P, U, V):
     return b + a * ndtr(d / np.sqrt(s * s + 0.05**2))  # edge width kept above 0.05 px, smoothly
 
 
-def fit(w: np.ndarray, start_uv: np.ndarray, radius: np.ndarray, var: np.ndarray, iterations: int = 30):
+def fit(w: np.ndarray, start_uv: np.ndarray, radius: np.ndarray, var: np.ndarray, iterations: int = 100):
     """Fit every window of the stack ``w`` (k, S, S) (window coordinates, pixel centres
     at +0.5) by Levenberg–Marquardt. Returns centres (k, 2), their sigma (k,) and the
     parameters (k, 8)."""
@@ -70,7 +70,7 @@ def fit(w: np.ndarray, start_uv: np.ndarray, radius: np.ndarray, var: np.ndarray
         P = np.where(better[:, None], trial, P)
         c0 = np.where(better, c1, c0)
         lam = np.where(better, lam / 10, lam * 10)
-        if np.all(np.abs(dP[:, :2]) < 1e-7):
+        if np.all(np.abs(dP[:, :2]) < 1e-9) and np.all(lam < 1e-2):
             break
     D = np.einsum("kii->ki", N)
     ok = np.isfinite(N).all(axis=(1, 2)) & (D > 0).all(axis=1)

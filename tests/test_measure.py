@@ -154,9 +154,7 @@ def test_noisy_renders_against_the_cramer_rao_bound(plate_render, level):
         & (ell[:, 1] > half + 1) & (ell[:, 1] < cam.height_px - half - 1)
     pts = ell[inside]
     crb = cramer_rao(mean_dn, var_dn, pts, half)
-    # at the higher signal the Gaussian edge model of the template limits it (noted in
-    # docs/measure.md): its efficiency is asserted at the lower signal only
-    checks = (("lsm", 1.5, 0.2), ("centroid", None, 0.2)) if level < 0.1 else (("centroid", None, 0.2),)
+    checks = (("lsm", 1.5, 0.2), ("centroid", None, 0.2))
     for estimator, efficiency, tol in checks:
         rng = np.random.default_rng(11)
         errs, sig = [], []

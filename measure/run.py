@@ -140,8 +140,8 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
     f = TomlFields(path)
     det = doc.get("detection", {})
     polarity = det.get("polarity", "bright")
-    if polarity not in ("bright", "dark"):
-        f.fail("[detection] field 'polarity'", "must be 'bright' or 'dark'")
+    if polarity not in ("bright", "dark", "auto"):
+        f.fail("[detection] field 'polarity'", "must be 'bright', 'dark' or 'auto'")
     cen = doc.get("centre", {})
     estimator = cen.get("estimator", "centroid")
     if estimator not in ESTIMATORS:
@@ -176,8 +176,16 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
             failures += 1
             progress(k + 1, len(images), image_id, "failed")
             continue
-        blobs = detect(img, polarity, int(det.get("block", 51)), det.get("offset"), int(det.get("min_area", 6)),
-                       int(det.get("max_area", 20000)), float(det.get("min_fill", 0.6)))
+        args = (int(det.get("block", 51)), det.get("offset"), int(det.get("min_area", 6)),
+                int(det.get("max_area", 20000)), float(det.get("min_fill", 0.6)), det.get("min_contrast"),
+                det.get("saturation"))
+        pol = polarity
+        if polarity == "auto":  # the polarity that gives more target-like blobs
+            tries = {p: detect(img, p, *args) for p in ("bright", "dark")}
+            pol = max(tries, key=lambda p: len(tries[p].centre))
+            blobs = tries[pol]
+        else:
+            blobs = detect(img, pol, *args)
         if len(blobs.centre):
             # windows sized per blob, in a few size classes (one vectorised pass per class),
             # so that a large blob's window does not take in a small one's neighbours
@@ -190,7 +198,7 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
             for q in np.unique(cls):  # a loop over window-size classes
                 sel = np.flatnonzero(cls == q)
                 with np.errstate(invalid="ignore", divide="ignore"):
-                    cq = measure_centres(img, blobs.centre[sel], int(classes[q]), estimator, polarity, gain)
+                    cq = measure_centres(img, blobs.centre[sel], int(classes[q]), estimator, pol, gain)
                 uv[sel], sig[sel], peak[sel], bg[sel], nz[sel] = cq.uv, cq.sigma, cq.peak, cq.background, cq.noise
             from .centre import Centres
             c = Centres(uv, sig, peak, bg, nz)
@@ -214,7 +222,7 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
                          "sigma_px": np.maximum(c.sigma[di[keep]], sigma_floor),
                          "peak": c.peak[di[keep]], "background": c.background[di[keep]],
                          "noise": c.noise[di[keep]], "area_px": blobs.area[di[keep]], "match_px": dist[keep]})
-        summary[image_id] = {"found": int(len(blobs.centre)), "matched": int(keep.sum()),
+        summary[image_id] = {"polarity": pol, "found": int(len(blobs.centre)), "matched": int(keep.sum()),
                              "flagged": int(flagged.sum()), "unmatched": int(len(blobs.centre) - len(di)),
                              "rejected": blobs.rejected}
         progress(k + 1, len(images), image_id, f"{keep.sum()} of {len(blobs.centre)} identified")

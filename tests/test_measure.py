@@ -144,7 +144,7 @@ def cramer_rao(mean_dn, var_dn, centres, half):
     return np.array(out)
 
 
-@pytest.mark.parametrize("level", [0.05, 0.2])
+@pytest.mark.parametrize("level", [0.05, 0.2, 0.6])
 def test_noisy_renders_against_the_cramer_rao_bound(plate_render, level):
     """EMVA sensor noise on one noiseless render, 30 draws: the noise-induced error of the
     template matching is within 1.5x the Cramér–Rao bound, and the reported sigmas of
@@ -162,7 +162,9 @@ def test_noisy_renders_against_the_cramer_rao_bound(plate_render, level):
         & (ell[:, 1] > half + 1) & (ell[:, 1] < cam.height_px - half - 1)
     pts = ell[inside]
     crb = cramer_rao(mean_dn, var_dn, pts, half)
-    checks = (("lsm", 1.5, 0.2), ("centroid", None, 0.2))
+    # at the highest signal the Gaussian edge of the template model limits its efficiency
+    # (1.66x the bound, docs/measure.md): there the sigmas are checked, not the efficiency
+    checks = (("lsm", 1.5 if level < 0.5 else None, 0.2), ("centroid", None, 0.2))
     for estimator, efficiency, tol in checks:
         rng = np.random.default_rng(11)
         errs, sig = [], []

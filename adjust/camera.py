@@ -131,6 +131,18 @@ def correction(xb, yb, K1, K2, K3, P1, P2, B1, B2):
     return dx, dy
 
 
+def correction_basis(xb, yb):
+    """∂Δ/∂(K1 K2 K3 P1 P2 B1 B2) at (x̄, ȳ): Δ is linear in these, so these are also
+    the columns that fit them (numpy, (..., 2, 7))."""
+    r2 = xb * xb + yb * yb
+    r4 = r2 * r2
+    xy2 = 2.0 * xb * yb
+    z = np.zeros_like(xb)
+    bx = np.stack([xb * r2, xb * r4, xb * r4 * r2, r2 + 2.0 * xb * xb, xy2, xb, yb], axis=-1)
+    by = np.stack([yb * r2, yb * r4, yb * r4 * r2, xy2, r2 + 2.0 * yb * yb, z, z], axis=-1)
+    return np.stack([bx, by], axis=-2)
+
+
 def correction_jacobian(xb, yb, K1, K2, K3, P1, P2, B1, B2):
     """Partial derivatives of Δ with respect to (x̄, ȳ): returns (dΔx/dx̄, dΔx/dȳ,
     dΔy/dx̄, dΔy/dȳ). Plain arithmetic (see :func:`correction`)."""

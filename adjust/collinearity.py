@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import correction, correction_jacobian, remove_correction
+from .camera import correction, correction_basis, correction_jacobian, remove_correction
 
 
 def camera_frame(R: np.ndarray, X0: np.ndarray, xyz: np.ndarray, obs_image, obs_point) -> np.ndarray:
@@ -100,19 +100,8 @@ def image_equations(io: np.ndarray, R: np.ndarray, X0: np.ndarray, xyz: np.ndarr
     # observation: interior 0-9, δθ 10-12, X0 13-15, X 16-18) for speed.
     a11, a12, a21, a22 = correction_jacobian(xb, yb, *k)
     a11, a22 = a11 + 1.0, a22 + 1.0
-    r2 = xb * xb + yb * yb
-    r4 = r2 * r2
     D = np.zeros((m, 2, 19))
-    # ∂Δ/∂(K1 K2 K3 P1 P2 B1 B2) at (x̄, ȳ), then ∂x_ideal/∂c
-    dD = D[:, :, 3:10]
-    dD[:, 0, 0], dD[:, 1, 0] = xb * r2, yb * r2
-    dD[:, 0, 1], dD[:, 1, 1] = xb * r4, yb * r4
-    dD[:, 0, 2], dD[:, 1, 2] = xb * r4 * r2, yb * r4 * r2
-    xy2 = 2 * xb * yb
-    dD[:, 0, 3], dD[:, 1, 3] = r2 + 2 * xb * xb, xy2
-    dD[:, 0, 4], dD[:, 1, 4] = xy2, r2 + 2 * yb * yb
-    dD[:, 0, 5] = xb
-    dD[:, 0, 6] = yb
+    D[:, :, 3:10] = correction_basis(xb, yb)  # ∂Δ/∂(K1 K2 K3 P1 P2 B1 B2) at (x̄, ȳ)
     iz = 1.0 / zc
     ux, uy = xc * iz, yc * iz
     s = -c * iz

@@ -36,7 +36,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, correction_basis
 
 #: Newton iterations when inverting OpenCV's distortion (quadratic convergence).
 UNDISTORT_ITERATIONS = 20
@@ -87,11 +87,8 @@ def _ocv_basis(xn, yn):
 
 def _our_basis(xb, yb):
     """Columns of our Δx, Δy (without B1, B2) in (K1, K2, K3, P1, P2)."""
-    r2 = xb * xb + yb * yb
-    xy2 = 2.0 * xb * yb
-    bx = np.stack([xb * r2, xb * r2**2, xb * r2**3, r2 + 2.0 * xb * xb, xy2], axis=-1)
-    by = np.stack([yb * r2, yb * r2**2, yb * r2**3, xy2, r2 + 2.0 * yb * yb], axis=-1)
-    return bx, by
+    basis = correction_basis(xb, yb)[..., :5]
+    return basis[..., 0, :], basis[..., 1, :]
 
 
 def _distort(xn, yn, dist):

@@ -88,13 +88,21 @@ def test_identification_survives_perturbed_approximations(plate_render):
     assert kept.sum() >= 0.8 * visible.sum()
 
 
-def test_kembla_measure_on_a_render_with_one_bad_image(tmp_path):
+def render_study(study, out):
+    """``kembla render`` a study (skipped where only Mitsuba's slow scalar variant exists)."""
     pytest.importorskip("mitsuba")
-    study = ROOT / "studies" / "cube-render.toml"
-    out = tmp_path / "render"
+    from render.variant import choose_variant
+    if choose_variant().startswith("scalar"):
+        pytest.skip("Mitsuba's scalar variant only: too slow for this test")
     r = subprocess.run([sys.executable, "-m", "experiments.cli", "render", str(study), "--out", str(out), "--quiet"],
                        capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr
+
+
+def test_kembla_measure_on_a_render_with_one_bad_image(tmp_path):
+    study = ROOT / "studies" / "cube-render.toml"
+    out = tmp_path / "render"
+    render_study(study, out)
     (out / "images" / "R1.3.png").write_bytes(b"not a png")
     import cv2
     cv2.imwrite(str(out / "images" / "R1.5.png"), np.zeros((100, 120), np.uint16))  # wrong size
@@ -210,15 +218,9 @@ def test_eccentricity_correction_moves_centres_to_the_projected_disc_centres(pla
 def test_coded_markers_identify_without_approximations(tmp_path):
     """AprilTag markers placed by the renderer give each image's orientation (solvePnP);
     the uncoded targets are then identified by driveback, with no approximations given."""
-    pytest.importorskip("mitsuba")
-    from render.variant import choose_variant
-    if choose_variant().startswith("scalar"):
-        pytest.skip("Mitsuba's scalar variant only: too slow for this test")
     study = ROOT / "studies" / "cube-coded.toml"
     out = tmp_path / "render"
-    r = subprocess.run([sys.executable, "-m", "experiments.cli", "render", str(study), "--out", str(out), "--quiet"],
-                       capture_output=True, text=True, cwd=ROOT, timeout=600)
-    assert r.returncode == 0, r.stderr
+    render_study(study, out)
     m = tmp_path / "measure.toml"
     m.write_text(f'[images]\nfolder = "{out / "images"}"\n[identification]\nsource = "coded"\n'
                  f'design = "{study}"\ngate_px = 6\n')

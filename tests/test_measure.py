@@ -140,16 +140,65 @@ gate_px = 4
     assert np.sqrt(np.mean(d**2)) < 0.1  # noisy 16-bit images, 16 spp: well within a tenth of a pixel
 
 
-def cramer_rao(mean_dn, var_dn, centres, half):
+def disc_rims(camera, R, X0, centres, normals, radius, n=1 << 14):
+    """The rim of every disc's image (k, n, 2) px: n points of the circle projected and
+    distorted one by one (as ``render.truth.image_centroid``), so exact through the lens."""
+    from adjust.target_image import plane_basis
+    e1, e2 = plane_basis(normals)
+    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    rim = centres[:, None, :] + radius * (np.cos(th)[None, :, None] * e1[:, None, :]
+                                          + np.sin(th)[None, :, None] * e2[:, None, :])
+    return camera.project(((rim - X0) @ R.T).reshape(-1, 3)).reshape(len(centres), n, 2)
+
+
+def cramer_rao(mean_dn, var_dn, rims, centres, half):
     """Numerical Cramér–Rao bound of a target's position (px, per coordinate) from its
-    noiseless image: F = Σ ∇I ∇Iᵀ / σ², the gradient taken from the image itself."""
-    gv, gu = np.gradient(mean_dn)
-    out = []
-    for u, v in centres:  # a loop over targets (test code)
-        sl = (slice(int(v) - half, int(v) + half), slice(int(u) - half, int(u) + half))
-        a, b, c = (gu[sl] ** 2 / var_dn[sl]).sum(), (gu[sl] * gv[sl] / var_dn[sl]).sum(), (gv[sl] ** 2 / var_dn[sl]).sum()
-        out.append(np.sqrt(0.5 * np.trace(np.linalg.inv([[a, b], [b, c]]))))
-    return np.array(out)
+    noiseless image and the exact geometry of its rim: F = Σ ∂μ/∂c ∂μ/∂cᵀ / σ² over the
+    window of 2·half pixels around ``centres``, c the target image's position, σ² the
+    pixel variances of the noise model (read, shot and quantisation noise, Gaussian).
+
+    Without blur the pixel value is μ = b + A·(area of the pixel inside the image of the
+    disc), so moving the image by δc changes it by A ∮ n·δc ds along the part of the rim
+    inside that pixel (n the outward normal: n ds = (dv, −du) along a counter-clockwise
+    rim). That line integral is accumulated per pixel from the densely sampled distorted
+    rim (``disc_rims``: 16384 segments); A = Σ(μ − b)/area from the noiseless render, b
+    the median of the window border. Checked against finite differences of exact area
+    fractions (1e-4 relative). The shape, A and b are taken as known: with them unknown
+    too (the template's eight parameters) the bound is 1-3 % larger (median).
+
+    An earlier version took ∂μ/∂c from the image by central differences (np.gradient).
+    On a sharp, pixel-integrated edge the derivative lies only in the pixels the rim
+    crosses; central differences spread it over their neighbours (in 1-D they give
+    A²/4 · (1 + t² + (1 − t)²) instead of A² per edge, t the edge's place in its pixel).
+    At low signal (uniform variances) that understated the information, and the bound
+    was 1.17x too large; at high signal it put derivative on the quiet background pixels
+    (σ² ~100x below the disc's), overstated the information, and the bound was 0.70x
+    the correct one."""
+    k, n, _ = rims.shape
+    S = 2 * half
+    u0 = centres[:, 0].astype(int) - half
+    v0 = centres[:, 1].astype(int) - half
+    r = np.arange(S)
+    mu = mean_dn[v0[:, None, None] + r[None, :, None], u0[:, None, None] + r[None, None, :]]
+    var = var_dn[v0[:, None, None] + r[None, :, None], u0[:, None, None] + r[None, None, :]]
+    x, y = rims[..., 0], rims[..., 1]
+    xn, yn = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+    area = 0.5 * (x * yn - xn * y).sum(axis=1)  # shoelace: > 0 counter-clockwise in (u, v)
+    sgn = np.sign(area)[:, None]
+    nu, nv = sgn * (yn - y), -sgn * (xn - x)  # outward normal times segment length
+    iu = np.floor(0.5 * (x + xn) - u0[:, None]).astype(int)  # pixel of each segment's midpoint
+    iv = np.floor(0.5 * (y + yn) - v0[:, None]).astype(int)
+    assert ((iu >= 0) & (iu < S) & (iv >= 0) & (iv < S)).all()  # the rim lies inside the window
+    idx = ((np.arange(k)[:, None] * S + iv) * S + iu).ravel()
+    border = np.concatenate([mu[:, 0], mu[:, -1], mu[:, 1:-1, 0], mu[:, 1:-1, -1]], axis=1)
+    b = np.median(border, axis=1)
+    A = (mu - b[:, None, None]).sum(axis=(1, 2)) / np.abs(area)
+    gu = A[:, None] * np.bincount(idx, nu.ravel(), k * S * S).reshape(k, -1)
+    gv = A[:, None] * np.bincount(idx, nv.ravel(), k * S * S).reshape(k, -1)
+    w = 1.0 / var.reshape(k, -1)
+    F = np.stack([np.stack([(gu * gu * w).sum(1), (gu * gv * w).sum(1)], -1),
+                  np.stack([(gu * gv * w).sum(1), (gv * gv * w).sum(1)], -1)], -2)
+    return np.sqrt(0.5 * np.trace(np.linalg.inv(F), axis1=1, axis2=2))
 
 
 @pytest.mark.parametrize("level", [0.05, 0.2, 0.6])
@@ -169,10 +218,9 @@ def test_noisy_renders_against_the_cramer_rao_bound(plate_render, level):
     inside = visible & (ell[:, 0] > half + 1) & (ell[:, 0] < cam.width_px - half - 1) \
         & (ell[:, 1] > half + 1) & (ell[:, 1] < cam.height_px - half - 1)
     pts = ell[inside]
-    crb = cramer_rao(mean_dn, var_dn, pts, half)
-    # at the highest signal the Gaussian edge of the template model limits its efficiency
-    # (1.66x the bound, docs/measure.md): there the sigmas are checked, not the efficiency
-    checks = (("lsm", 1.5 if level < 0.5 else None, 0.2), ("centroid", None, 0.2))
+    rims = disc_rims(cam, st.R, st.X0, centres[inside], d.targets.normal[inside], 0.5 * d.targets.diameter)
+    crb = cramer_rao(mean_dn, var_dn, rims, pts, half)
+    checks = (("lsm", 1.5, 0.2), ("centroid", None, 0.2))
     for estimator, efficiency, tol in checks:
         rng = np.random.default_rng(11)
         errs, sig = [], []
@@ -182,7 +230,7 @@ def test_noisy_renders_against_the_cramer_rao_bound(plate_render, level):
             errs.append(c.uv - pts)
             sig.append(c.sigma)
         e = np.array(errs)
-        spread = np.sqrt(((e - e.mean(axis=0)) ** 2).mean(axis=(0, 2)))  # the noise-induced part
+        spread = np.sqrt(e.var(axis=0, ddof=1).mean(axis=1))  # the noise-induced part, per coordinate
         ratio = np.median(np.mean(sig, axis=0) / spread)
         print(f"{estimator} at {level}: noise error / CRB = {np.median(spread / crb):.2f}, "
               f"reported / actual sigma = {ratio:.2f}")

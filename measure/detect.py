@@ -2,8 +2,8 @@
 illumination, connected components, and filters on area, shape, contrast and
 saturation; rejected candidates are counted by reason.
 
-For speed on large images the local mean is taken on a 4x reduced image and
-interpolated back, the robust noise on a subsample, and components are labelled on the
+For speed on large images the local mean is taken on a 4x reduced image and the
+threshold interpolated back (one full-size pass), the robust noise on a subsample, and components are labelled on the
 mask reduced 2x by a 2x2 maximum (targets closer than two pixels merge and fail the
 shape test); moments then come from the full-resolution mask pixels.
 """
@@ -26,14 +26,50 @@ class Blobs:
     rejected: dict = field(default_factory=dict)
 
 
-def _local_mean(a: np.ndarray, block: int) -> np.ndarray:
+#: integer images keep their type when the offset is at least this many DN: the threshold
+#: is then interpolated in integers, which moves it by less than 1 DN
+INTEGER_OFFSET_DN = 10.0
+
+
+def _local_threshold(a: np.ndarray, block: int, offset: float | None):
+    """Threshold image local mean + offset (box ``block``) and the offset used (default
+    5 x the robust noise of the image minus its local mean, on a 7x subsample).
+
+    On large images the mean is taken on a 4x reduced image and the offset added there,
+    so that only one full-size pass (the interpolation back) is made; the noise sample
+    reads the reduced mean by bilinear interpolation at the sample positions. Integer
+    images are never converted as a whole: the reduced image is, and the threshold
+    comes back in the image's type (floored, so that a > t ⟺ a > ⌊t⌋ where the
+    reduced threshold is exact) when the offset is large enough; else the image is
+    taken in float32."""
     H, W = a.shape
     f = 4 if min(H, W) >= 16 * block // 4 else 1
     if f == 1:
-        return cv2.blur(a, (block, block))
-    small = cv2.resize(a, (W // f, H // f), interpolation=cv2.INTER_AREA)
-    k = max(3, (block // f) | 1)
-    return cv2.resize(cv2.blur(small, (k, k)), (W, H), interpolation=cv2.INTER_LINEAR)
+        a = a.astype(np.float32, copy=False)
+        local = cv2.blur(a, (block, block))
+        sub = (a[::7, ::7] - local[::7, ::7]).ravel()
+    else:
+        small = cv2.resize(a, (W // f, H // f), interpolation=cv2.INTER_AREA).astype(np.float32)
+        k = max(3, (block // f) | 1)
+        local = cv2.blur(small, (k, k))
+        ys, xs = np.mgrid[0:H:7, 0:W:7].astype(np.float32)
+        sx, sy = (W // f) / W, (H // f) / H  # cv2.resize maps pixel centres: (x + 0.5) s - 0.5
+        at = cv2.remap(local, (xs + 0.5) * sx - 0.5, (ys + 0.5) * sy - 0.5, cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_REPLICATE)
+        sub = (a[::7, ::7].astype(np.float32) - at).ravel()
+    med = np.partition(sub, len(sub) // 2)[len(sub) // 2]
+    dev = np.abs(sub - med)
+    noise = 1.4826 * float(np.partition(dev, len(dev) // 2)[len(dev) // 2]) + 1e-12
+    off = 5 * noise if offset is None else float(offset)
+    thr = local + np.float32(off)
+    if f != 1:
+        if a.dtype in (np.uint8, np.uint16) and off >= INTEGER_OFFSET_DN:
+            top = np.iinfo(a.dtype).max
+            thr = cv2.resize(np.clip(np.floor(thr), 0, top).astype(a.dtype), (W, H), interpolation=cv2.INTER_LINEAR)
+        else:
+            a = a.astype(np.float32, copy=False)
+            thr = cv2.resize(thr, (W, H), interpolation=cv2.INTER_LINEAR)
+    return a, thr, off
 
 
 def detect(img: np.ndarray, polarity: str = "bright", block: int = 51, offset: float | None = None,
@@ -46,15 +82,13 @@ def detect(img: np.ndarray, polarity: str = "bright", block: int = 51, offset: f
     noise of the image minus its local mean); ``min_fill``: the component's area over
     that of its moment ellipse.
     """
-    a = np.asarray(img, dtype=np.float32)
+    a = np.asarray(img)
+    if a.dtype not in (np.uint8, np.uint16):
+        a = a.astype(np.float32)
     if polarity == "dark":
-        a = float(a.max()) - a
-    local = _local_mean(a, block)
-    hp = a - local
-    sub = hp[::7, ::7]
-    noise = 1.4826 * float(np.median(np.abs(sub - np.median(sub)))) + 1e-12
-    off = 5 * noise if offset is None else float(offset)
-    mask = cv2.compare(hp, off, cv2.CMP_GT)  # 255 where above
+        a = a.max() - a
+    a, thr, off = _local_threshold(a, block, offset)
+    mask = cv2.compare(a, thr, cv2.CMP_GT)  # 255 where above the local mean + offset
     H, W = mask.shape
     He, We = H - H % 2, W - W % 2
     pooled = cv2.dilate(mask[:He, :We], np.ones((2, 2), np.uint8), anchor=(0, 0))[::2, ::2]
@@ -96,7 +130,7 @@ def detect(img: np.ndarray, polarity: str = "bright", block: int = 51, offset: f
     drop(area / ell_area < min_fill, "not elliptical")
     if min_contrast is not None:
         peak = np.zeros(m)
-        np.maximum.at(peak, labels, hp[ys, xs])
+        np.maximum.at(peak, labels, a[ys, xs].astype(float) - thr[ys, xs] + off)  # above the local mean
         drop(peak < min_contrast, "low contrast")
     if saturation is not None:
         sat = np.zeros(m, bool)

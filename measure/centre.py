@@ -35,6 +35,7 @@ class Centres:
     peak: np.ndarray      # (k,) peak above background
     background: np.ndarray
     noise: np.ndarray     # background noise per window
+    cov: np.ndarray | None = None  # (k, 2, 2) px²: the propagated covariance where the estimator has one
 
 
 def windows(img: np.ndarray, centres: np.ndarray, half: int):
@@ -77,6 +78,7 @@ def measure_centres(img: np.ndarray, rough: np.ndarray, half: int, estimator: st
         cv = (w * V).sum(axis=(1, 2)) / s
         vu = (mask * (U - cu[:, None, None]) ** 2 * var_i).sum(axis=(1, 2)) / s**2
         vv = (mask * (V - cv[:, None, None]) ** 2 * var_i).sum(axis=(1, 2)) / s**2
+        cuv = (mask * (U - cu[:, None, None]) * (V - cv[:, None, None]) * var_i).sum(axis=(1, 2)) / s**2
     elif estimator == "squared":
         w2 = w * w
         s = w2.sum(axis=(1, 2))
@@ -84,11 +86,16 @@ def measure_centres(img: np.ndarray, rough: np.ndarray, half: int, estimator: st
         cv = (w2 * V).sum(axis=(1, 2)) / s
         vu = (4 * w2 * (U - cu[:, None, None]) ** 2 * var_i).sum(axis=(1, 2)) / s**2
         vv = (4 * w2 * (V - cv[:, None, None]) ** 2 * var_i).sum(axis=(1, 2)) / s**2
+        cuv = (4 * w2 * (U - cu[:, None, None]) * (V - cv[:, None, None]) * var_i).sum(axis=(1, 2)) / s**2
     else:
         raise ValueError(f"unknown estimator {estimator!r} (one of {', '.join(ESTIMATORS)})")
     sigma = np.sqrt(0.5 * (vu + vv))
+    # the centroid's error is anisotropic for an elongated image (σ along an axis ∝ its
+    # length): its full covariance, first-order propagation of the pixel variances
+    cov = np.stack([np.stack([vu, cuv], -1), np.stack([cuv, vv], -1)], -2)
     if estimator == "ellipse":
         cu, cv, sigma = _ellipse_fit(w, cu, cv, peak, half)
+        cov = None
     elif estimator == "lsm":
         from .lsm import fit
         raw = stack - b[:, None, None]
@@ -98,7 +105,10 @@ def measure_centres(img: np.ndarray, rough: np.ndarray, half: int, estimator: st
         var_all = np.maximum(var_all, 1e-12 * np.maximum(peak, 1e-300)[:, None, None] ** 2)
         uv, sigma, _ = fit(raw, np.stack([cu, cv], 1), np.maximum(radius, 1.0), var_all)
         cu, cv = uv[:, 0], uv[:, 1]
-    return Centres(np.stack([cu + u0, cv + v0], axis=1), sigma, peak, b, noise)
+        cov = None
+    if cov is None:
+        cov = sigma[:, None, None] ** 2 * np.eye(2)
+    return Centres(np.stack([cu + u0, cv + v0], axis=1), sigma, peak, b, noise, cov)
 
 
 def _ellipse_fit(w, cu, cv, peak, half, n_rays: int = 64, step: float = 0.1):

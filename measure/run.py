@@ -11,6 +11,7 @@ and targets), ``truth`` (a ``kembla render`` output folder: true orientations) o
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -133,25 +134,120 @@ def _read_image(path: Path, camera) -> np.ndarray:
     return img  # native dtype: detection works on it, windows are converted when cut
 
 
+@dataclass
+class MeasureOptions:
+    """What ``[detection]``, ``[centre]`` and ``[identification]`` of a measure file say
+    (docs/measure.md)."""
+    polarity: str = "bright"
+    estimator: str = "centroid"
+    gain_dn_per_e: float | None = None
+    correct_eccentricity: bool = False
+    gate_px: float = 8.0
+    sigma_floor_px: float = 0.01   # an estimated sigma below this is not credible (model errors)
+    block: int = 51
+    offset: float | None = None
+    min_area: int = 6
+    max_area: int = 20000
+    min_fill: float = 0.6
+    min_contrast: float | None = None
+    saturation: float | None = None
+    margin_px: int = 4
+
+
+def measure_options(f: TomlFields, doc: dict) -> MeasureOptions:
+    det, cen, ident = doc.get("detection", {}), doc.get("centre", {}), doc.get("identification", {})
+    polarity = det.get("polarity", "bright")
+    if polarity not in ("bright", "dark", "auto"):
+        f.fail("[detection] field 'polarity'", "must be 'bright', 'dark' or 'auto'")
+    estimator = cen.get("estimator", "centroid")
+    if estimator not in ESTIMATORS:
+        f.fail("[centre] field 'estimator'", f"must be one of {', '.join(ESTIMATORS)}")
+    return MeasureOptions(polarity, estimator, cen.get("gain_dn_per_e"), bool(cen.get("correct_eccentricity", False)),
+                          f.number(ident, "gate_px", "[identification]", 8.0, positive=True),
+                          f.number(cen, "sigma_floor_px", "[centre]", 0.01, positive=True),
+                          int(det.get("block", 51)), det.get("offset"), int(det.get("min_area", 6)),
+                          int(det.get("max_area", 20000)), float(det.get("min_fill", 0.6)), det.get("min_contrast"),
+                          det.get("saturation"), int(cen.get("margin_px", 4)))
+
+
+def measure_image(img: np.ndarray, ap: Approximation, image_id: str, o: MeasureOptions, where: str = ""):
+    """Detect, centre and identify the targets of one image. Returns the observation
+    rows (dict of arrays, or None when nothing was identified) and the image's summary."""
+    args = (o.block, o.offset, o.min_area, o.max_area, o.min_fill, o.min_contrast, o.saturation)
+    pol = o.polarity
+    if pol == "auto":  # the polarity that gives more target-like blobs
+        tries = {p: detect(img, p, *args) for p in ("bright", "dark")}
+        pol = max(tries, key=lambda p: len(tries[p].centre))
+        blobs = tries[pol]
+    else:
+        blobs = detect(img, pol, *args)
+    if len(blobs.centre):
+        # windows sized per blob, in a few size classes (one vectorised pass per class),
+        # so that a large blob's window does not take in a small one's neighbours
+        need = np.ceil(blobs.bbox[:, 2:].max(axis=1) / 2) + o.margin_px
+        classes = np.array([6, 8, 12, 16, 24, 32, 48, 64])
+        cls = np.minimum(np.searchsorted(classes, need), len(classes) - 1)
+        uv = np.full((len(need), 2), np.nan)
+        cov = np.full((len(need), 2, 2), np.nan)
+        sig, peak, bg, nz = (np.full(len(need), np.nan) for _ in range(4))
+        for q in np.unique(cls):  # a loop over window-size classes
+            sel = np.flatnonzero(cls == q)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                cq = measure_centres(img, blobs.centre[sel], int(classes[q]), o.estimator, pol, o.gain_dn_per_e)
+            uv[sel], sig[sel], peak[sel], bg[sel], nz[sel] = cq.uv, cq.sigma, cq.peak, cq.background, cq.noise
+            cov[sel] = cq.cov
+        from .centre import Centres
+        c = Centres(uv, sig, peak, bg, nz, cov)
+        valid = np.flatnonzero(np.isfinite(c.uv).all(axis=1) & np.isfinite(c.sigma))
+        blobs.rejected["no centre"] = int(len(blobs.centre) - len(valid))
+        di, ti, dist, flagged, ap_refined = identify(c.uv[valid], ap, o.gate_px)
+        di = valid[di]
+        if o.correct_eccentricity:  # measured centre of the ellipse -> projected centre of the disc
+            if ap.normals is None or ap.diameter is None:
+                raise InputError(f"{where}: [centre] field 'correct_eccentricity': needs target normals and "
+                                 f"diameter (identification source 'design' or 'truth')")
+            c.uv[di] -= eccentricity(ap_refined)[ti]
+    else:
+        di = ti = np.zeros(0, int)
+        dist, flagged = np.zeros(0), np.zeros(0, bool)
+    keep = ~flagged
+    rows = None
+    if len(di):
+        # the floor applies to each axis: sigma_x, sigma_y and rho of the 2x2 covariance
+        cv = c.cov[di[keep]]
+        sx = np.sqrt(np.maximum(cv[:, 0, 0], 0.0))
+        sy = np.sqrt(np.maximum(cv[:, 1, 1], 0.0))
+        rho = np.clip(cv[:, 0, 1] / np.maximum(sx * sy, 1e-300), -0.999, 0.999)
+        fl = o.sigma_floor_px
+        rows = {"image": np.full(keep.sum(), image_id, dtype=object),
+                "point": np.asarray(ap.point_ids, dtype=object)[ti[keep]],
+                "x_px": c.uv[di[keep], 0], "y_px": c.uv[di[keep], 1],
+                "sigma_px": np.maximum(c.sigma[di[keep]], o.sigma_floor_px),
+                "peak": c.peak[di[keep]], "background": c.background[di[keep]],
+                "noise": c.noise[di[keep]], "area_px": blobs.area[di[keep]], "match_px": dist[keep],
+                "sigma_x_px": np.maximum(sx, fl), "sigma_y_px": np.maximum(sy, fl), "rho_xy": rho}
+    summary = {"polarity": pol, "found": int(len(blobs.centre)), "matched": int(keep.sum()),
+               "flagged": int(flagged.sum()), "unmatched": int(len(blobs.centre) - len(di)),
+               "rejected": blobs.rejected}
+    return rows, summary
+
+
+COLUMNS = ["image", "point", "x_px", "y_px", "sigma_px", "peak", "background", "noise", "area_px", "match_px",
+           "sigma_x_px", "sigma_y_px", "rho_xy"]
+
+
+def observations_csv(rows: list) -> str:
+    table = {c: np.concatenate([r[c] for r in rows]) if rows else np.zeros(0) for c in COLUMNS}
+    return format_csv(COLUMNS, [table[c].astype(str) if table[c].dtype == object else table[c] for c in COLUMNS])
+
+
 def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int:
     """Measure every image; returns the number of images that could not be measured."""
     path = Path(path)
     doc = load_toml(path)
     f = TomlFields(path)
-    det = doc.get("detection", {})
-    polarity = det.get("polarity", "bright")
-    if polarity not in ("bright", "dark", "auto"):
-        f.fail("[detection] field 'polarity'", "must be 'bright', 'dark' or 'auto'")
-    cen = doc.get("centre", {})
-    estimator = cen.get("estimator", "centroid")
-    if estimator not in ESTIMATORS:
-        f.fail("[centre] field 'estimator'", f"must be one of {', '.join(ESTIMATORS)}")
-    gain = cen.get("gain_dn_per_e")
-    correct_ecc = bool(cen.get("correct_eccentricity", False))
+    opts = measure_options(f, doc)
     ident = doc.get("identification", {})
-    gate = f.number(ident, "gate_px", "[identification]", 8.0, positive=True)
-    # an estimated sigma below this is not credible (model errors): it is floored
-    sigma_floor = f.number(cen, "sigma_floor_px", "[centre]", 0.01, positive=True)
     images = _image_list(f, doc.get("images", {}))
     approx = _approximations(f, ident)
     rows, summary, failures = [], {}, 0
@@ -176,62 +272,15 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
             failures += 1
             progress(k + 1, len(images), image_id, "failed")
             continue
-        args = (int(det.get("block", 51)), det.get("offset"), int(det.get("min_area", 6)),
-                int(det.get("max_area", 20000)), float(det.get("min_fill", 0.6)), det.get("min_contrast"),
-                det.get("saturation"))
-        pol = polarity
-        if polarity == "auto":  # the polarity that gives more target-like blobs
-            tries = {p: detect(img, p, *args) for p in ("bright", "dark")}
-            pol = max(tries, key=lambda p: len(tries[p].centre))
-            blobs = tries[pol]
-        else:
-            blobs = detect(img, pol, *args)
-        if len(blobs.centre):
-            # windows sized per blob, in a few size classes (one vectorised pass per class),
-            # so that a large blob's window does not take in a small one's neighbours
-            margin = int(cen.get("margin_px", 4))
-            need = np.ceil(blobs.bbox[:, 2:].max(axis=1) / 2) + margin
-            classes = np.array([6, 8, 12, 16, 24, 32, 48, 64])
-            cls = np.minimum(np.searchsorted(classes, need), len(classes) - 1)
-            uv = np.full((len(need), 2), np.nan)
-            sig, peak, bg, nz = (np.full(len(need), np.nan) for _ in range(4))
-            for q in np.unique(cls):  # a loop over window-size classes
-                sel = np.flatnonzero(cls == q)
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    cq = measure_centres(img, blobs.centre[sel], int(classes[q]), estimator, pol, gain)
-                uv[sel], sig[sel], peak[sel], bg[sel], nz[sel] = cq.uv, cq.sigma, cq.peak, cq.background, cq.noise
-            from .centre import Centres
-            c = Centres(uv, sig, peak, bg, nz)
-            valid = np.flatnonzero(np.isfinite(c.uv).all(axis=1) & np.isfinite(c.sigma))
-            blobs.rejected["no centre"] = int(len(blobs.centre) - len(valid))
-            di, ti, dist, flagged, ap_refined = identify(c.uv[valid], ap, gate)
-            di = valid[di]
-            if correct_ecc:  # measured centre of the ellipse -> projected centre of the disc
-                if ap.normals is None or ap.diameter is None:
-                    raise InputError(f"{path}: [centre] field 'correct_eccentricity': needs target normals and "
-                                     f"diameter (identification source 'design' or 'truth')")
-                c.uv[di] -= eccentricity(ap_refined)[ti]
-        else:
-            di = ti = np.zeros(0, int)
-            dist, flagged = np.zeros(0), np.zeros(0, bool)
-        keep = ~flagged
-        if len(di):
-            rows.append({"image": np.full(keep.sum(), image_id, dtype=object),
-                         "point": np.asarray(ap.point_ids, dtype=object)[ti[keep]],
-                         "x_px": c.uv[di[keep], 0], "y_px": c.uv[di[keep], 1],
-                         "sigma_px": np.maximum(c.sigma[di[keep]], sigma_floor),
-                         "peak": c.peak[di[keep]], "background": c.background[di[keep]],
-                         "noise": c.noise[di[keep]], "area_px": blobs.area[di[keep]], "match_px": dist[keep]})
-        summary[image_id] = {"polarity": pol, "found": int(len(blobs.centre)), "matched": int(keep.sum()),
-                             "flagged": int(flagged.sum()), "unmatched": int(len(blobs.centre) - len(di)),
-                             "rejected": blobs.rejected}
-        progress(k + 1, len(images), image_id, f"{keep.sum()} of {len(blobs.centre)} identified")
-    cols = ["image", "point", "x_px", "y_px", "sigma_px", "peak", "background", "noise", "area_px", "match_px"]
-    table = {c: np.concatenate([r[c] for r in rows]) if rows else np.zeros(0) for c in cols}
+        r, summary[image_id] = measure_image(img, ap, image_id, opts, str(path))
+        if r is not None:
+            rows.append(r)
+        progress(k + 1, len(images), image_id,
+                 f"{summary[image_id]['matched']} of {summary[image_id]['found']} identified")
     out = Path(out)
-    atomic_write_text(out / "observations.csv",
-                      format_csv(cols, [table[c].astype(str) if table[c].dtype == object else table[c] for c in cols]))
-    atomic_write_json(out / "summary.json", {"estimator": estimator, "polarity": polarity, "images": summary,
+    atomic_write_text(out / "observations.csv", observations_csv(rows))
+    atomic_write_json(out / "summary.json", {"estimator": opts.estimator, "polarity": opts.polarity,
+                                             "images": summary,
                                              "observations": int(sum(len(r["point"]) for r in rows)),
                                              "failed_images": failures})
     return failures

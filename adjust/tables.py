@@ -64,7 +64,11 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
     if rows:
         first = rows[0]
         numeric_pos = [i for i, (_, k) in enumerate(columns) if k == "float" and i < len(first)]
-        if any(not is_number(first[i]) for i in numeric_pos):
+        low = [h.lower() for h in first]
+        # a header: a non-number where a number belongs, or (tables of text only) every
+        # required column named
+        named = all(n.lower() in low for n in names if n not in optional)
+        if named or any(not is_number(first[i]) for i in numeric_pos):
             header = [h.lower() for h in first]
             order = []
             for name in names:

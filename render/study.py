@@ -95,7 +95,7 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
     X0 = np.array([s.X0 for s in stations])
     vis = visibility(cams, R, X0, centres, t.normal, t.diameter, design.triangles, design.margin_px,
                      design.max_incidence_deg, design.min_diameter_px, design.all_visible)
-    rows, cam_json = [], []
+    rows, cam_json, radiance_files = [], [], {}
     truths = [target_truth(cams[j], R[j], X0[j], centres, t.normal, 0.5 * t.diameter) for j in range(len(stations))]
     big = max((float(np.nanmax(np.where(vis.visible[j], tr[2][:, 0], np.nan))) for j, tr in enumerate(truths)
                if vis.visible[j].any()), default=4.0)
@@ -122,7 +122,8 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
             np.save(tmp, radiance)
             os.replace(tmp, cache)
             how = f"rendered ({'full frame' if wins is None else f'{len(wins)} windows of {size} px'})"
-        rng = np.random.default_rng([settings.seed, 1000003, j])
+        radiance_files[st.label] = str(cache)
+        rng = np.random.default_rng(noise_seed(settings.seed, j))
         dn, sat = sensor.expose(radiance.astype(np.float64), rng, noiseless)
         _write_png(out / "images" / f"{st.label}.png", dn)
         if settings.exr:  # the noiseless linear radiance, float32 (Mitsuba's EXR writer)
@@ -162,4 +163,11 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
     atomic_write_json(out / "truth" / "cameras.json",
                       {"units": design.units, "target_diameter": t.diameter, "disc_offset": settings.offset,
                        "variant": renderer.variant, "images": cam_json})
-    return {"images": len(stations), "variant": renderer.variant, "window_px": size if settings.crop else None}
+    return {"images": len(stations), "variant": renderer.variant, "window_px": size if settings.crop else None,
+            "radiance_files": radiance_files}
+
+
+def noise_seed(seed: int, image: int, draw: int | None = None) -> list:
+    """Seed of the sensor noise of one image: ``kembla render``'s own draw, or draw
+    ``draw`` (0, 1, ...) of a Monte Carlo run on the same noiseless radiance."""
+    return [int(seed), 1000003, int(image)] + ([] if draw is None else [7, int(draw)])

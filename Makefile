@@ -17,7 +17,7 @@ $(BIN)/kembla: pyproject.toml
 setup: $(BIN)/kembla
 
 demo: setup
-	$(BIN)/kembla adjust examples/dbat-camcal/project.toml --out out/dbat-camcal
+	$(BIN)/kembla demo --out out/demo
 
 test: setup
 	$(BIN)/python -m pytest

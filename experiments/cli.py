@@ -1,7 +1,8 @@
 """The ``kembla`` command line.
 
-Subcommands: ``adjust`` (bundle adjustment of a project file) and ``design`` (network
-design and pre-analysis). Later issues add ``render``, ``measure``, ``study`` and ``demo``.
+Subcommands: ``adjust`` (bundle adjustment of a project file), ``design`` (network
+design and pre-analysis), ``render``, ``measure``, ``study`` (the whole verification
+loop) and ``demo`` (the study ``studies/cube-ring.toml``).
 
 Bad input gives one line on stderr naming file, field and problem, and exit status 2;
 nothing is written unless the whole computation succeeded.
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 
 def _adjust(args) -> int:
@@ -114,6 +116,21 @@ def _measure(args) -> int:
     return 2 if failures else 0
 
 
+DEMO_STUDY = Path(__file__).resolve().parents[1] / "studies" / "cube-ring.toml"
+
+
+def _study(args) -> int:
+    from experiments.study import run_study
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    study = getattr(args, "study", None) or DEMO_STUDY
+    if not Path(study).exists():
+        from adjust.errors import InputError
+        raise InputError(f"{study}: study file not found")
+    s = run_study(study, args.out, args.draws, args.scheduler, args.workers, _progress_bar(args.quiet), say)
+    say(f"  wrote {args.out}/report.html and summary.json in {s['timing_s']['total'] + s['timing_s'].get('report', 0):.1f} s")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="kembla",
@@ -152,7 +169,29 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_measure)
+    for name in ("study", "demo"):
+        if name == "study":
+            p = sub.add_parser("study", help="the verification loop: render, measure, adjust, compare with truth",
+                               description="Run STUDY.toml (docs/study.md): render (cached), measure, adjust and "
+                                           "compare with truth; write report.html and summary.json to DIR.")
+            p.add_argument("study", metavar="STUDY.toml")
+            p.add_argument("--out", required=True, metavar="DIR")
+        else:
+            p = sub.add_parser("demo", help="the built-in small study (studies/cube-ring.toml)",
+                               description="Run the demo study studies/cube-ring.toml: a few hundred targets on a "
+                                           "cube, eight convergent stations, self-calibration, free network.")
+            p.add_argument("--out", default="out/demo", metavar="DIR", help="default: out/demo")
+        p.add_argument("--draws", type=int, default=None, metavar="N",
+                       help="Monte Carlo: N sensor-noise draws on the same render (default: the study's [study] draws)")
+        p.add_argument("--scheduler", metavar="ADDRESS", help="run the draws on this Dask scheduler "
+                                                              "(default: a local cluster)")
+        p.add_argument("--workers", type=int, metavar="N", help="workers of the local cluster (default: one per core)")
+        p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+        p.set_defaults(func=_study)
     args = parser.parse_args(argv)
+    if getattr(args, "draws", None) is not None and args.draws < 0:
+        print(f"kembla {args.command}: error: --draws must be >= 0", file=sys.stderr)
+        return 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

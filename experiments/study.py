@@ -1,0 +1,227 @@
+"""``kembla study STUDY.toml --out DIR``: the verification loop of issue 6 (docs/study.md).
+
+1. render the images (``render.study``, cached), 2. measure them (``measure.run``),
+3. adjust them with the study's datum and self-calibration (``kembla adjust``'s own
+code, through a project file written to ``DIR/adjust/project.toml`` that can be rerun
+by hand), 4. compare with truth (``experiments.truth_comparison``).
+
+The study file is read by ``experiments.study_file`` into a picklable
+:class:`~experiments.study_file.StudyContext`, so that Monte Carlo draws
+(``experiments.monte_carlo``) run the same :func:`measure_and_adjust` on Dask workers.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from adjust.camera import IO_NAMES
+from adjust.errors import InputError
+from adjust.tables import atomic_write_json, atomic_write_text
+from adjust.toml_fields import load_toml
+
+from .study_file import StudyContext, build_context, study_options
+
+@dataclass
+class RunResult:
+    summary: dict
+    arrays: dict      # what the report draws: errors, covariances, residuals, ...
+    solution: object = None
+    results: object = None   # adjust.results_files.Results
+    observations_csv: str = ""
+    measure_summary: dict = field(default_factory=dict)
+
+
+def measure_images(ctx: StudyContext, images: dict, options=None):
+    """Measure every image (image id -> array); returns the observations CSV text and
+    the per-image summary."""
+    from measure.run import measure_image, observations_csv
+    o = options or ctx.measure
+    rows, summary = [], {}
+    for image_id in ctx.image_ids:  # a loop over images
+        r, summary[image_id] = measure_image(images[image_id], ctx.approximations[image_id], image_id, o, ctx.path)
+        if r is not None:
+            rows.append(r)
+    # a point identified in one image only cannot be intersected: left out, and counted
+    pts = np.concatenate([r["point"] for r in rows]) if rows else np.zeros(0, object)
+    names, counts = np.unique(pts.astype(str), return_counts=True)
+    single = set(names[counts < 2])
+    for r, sm in zip(rows, [summary[i] for i in ctx.image_ids if summary[i]["matched"]]):
+        keep = ~np.isin(r["point"].astype(str), list(single))
+        sm["single_ray"] = int((~keep).sum())
+        for k in r:
+            r[k] = r[k][keep]
+    return observations_csv(rows), summary
+
+
+def adjust_observations(ctx: StudyContext, obs_csv: str, folder: Path | None = None):
+    """``kembla adjust`` on the measured observations: the project file is written to
+    ``folder`` (a temporary one when None) with its inputs, and adjusted."""
+    from adjust.bundle import adjust
+    from adjust.project_file import initial_state, load_project
+
+    def run(d: Path):
+        (d / "input").mkdir(parents=True, exist_ok=True)  # kept apart from the result tables
+        atomic_write_text(d / "project.toml", ctx.project_toml)
+        atomic_write_text(d / "input" / "observations.csv", obs_csv)
+        atomic_write_text(d / "input" / "points.csv", ctx.points_csv)
+        atomic_write_text(d / "input" / "images.csv", ctx.images_csv)
+        if ctx.control_csv:
+            atomic_write_text(d / "input" / "control.csv", ctx.control_csv)
+        project = load_project(d / "project.toml")
+        sol = adjust(project.net, initial_state(project), project.datum, project.solver)
+        return project, sol
+
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+        return run(folder)
+    with tempfile.TemporaryDirectory(prefix="kembla-draw-") as d:
+        return run(Path(d))
+
+
+def compare_with_truth(ctx: StudyContext, project, sol, obs_summary: dict | None = None) -> RunResult:
+    """Step 4: points, interior orientation and image errors against truth, verdict."""
+    from adjust.covariance import Cofactors
+    from .truth_comparison import JOINT_MAX_POINTS, compare_points, error_budget, io_z_scores, verdict
+    net, st = sol.net, sol.state
+    cf = Cofactors(sol)
+    vf = sol.sigma0 ** 2  # the adjustment's prediction: a posteriori covariance
+    where = {p: k for k, p in enumerate(ctx.point_ids)}
+    # points with held coordinates (control, minimal datum) have no error to compare
+    cmp = np.flatnonzero(~net.fixed_coordinates.any(axis=1))
+    ti = np.array([where[net.point_ids[i]] for i in cmp])
+    truth = ctx.truth_xyz[ti]
+    Q = cf.point_blocks()[cmp] * vf
+    free = sol.datum.kind == "free"
+    joint = cf.joint(cmp) * vf if len(cmp) <= JOINT_MAX_POINTS else None
+    dp = None
+    if free and ctx.datum_points is not None:
+        pw = {net.point_ids[i]: k for k, i in enumerate(cmp)}
+        dp = np.array([pw[p] for p in ctx.datum_points if p in pw])
+    pc = compare_points(st.xyz[cmp], Q, truth, free, ctx.mm, joint, dp, sol.datum_defect or 7, sol.redundancy)
+    # interior orientation
+    Qp = cf.params() * vf
+    ix = cf.ix
+    io_z, io_rows = {}, []
+    for b in range(net.n_blocks):
+        cid = net.block_label(b)
+        cam_id = net.cameras[net.block_camera[b]].camera.id
+        tru = ctx.truth_io.get(cam_id) or next(iter(ctx.truth_io.values()))
+        est = {n: float(st.io[b, k]) for k, n in enumerate(IO_NAMES)}
+        sig = {n: float(np.sqrt(Qp[ix.io[b, k], ix.io[b, k]])) for k, n in enumerate(IO_NAMES) if ix.io[b, k] >= 0}
+        z = io_z_scores(est, sig, tru)
+        io_z.update(z if net.n_blocks == 1 else {f"{cid}.{k}": v for k, v in z.items()})
+        for n in IO_NAMES:
+            io_rows.append({"camera": cid, "name": n, "truth": tru[n], "estimate": est[n], "sigma": sig.get(n),
+                            "z": z.get(n)})
+    # image errors
+    keys = np.array([f"{a}\x1f{b}" for a, b in zip(np.array(net.image_ids)[net.obs_image],
+                                                    np.array(net.point_ids)[net.obs_point])], dtype=object)
+    pos = {k: i for i, k in enumerate(ctx.truth_keys)}
+    idx = np.array([pos.get(k, -1) for k in keys])
+    ok = idx >= 0
+    ell = np.where(ok[:, None], ctx.truth_ellipse[np.maximum(idx, 0)], np.nan)
+    proj = np.where(ok[:, None], ctx.truth_proj[np.maximum(idx, 0)], np.nan)
+    img = sol.lin.image
+    pitch = net.pixel_pitch()[net.obs_image]
+    v_px = np.stack([img["v"][:, 0] / pitch[:, 0], -img["v"][:, 1] / pitch[:, 1]], axis=1)
+    sigma_px = np.sqrt(0.5 * np.einsum("kii->k", net.obs_cov_px))
+    budget = error_budget(net.obs_uv, net.obs_cov_px, ell, proj, v_px)
+    verdict_line, checks = verdict(pc.summary, sol.sigma0, sol.redundancy, io_z, budget)
+    s = {"name": ctx.name, "sigma0": sol.sigma0, "sigma0_px": float(sol.sigma0 * budget["sigma_rms_px"]),
+         "iterations": sol.iterations, "converged": bool(sol.converged), "redundancy": int(sol.redundancy),
+         "n_observations": int(len(net.obs_point)), "n_points": int(net.n_points), "n_images": int(net.n_images),
+         "datum": sol.datum.kind, **pc.summary, "io_z_scores": io_z, "interior": io_rows, "error_budget": budget,
+         "checks": checks, "verdict": verdict_line}
+    arrays = {"point_ids": np.array(net.point_ids, dtype=object)[cmp], "errors": pc.errors, "cov": pc.cov,
+              "nees": pc.nees, "obs_image": net.obs_image, "obs_uv": net.obs_uv, "v_px": v_px,
+              "ellipse": ell, "proj": proj, "sigma_px": sigma_px, "image_ids": list(net.image_ids),
+              "io_estimate": st.io.copy(), "io_cov": Qp, "io_index": ix.io.copy(), "xyz_truth": truth}
+    return RunResult(s, arrays, sol)
+
+
+def measure_and_adjust(ctx: StudyContext, images: dict, folder: Path | None = None, options=None,
+                       measured: tuple | None = None) -> RunResult:
+    """Steps 2-4 on one set of images (``measured``: step 2's result, when done)."""
+    obs_csv, msum = measured or measure_images(ctx, images, options)
+    if not obs_csv.count("\n") > 1:
+        raise InputError(f"{ctx.path}: no target was identified in any image")
+    project, sol = adjust_observations(ctx, obs_csv, folder)
+    res = compare_with_truth(ctx, project, sol)
+    res.observations_csv, res.measure_summary = obs_csv, msum
+    found = sum(v.get("found", 0) for v in msum.values())
+    matched = sum(v.get("matched", 0) for v in msum.values())
+    res.summary["measurement"] = {"found": int(found), "matched": int(matched), "images": msum}
+    return res
+
+
+def load_images(folder: Path, ids: list) -> dict:
+    import cv2
+    out = {}
+    for i in ids:  # a loop over images
+        img = cv2.imread(str(folder / f"{i}.png"), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise InputError(f"{folder / f'{i}.png'}: cannot read the image")
+        out[i] = img
+    return out
+
+
+def run_study(study_path, out, draws: int | None = None, scheduler: str | None = None, workers: int | None = None,
+              progress=lambda *a: None, say=lambda *a: None, report: bool = True) -> dict:
+    """The whole loop; returns the summary written to ``DIR/summary.json``."""
+    import time
+    from adjust.results_files import build_results, write_results
+    from render.study import render_study
+    t0 = time.perf_counter()
+    out = Path(out)
+    study_path = Path(study_path)
+    opts = study_options(study_path, load_toml(study_path))
+    draws = opts["draws"] if draws is None else draws
+    say(f"kembla study: {study_path.name}")
+    info = render_study(study_path, out / "render", progress=progress)
+    t_render = time.perf_counter() - t0
+    ctx = build_context(study_path, out / "render")
+    images = load_images(out / "render" / "images", ctx.image_ids)
+    t1 = time.perf_counter()
+    measured = measure_images(ctx, images)
+    atomic_write_text(out / "measure" / "observations.csv", measured[0])
+    atomic_write_json(out / "measure" / "summary.json", measured[1])
+    say("  measured: " + ", ".join(f"{i} {v['matched']}" for i, v in measured[1].items()) + " targets identified")
+    res = measure_and_adjust(ctx, images, out / "adjust", measured=measured)
+    r = build_results(res.solution, "a_posteriori", ctx.units)
+    write_results(r, out / "adjust")
+    s = res.summary
+    s["timing_s"] = {"render": t_render, "measure_adjust_compare": time.perf_counter() - t1}
+    s["render"] = {k: v for k, v in info.items() if k != "radiance_files"}
+    say(f"  {s['n_observations']} observations of {s['n_points']} points in {s['n_images']} images; "
+        f"sigma0 = {s['sigma0']:.3f} ({s['sigma0_px']:.4f} px)")
+    say("  RMSE x/y/z = " + "/".join(f"{s['rmse_mm'][a]:.4f}" for a in "xyz") + " mm against sigma "
+        + "/".join(f"{s['mean_sigma_mm'][a]:.4f}" for a in "xyz") + f" mm; mean NEES {s['mean_nees']:.2f} "
+        f"[{s['mean_nees_interval'][0]:.2f}, {s['mean_nees_interval'][1]:.2f}], coverage {100 * s['coverage_95']:.1f} %")
+    variants = {}
+    if opts["compare_eccentricity_correction"]:
+        flipped = replace(ctx.measure, correct_eccentricity=not ctx.measure.correct_eccentricity)
+        alt = measure_and_adjust(ctx, images, None, flipped)
+        tag = "with_eccentricity_correction" if flipped.correct_eccentricity else "without_eccentricity_correction"
+        variants[tag] = {k: alt.summary[k] for k in ("sigma0", "rmse_mm", "mean_sigma_mm", "mean_nees",
+                                                     "coverage_95", "verdict", "error_budget", "io_z_scores")}
+        s["variants"] = variants
+        say(f"  {tag.replace('_', ' ')}: RMSE x/y/z = " + "/".join(f"{alt.summary['rmse_mm'][a]:.4f}" for a in "xyz")
+            + f" mm, mean NEES {alt.summary['mean_nees']:.2f}")
+    mc = None
+    if draws:
+        from .monte_carlo import run_draws
+        mc = run_draws(ctx, info["radiance_files"], out / "draws", draws, scheduler, workers, progress, say)
+        s["monte_carlo"] = mc["summary"]
+    s["timing_s"]["total"] = time.perf_counter() - t0
+    if report:
+        from .report import write_report
+        t2 = time.perf_counter()
+        write_report(out / "report.html", ctx, res, mc, out)
+        s["timing_s"]["report"] = time.perf_counter() - t2
+    atomic_write_json(out / "summary.json", s)
+    say(f"  verdict: {s['verdict']}")
+    return s

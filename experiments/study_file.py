@@ -1,0 +1,174 @@
+"""The study file of ``kembla study`` (docs/study.md) and what one run needs from it.
+
+A study file is a design file (docs/design-file.md) with ``[render]`` (docs/render.md)
+and two optional sections: ``[measure]``, holding the ``[detection]``, ``[centre]`` and
+``[identification]`` tables of a measure file (docs/measure.md), and ``[study]``.
+:func:`build_context` reads it, with the truth its render wrote, into a picklable
+:class:`StudyContext`; :func:`project_toml` writes the adjustment's project file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from adjust.camera import IO_NAMES
+from adjust.results_files import MM_PER_UNIT
+from adjust.tables import format_csv, read_table
+from adjust.toml_fields import TomlFields, load_toml
+
+STUDY_FIELDS = {"initial_camera": "nominal", "approximation_sigma": None, "space": "image",
+                "compare_eccentricity_correction": False, "draws": 0}
+
+
+@dataclass
+class StudyContext:
+    """What measuring and adjusting one set of images of a study needs (picklable)."""
+    name: str
+    path: str
+    units: str
+    seed: int
+    image_ids: list
+    image_camera: dict            # image id -> true Camera
+    approximations: dict          # image id -> measure.identify.Approximation
+    measure: object               # measure.run.MeasureOptions
+    project_toml: str             # the adjustment's project file (observations.csv, points.csv)
+    points_csv: str               # approximate coordinates of every target
+    point_ids: list
+    truth_xyz: np.ndarray         # (n_targets, 3) disc centres, object units
+    truth_io: dict                # camera id -> {name: value}
+    free_io: dict                 # camera id -> list of free names
+    datum: str
+    datum_points: list | None     # free network: inner constraints over these ids (None: all)
+    truth_keys: np.ndarray = field(default_factory=lambda: np.zeros(0, object))  # "image\x1fpoint"
+    truth_proj: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    truth_ellipse: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    options: dict = field(default_factory=dict)
+    images_csv: str = ""
+    control_csv: str = ""
+
+    @property
+    def mm(self) -> float:
+        return MM_PER_UNIT.get(self.units, 1000.0)
+
+
+def study_options(path: Path, doc: dict) -> dict:
+    f = TomlFields(path)
+    s = dict(doc.get("study", {}))
+    for k in s:
+        if k not in STUDY_FIELDS:
+            f.fail(f"[study] field '{k}'", f"unknown (known: {', '.join(STUDY_FIELDS)})")
+    out = {**STUDY_FIELDS, **s}
+    if out["initial_camera"] not in ("nominal", "truth"):
+        f.fail("[study] field 'initial_camera'", "must be 'nominal' (distortion zero) or 'truth'")
+    if out["space"] not in ("image", "corrected"):
+        f.fail("[study] field 'space'", "must be 'image' or 'corrected'")
+    if out["approximation_sigma"] is not None:
+        out["approximation_sigma"] = f.number(s, "approximation_sigma", "[study]", positive=True)
+    if not isinstance(out["draws"], int) or out["draws"] < 0:
+        f.fail("[study] field 'draws'", f"must be a whole number >= 0, got {out['draws']!r}")
+    return out
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(float(v)) if isinstance(v, float) else str(v)
+
+
+def project_toml(design, opts: dict, point_ids: list) -> str:
+    """The adjustment's project file (docs/project-file.md): the design's cameras with
+    their nominal interior orientation (distortion zero, unless ``initial_camera =
+    "truth"``), the study's self-calibration, the measured observations, the design's
+    target coordinates as approximations, and the design's datum."""
+    lines = ["# written by kembla study: rerun with  kembla adjust project.toml --out DIR",
+             "[project]", f"units = {_toml_value(design.units)}", ""]
+    for cid, cc in design.cameras.items():
+        cam = cc.camera
+        io = cam.io_vector() if opts["initial_camera"] == "truth" else np.r_[cam.io_vector()[:3], np.zeros(7)]
+        lines += ["[[camera]]", f"id = {_toml_value(cid)}", f"width_px = {cam.width_px}",
+                  f"height_px = {cam.height_px}", f"pixel_pitch_mm = {_toml_value([float(p) for p in cam.pixel_pitch_mm])}"]
+        lines += [f"{n} = {float(v)!r}" for n, v in zip(IO_NAMES, io)]
+        lines += [f"free = {_toml_value(list(design.self_calibration))}", ""]
+    lines += ["[images]", 'file = "input/images.csv"', "", "[observations]", 'file = "input/observations.csv"',
+              f"space = {_toml_value(opts['space'])}", "", "[points]", 'file = "input/points.csv"', ""]
+    t = design.targets
+    if design.datum == "free":
+        lines += ["[datum]", 'type = "free"']
+        if design.inner_points is not None:
+            lines.append(f"points = {_toml_value([t.ids[k] for k in design.inner_points])}")
+    elif design.datum == "control":
+        lines += ["[control]", 'file = "input/control.csv"', f"fixed = {_toml_value(design.control_sigma is None)}"]
+        if design.control_sigma is not None:
+            lines.append(f"sigma = {float(design.control_sigma)!r}")
+        lines += ["", "[datum]", 'type = "control"']
+    else:
+        lines += ["[datum]", 'type = "minimal"']
+        if design.fixed:
+            lines.append("fixed = " + _toml_value([[t.ids[k], ax] for k, ax in design.fixed]))
+    lines += ["", "[output]", 'covariance = "a_posteriori"', ""]
+    return "\n".join(lines)
+
+
+def build_context(study_path, render_dir) -> StudyContext:
+    """Read the study and the truth its render wrote."""
+    from adjust.design.design_file import load_design
+    from measure.identify import Approximation
+    from measure.run import measure_options
+    from render.scene import disc_centres
+    from render.study import load_settings
+    study_path = Path(study_path)
+    design = load_design(study_path)
+    settings = load_settings(study_path)
+    doc = load_toml(study_path)
+    opts = study_options(study_path, doc)
+    mdoc = doc.get("measure", {})
+    for k in mdoc:
+        if k not in ("detection", "centre", "identification"):
+            TomlFields(study_path).fail(f"[measure] field '{k}'", "must be a table detection, centre or identification")
+    mo = measure_options(TomlFields(study_path), mdoc)
+    if mo.gain_dn_per_e is None:  # the camera's gain is known (a data sheet would give it): shot noise
+        from render.sensor_model import SensorModel
+        mo = replace(mo, gain_dn_per_e=SensorModel.from_dict(settings.sensor).gain_dn_per_e)
+    t = design.targets
+    import json
+    cams = json.loads((Path(render_dir) / "truth" / "cameras.json").read_text())
+    truth = disc_centres(t, float(cams["disc_offset"]))
+    rng = np.random.default_rng([design.seed, 4242])
+    approx_xyz = truth.copy()
+    if opts["approximation_sigma"]:
+        approx_xyz = approx_xyz + rng.normal(0.0, opts["approximation_sigma"], truth.shape)
+    points = format_csv(["id", "X", "Y", "Z"], [np.array(t.ids, dtype=object).astype(str), approx_xyz[:, 0],
+                                                approx_xyz[:, 1], approx_xyz[:, 2]])
+    apx = {s.label: Approximation(design.cameras[s.camera].camera, s.R, s.X0, list(t.ids), truth, t.normal,
+                                  t.diameter) for s in design.stations}
+    tab = read_table(Path(render_dir) / "truth" / "targets.csv",
+                     [("image", "id"), ("point", "id"), ("proj_u", "float"), ("proj_v", "float"),
+                      ("ellipse_u", "float"), ("ellipse_v", "float")])
+    keys = np.array([f"{a}\x1f{b}" for a, b in zip(tab["image"], tab["point"])], dtype=object)
+    ctx = StudyContext(
+        name=design.name, path=str(study_path), units=design.units, seed=int(settings.seed),
+        image_ids=[s.label for s in design.stations],
+        image_camera={s.label: design.cameras[s.camera].camera for s in design.stations},
+        approximations=apx, measure=mo, project_toml=project_toml(design, opts, list(t.ids)), points_csv=points,
+        point_ids=list(t.ids), truth_xyz=truth,
+        truth_io={cid: dict(zip(IO_NAMES, cc.camera.io_vector().tolist())) for cid, cc in design.cameras.items()},
+        free_io={cid: list(design.self_calibration) for cid in design.cameras}, datum=design.datum,
+        datum_points=None if design.inner_points is None else [t.ids[k] for k in design.inner_points],
+        truth_keys=keys, truth_proj=np.stack([tab["proj_u"], tab["proj_v"]], 1),
+        truth_ellipse=np.stack([tab["ellipse_u"], tab["ellipse_v"]], 1), options=opts)
+    ctx.images_csv = format_csv(["id", "path", "camera"],
+                                [np.array(ctx.image_ids, dtype=object),
+                                 np.array([f"../../render/images/{i}.png" for i in ctx.image_ids], dtype=object),
+                                 np.array([s.camera for s in design.stations], dtype=object)])
+    if design.datum == "control":
+        cp = np.asarray(design.control)
+        ctx.control_csv = format_csv(["id", "X", "Y", "Z"], [np.array([t.ids[k] for k in cp], dtype=object),
+                                                             truth[cp, 0], truth[cp, 1], truth[cp, 2]])
+    return ctx

@@ -1,0 +1,110 @@
+"""The verification study (issue 6): ``kembla demo`` and ``kembla study`` end to end on
+rendered images, checked against the truth the renderer used: the demo's prediction is
+consistent with its achieved accuracy, a truth camera with an unmodelled term is found
+inconsistent, and 50 Monte Carlo draws reproduce the predicted covariance."""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+STUDIES = ROOT / "studies"
+
+
+def kembla(*args, timeout=900):
+    return subprocess.run([sys.executable, "-m", "experiments.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=ROOT, timeout=timeout)
+
+
+def needs_fast_renderer():
+    pytest.importorskip("mitsuba")
+    from render.variant import choose_variant
+    if choose_variant().startswith("scalar"):
+        pytest.skip("Mitsuba's scalar variant only: too slow for this test")
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    needs_fast_renderer()
+    out = tmp_path_factory.mktemp("demo")
+    r = kembla("demo", "--out", out)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_demo_is_consistent_and_reports(demo):
+    s = json.loads((demo / "summary.json").read_text())
+    for key in ("sigma0_px", "rmse_mm", "mean_sigma_mm", "mean_nees", "coverage_95", "io_z_scores", "verdict"):
+        assert key in s
+    assert s["verdict"] == "predicted precision is consistent with achieved accuracy"
+    lo, hi = s["mean_nees_interval"]
+    assert lo <= s["mean_nees"] <= hi
+    assert 150 <= s["n_points"] and 8 <= s["n_images"] <= 12
+    # the comparison is against the truth: RMSE and predicted sigma agree to 25 % per axis
+    for a in "xyz":
+        assert 0.75 < s["rmse_mm"][a] / s["mean_sigma_mm"][a] < 1.33
+    # the image error budget: the measurement sigmas are right (normalised errors near 1)
+    assert 0.85 < s["error_budget"]["total_over_sigma"] < 1.15
+    assert set(s["io_z_scores"]) == {"c", "xp", "yp", "K1", "K2", "P1", "P2"}
+    # the report: self-contained, every figure embedded
+    page = (demo / "report.html").read_text()
+    assert "consistent with achieved accuracy" in page
+    assert len(re.findall(r'<img[^>]+src="data:image/png;base64,', page)) >= 9
+    assert not re.search(r'(src|href)="(?!data:)', page)
+    # the artefacts a user can rerun by hand
+    for f in ("adjust/project.toml", "adjust/summary.json", "measure/observations.csv", "render/truth/targets.csv"):
+        assert (demo / f).exists()
+    r = kembla("adjust", demo / "adjust" / "project.toml", "--out", demo / "readjust", "--quiet")
+    assert r.returncode == 0, r.stderr
+    again = json.loads((demo / "readjust" / "summary.json").read_text())
+    assert again["sigma0"] == pytest.approx(s["sigma0"], rel=1e-6)
+
+
+def test_demo_rerun_uses_the_cached_renders(demo):
+    r = kembla("demo", "--out", demo)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("cached") >= 8 and "rendered" not in r.stderr
+
+
+def test_monte_carlo_of_the_demo_reproduces_the_predicted_covariance(demo):
+    """50 sensor-noise draws of the demo on Dask's local cluster: the empirical variance
+    of the aligned errors over the predicted variance is within 0.8-1.25 per coordinate;
+    a rerun keeps the finished draws."""
+    r = kembla("demo", "--out", demo, "--draws", 50)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((demo / "summary.json").read_text())
+    mc = s["monte_carlo"]
+    assert mc["draws"] == 50
+    for a in "xyz":
+        assert 0.8 < mc["variance_ratio"][a] < 1.25, mc["variance_ratio"]
+    assert abs(mc["mean_nees"] - 3.0) < 0.3
+    assert len(list((demo / "draws").glob("draw-*.npz"))) == 50
+    r = kembla("demo", "--out", demo, "--draws", 52)
+    assert r.returncode == 0, r.stderr
+    assert "50 of 52 draws kept" in r.stderr
+    assert "Monte Carlo" in (demo / "report.html").read_text()
+
+
+def test_unmodelled_systematics_are_found(tmp_path):
+    needs_fast_renderer()
+    r = kembla("study", STUDIES / "unmodelled-systematics.toml", "--out", tmp_path)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["verdict"].startswith("inconsistent")
+    assert "unmodelled systematic" in s["verdict"] or "mean NEES" in s["verdict"]
+    assert s["mean_nees"] > s["mean_nees_interval"][1]
+
+
+def test_bad_study_file_gives_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    text = (STUDIES / "cube-ring.toml").read_text().replace("[study]\n", "[study]\ndraw = 3\n")
+    bad.write_text(text)
+    r = kembla("study", bad, "--out", tmp_path / "o")
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "[study] field 'draw'" in r.stderr
+    r = kembla("study", tmp_path / "missing.toml", "--out", tmp_path / "o")
+    assert r.returncode == 2 and "missing.toml" in r.stderr

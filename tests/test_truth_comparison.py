@@ -1,0 +1,105 @@
+"""Predicted against achieved (issue 6): the statistics of experiments.truth_comparison
+checked on simulated networks, where the truth and the noise are known, by Monte Carlo
+and by constructed errors."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from adjust.bundle import SolverOptions, adjust
+from adjust.covariance import Cofactors
+from adjust.datum import DatumSpec
+from adjust.rotation import rotation_from_vector
+from adjust.simulate import convergent_network
+from experiments.truth_comparison import align_to_truth, compare_points, error_budget, mean_nees_interval, verdict
+
+
+def _solve(k, n_points=60):
+    sim = convergent_network(np.random.default_rng([5, k]), n_points=n_points)
+    sol = adjust(sim.net, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-8))
+    return sim, sol, Cofactors(sol)
+
+
+@pytest.fixture(scope="module")
+def draws():
+    out = []
+    for k in range(40):  # 40 independent networks and noise draws
+        sim, sol, cf = _solve(k)
+        vf = sol.sigma0 ** 2
+        J = cf.joint(np.arange(sol.net.n_points)) * vf
+        out.append(compare_points(sol.state.xyz, cf.point_blocks() * vf, sim.truth.xyz, True, 1000.0, J,
+                                  redundancy=sol.redundancy).summary)
+    return out
+
+
+def test_mean_nees_and_its_interval_by_monte_carlo(draws):
+    """The mean per-point NEES (a posteriori covariance, free network aligned to truth)
+    averages 3 over independent draws, and its 95 % interval (Satterthwaite's χ², F for
+    the estimated σ0²) holds it in about 95 % of them; the joint statistic likewise."""
+    m = np.array([d["mean_nees"] for d in draws])
+    inside = np.mean([d["mean_nees_interval"][0] <= d["mean_nees"] <= d["mean_nees_interval"][1] for d in draws])
+    joint = np.mean([d["joint_interval"][0] <= d["joint_nees"] <= d["joint_interval"][1] for d in draws])
+    assert abs(m.mean() - 3.0) < 3 * m.std() / np.sqrt(len(m)) + 0.02
+    assert inside >= 0.85 and joint >= 0.85  # 40 draws: 95 % ± 3.4 %, a wrong interval gives far less
+    # correlated points: fewer effective degrees of freedom than 3n
+    assert all(d["mean_nees_dof"] <= 3 * d["n_points_compared"] + 1e-6 for d in draws)
+    assert np.mean([d["coverage_95"] for d in draws]) == pytest.approx(0.95, abs=0.02)
+
+
+def test_scaled_errors_are_found_inconsistent():
+    """Errors twice the predicted size: NEES near 12, the verdict names it."""
+    sim, sol, cf = _solve(99)
+    vf = sol.sigma0 ** 2
+    xyz = sim.truth.xyz + 2.0 * (sol.state.xyz - sim.truth.xyz)
+    pc = compare_points(xyz, cf.point_blocks() * vf, sim.truth.xyz, True, 1000.0,
+                        cf.joint(np.arange(sol.net.n_points)) * vf, redundancy=sol.redundancy)
+    assert 7 < pc.summary["mean_nees"] < 20
+    budget = {"total_over_sigma": sol.sigma0}
+    line, checks = verdict(pc.summary, sol.sigma0, sol.redundancy, {}, budget)
+    assert line.startswith("inconsistent") and "mean NEES" in line
+    good = compare_points(sol.state.xyz, cf.point_blocks() * vf, sim.truth.xyz, True, 1000.0,
+                          cf.joint(np.arange(sol.net.n_points)) * vf, redundancy=sol.redundancy)
+    line, _ = verdict(good.summary, sol.sigma0, sol.redundancy, {"c": 0.5}, budget)
+    assert line == "predicted precision is consistent with achieved accuracy" or "coverage" in line
+    line, _ = verdict(good.summary, sol.sigma0, sol.redundancy, {"K3": 4.2}, budget)
+    assert "K3 is +4.2 sigma" in line
+    line, _ = verdict(good.summary, 1.5 * sol.sigma0, sol.redundancy, {}, budget)
+    assert "unmodelled systematic" in line
+
+
+def test_alignment_undoes_a_similarity_and_rotates_the_covariance():
+    rng = np.random.default_rng(1)
+    truth = rng.uniform(-1, 1, (30, 3))
+    R = rotation_from_vector(np.array([0.3, -0.2, 0.5]))
+    s, t = 1.7, np.array([4.0, -2.0, 0.5])
+    moved = (truth @ R.T) * s + t  # the estimate in another frame
+    cov = np.repeat(np.diag([1e-6, 4e-6, 9e-6])[None], 30, axis=0)
+    cov_moved = s * s * R @ cov @ R.T
+    a, C, (s2, R2, _) = align_to_truth(moved, cov_moved, truth, free=True)
+    assert np.abs(a - truth).max() < 1e-12
+    assert s2 == pytest.approx(1 / s) and np.allclose(C, cov, atol=1e-18)
+
+
+def test_interval_of_independent_points_is_chi2():
+    """With a block-diagonal joint covariance the interval is χ²(3n)/n exactly."""
+    n = 50
+    blocks = np.repeat(np.diag([1.0, 2.0, 3.0])[None], n, axis=0)
+    J = np.zeros((3 * n, 3 * n))
+    for i in range(n):
+        J[3 * i:3 * i + 3, 3 * i:3 * i + 3] = blocks[i]
+    lo, hi, nu = mean_nees_interval(J, blocks)
+    assert nu == pytest.approx(3 * n)
+    assert (lo, hi) == pytest.approx(tuple(stats.chi2.ppf([0.025, 0.975], 3 * n) / n))
+
+
+def test_error_budget_normalises_by_the_full_covariance():
+    """Anisotropic, correlated image errors drawn from their covariance: normalised 1."""
+    rng = np.random.default_rng(2)
+    k = 20000
+    A = rng.normal(size=(k, 2, 2)) * 0.03
+    cov = A @ np.swapaxes(A, 1, 2) + 1e-4 * np.eye(2)
+    e = np.einsum("kab,kb->ka", np.linalg.cholesky(cov), rng.normal(size=(k, 2)))
+    proj = rng.uniform(0, 100, (k, 2))
+    b = error_budget(proj + e, cov, proj, proj, e)
+    assert b["total_over_sigma"] == pytest.approx(1.0, abs=0.02)
+    assert b["eccentricity_rms_px"] == 0.0

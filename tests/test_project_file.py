@@ -71,3 +71,17 @@ def test_observed_orientations_define_the_datum(tmp_path, rng, angles):
     assert (out / "exterior_residuals.csv").exists()
     dist = (out / "distances.csv").read_text().splitlines()
     assert len(dist) == 3 and dist[2].startswith("3, 4, nan")
+
+
+def test_a_text_only_table_with_a_header(tmp_path):
+    """A header of a table without numeric columns (images: id, path, camera) is read
+    as a header, in any column order, and the same table without it as data."""
+    from adjust.tables import read_table
+    cols = [("id", "id"), ("path", "text"), ("camera", "id")]
+    f = tmp_path / "images.csv"
+    f.write_text("camera, id, path\nC1, a, a.png\nC2, b, b.png\n")
+    t = read_table(f, cols, optional=("path", "camera"))
+    assert list(t["id"]) == ["a", "b"] and list(t["camera"]) == ["C1", "C2"]
+    f.write_text("a, a.png, C1\nb, b.png, C2\n")
+    t = read_table(f, cols, optional=("path", "camera"))
+    assert list(t["id"]) == ["a", "b"] and list(t["path"]) == ["a.png", "b.png"]

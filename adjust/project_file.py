@@ -37,6 +37,7 @@ class Project:
     check_points: dict = field(default_factory=dict)
     units: str = "m"
     distance_pairs: list = field(default_factory=list)
+    reliability: dict = field(default_factory=dict)   # [reliability] (docs/project-file.md)
 
 
 def _camera(ctx: TomlFields, i: int, t: dict) -> CameraSetup:
@@ -338,7 +339,41 @@ def load_project(path) -> Project:
         pairs.append((point_index[str(entry[0])], point_index[str(entry[1])]))
     units = str(doc.get("project", {}).get("units", "m"))
     return Project(path, net, known_xyz, known, initial_eo, DatumSpec("free" if dtype == "free" else "absolute", inner),
-                   solver, space, cov, joint, check_points, units, pairs)
+                   solver, space, cov, joint, check_points, units, pairs, reliability_options(ctx, doc))
+
+
+RELIABILITY_FIELDS = ("test", "alpha", "power", "reject", "max_rejections", "robust")
+
+
+def reliability_options(ctx: TomlFields, doc: dict) -> dict:
+    """``[reliability]``: the data-snooping test (baarda: w with the a priori σ0; pope: τ
+    with the estimated one; none), its level α0 per coordinate test and power β0,
+    automatic rejection, its limit, and a first robust (Huber) pass."""
+    r = doc.get("reliability", {})
+    if not isinstance(r, dict):
+        ctx.fail("[reliability]", "must be a table")
+    for k in r:
+        if k not in RELIABILITY_FIELDS:
+            ctx.fail(f"[reliability] field '{k}'", f"unknown (known: {', '.join(RELIABILITY_FIELDS)})")
+    test = r.get("test", "baarda")
+    if test not in ("baarda", "pope", "none"):
+        ctx.fail("[reliability] field 'test'", f"must be 'baarda', 'pope' or 'none', got {test!r}")
+    alpha = ctx.number(r, "alpha", "[reliability]", 0.001, positive=True)
+    power = ctx.number(r, "power", "[reliability]", 0.8, positive=True)
+    if not alpha < 0.5:
+        ctx.fail("[reliability] field 'alpha'", f"must be between 0 and 0.5, got {alpha}")
+    if not 0.5 <= power < 1:
+        ctx.fail("[reliability] field 'power'", f"must be at least 0.5 and below 1, got {power}")
+    for k in ("reject", "robust"):
+        if not isinstance(r.get(k, False), bool):
+            ctx.fail(f"[reliability] field '{k}'", f"must be true or false, got {r.get(k)!r}")
+    mr = r.get("max_rejections")
+    if mr is not None and (isinstance(mr, bool) or not isinstance(mr, int) or mr < 0):
+        ctx.fail("[reliability] field 'max_rejections'", f"must be a whole number >= 0, got {mr!r}")
+    if r.get("reject", False) and test == "none":
+        ctx.fail("[reliability] field 'reject'", "rejection needs a test ('baarda' or 'pope')")
+    return {"test": test, "alpha": alpha, "power": power, "reject": bool(r.get("reject", False)),
+            "max_rejections": mr, "robust": bool(r.get("robust", False))}
 
 
 def auto_minimal_constraints(xyz: np.ndarray, known: np.ndarray, obs_point: np.ndarray,

@@ -48,7 +48,8 @@ def opk_sigmas(R: np.ndarray, Q_theta: np.ndarray) -> np.ndarray:
 
 def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = "m",
                   joint_points: list | None = None, elapsed: float | None = None,
-                  distance_pairs: list | None = None) -> Results:
+                  distance_pairs: list | None = None, reliability_options: dict | None = None,
+                  rejected: list | None = None, snooping_stopped: str | None = None) -> Results:
     """Everything ``kembla adjust`` writes, computed in memory (docs/files.md).
 
     ``distance_pairs``: extra (point index, point index) pairs whose adjusted distance
@@ -134,10 +135,20 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
     pitch = net.pixel_pitch()[net.obs_image]
     v_px = np.stack([img["v"][:, 0] / pitch[:, 0], -img["v"][:, 1] / pitch[:, 1]], axis=1)
     w_norm = np.linalg.norm(img["e"], axis=1)
-    residuals_csv = format_csv(
-        ["image", "point", "x_px", "y_px", "vx_px", "vy_px", "normalised"],
-        [np.array(net.image_ids)[net.obs_image], np.array(net.point_ids)[net.obs_point],
-         net.obs_uv[:, 0], net.obs_uv[:, 1], v_px[:, 0], v_px[:, 1], w_norm])
+    ro = {"test": "baarda", "alpha": 0.001, "power": 0.8, **(reliability_options or {})}
+    rel = None
+    cols = ["image", "point", "x_px", "y_px", "vx_px", "vy_px", "normalised"]
+    vals = [np.array(net.image_ids)[net.obs_image], np.array(net.point_ids)[net.obs_point],
+            net.obs_uv[:, 0], net.obs_uv[:, 1], v_px[:, 0], v_px[:, 1], w_norm]
+    if ro["test"] != "none":
+        from .reliability import reliability
+        rel = reliability(sol, cf, ro["alpha"], ro["power"], ro["test"] == "pope")
+        mdb_px = rel.mdb_mm / pitch
+        cols += ["redundancy_x", "redundancy_y", "w_x", "w_y", "tau_x", "tau_y", "mdb_x_px", "mdb_y_px",
+                 "mdb_effect"]
+        vals += [rel.redundancy[:, 0], rel.redundancy[:, 1], rel.w[:, 0], -rel.w[:, 1], rel.tau[:, 0],
+                 -rel.tau[:, 1], mdb_px[:, 0], mdb_px[:, 1], np.linalg.norm(rel.effect, axis=2).max(axis=1)]
+    residuals_csv = format_csv(cols, vals)
     tables = {"points.csv": points_csv, "images.csv": images_csv, "residuals.csv": residuals_csv,
               "interior.csv": format_csv(["camera", "parameter", "value", "sigma", "status", "units"],
                                          [np.array(c) for c in zip(*io_rows)])}
@@ -218,7 +229,34 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
         "precision": gm,
         "residuals": groups,
         "cost_history": sol.history,
+        "rejected": [r.as_dict() for r in (rejected or [])],
     }
+    if rejected:
+        rj = [r.as_dict() for r in rejected]
+        keys = ["image", "point", "x_px", "y_px", "w", "critical", "mdb_px", "iteration", "reason"]
+        tables["rejected.csv"] = format_csv(keys, [np.array([r[k] for r in rj]) for k in keys])
+    if rel is not None:
+        crit = rel.tau_critical if ro["test"] == "pope" else rel.w_critical
+        stat = np.abs(rel.tau if ro["test"] == "pope" else rel.w).max(axis=1)
+        mdb_px = rel.mdb_mm / pitch
+        eff = np.linalg.norm(rel.effect, axis=2).max(axis=1) * MM_PER_UNIT.get(units, 1.0)
+        r_img = rel.redundancy.sum()
+        summary["reliability"] = {
+            "test": ro["test"], "alpha_per_coordinate": rel.alpha0, "power": rel.beta0, "delta0": rel.delta0,
+            "boundary": crit, "above_boundary": int((stat > crit).sum()), "max_statistic": float(stat.max()),
+            # Marshall 1989 Table 6.2: the average redundancy and the reliability measures
+            "image_redundancy": float(r_img), "mean_redundancy_number": float(rel.redundancy.mean()),
+            "min_redundancy_number": float(rel.redundancy.min()),
+            "mdb_px": {"median": float(np.median(mdb_px)), "max": float(mdb_px.max())},
+            "mdb_effect_on_point_mm": {"median": float(np.median(eff)), "max": float(eff.max())},
+            "rejection": "on" if ro.get("reject") else "off",
+            # Marshall Table 6.2 (Caspary 1987), in px⁻²: tr(P Q_v P) max, tr(P Q_l̂ P) min
+            "trace_PQvP_px-2": float((rel.pqvp * pitch**2).sum()),
+            "trace_PQlP_px-2": float(((rel.p - rel.pqvp) * pitch**2).sum()),
+            "mean_external_1_minus_f": float(1 - rel.redundancy.mean()),
+        }
+        if snooping_stopped:
+            summary["reliability"]["rejection_stopped"] = snooping_stopped
     arrays = {"covariance.npz": {"labels": np.array([unknown_name(lbl, net, key=True) for lbl in ix.labels]),
                                  "parameters": Qp * vf}}
     if joint_points:

@@ -33,10 +33,25 @@ def _adjust(args) -> int:
         say(f"  iteration {i:2d}: v'Pv = {cost:.6g}, step = {step:.2e} sigma")
 
     t1 = time.perf_counter()
-    sol = adjust(project.net, state, project.datum, project.solver, progress=progress)
+    ro = project.reliability
+    rejected, stopped = [], None
+    if ro.get("reject"):
+        from adjust.snooping import snoop
+
+        def rejecting(k, r):
+            say(f"  rejected {r.image}/{r.point}: {'tau' if ro['test'] == 'pope' else 'w'} = {r.w:.2f} "
+                f"> {r.critical:.2f} (MDB {r.mdb_px:.3f} px)")
+        say(f"  data snooping: {ro['test']}, alpha {ro['alpha']} per coordinate, power {ro['power']}"
+            + (", after a robust (Huber) pass" if ro["robust"] else ""))
+        result = snoop(project.net, state, project.datum, project.solver, ro["alpha"], ro["power"], ro["test"],
+                       ro["max_rejections"], ro["robust"], rejecting)
+        sol, rejected, stopped = result.solution, result.rejected, result.stopped
+        say(f"  {len(rejected)} observation(s) rejected; stopped: {stopped}")
+    else:
+        sol = adjust(project.net, state, project.datum, project.solver, progress=progress)
     elapsed = time.perf_counter() - t1
     res = build_results(sol, project.covariance, project.units, project.joint_points, elapsed,
-                        project.distance_pairs)
+                        project.distance_pairs, ro, rejected, stopped)
     write_results(res, args.out)
     s = res.summary
     say(f"  {'converged' if sol.converged else 'NOT converged'} in {sol.iterations} iterations; "

@@ -1,0 +1,136 @@
+"""Reliability of the image observations: redundancy numbers, data snooping, minimal
+detectable biases and their effect on the object points (Marshall 1989 §6.3; Baarda
+1968; Förstner 1987; Pope 1976).
+
+Everything is computed in the whitened observation space of the final linearisation,
+where the observations have unit cofactor and the whitened design matrix is J. The
+residual cofactor is then ``R = I − J Q Jᵀ`` with Q the cofactor of the unknowns; its
+2 x 2 block of every image observation needs only that observation's unknowns (the 16
+camera columns of its image and the 3 of its point), so it is formed blockwise through
+the reduced normals (``adjust.covariance.Cofactors``: Q11, and E_k, M_k of each point),
+never as the full matrix. R is datum invariant, so the cofactors of the computational
+base are used as they are (no S-transformation).
+
+With the whitening L (e = L v, P = Lᵀ L), per coordinate a of an
+observation (Baarda's one-dimensional alternative, a bias in that coordinate):
+
+* redundancy number r_a = (Q_vv P)_aa = (L⁻¹ R L)_aa, Σ over all observations = the
+  redundancy (minus the auxiliary observations' share); r_i = trace R_i per point;
+* w-test w_a = (P v)_a / sqrt((P Q_vv P)_aa) with P Q_vv P = Lᵀ R L, N(0, 1) without a blunder (a priori σ0);
+* Pope's τ_a = w_a / σ̂0, compared with the τ distribution's critical value
+  τ_c = sqrt(r) t / sqrt(r − 1 + t²), t the Student quantile with r − 1 degrees of
+  freedom (Pope 1976);
+* minimal detectable bias ∇_a = δ0 / sqrt((P Q_vv P)_aa), δ0 = N⁻¹(1 − α0/2) + N⁻¹(β0)
+  (Baarda's non-centrality: 4.13 for α0 = 0.001, β0 = 0.8);
+* external reliability: the effect of that bias on its own object point,
+  ∇x = Q_{x,·} Aᵀ P ∇ e_a (object units);
+* the global measures of Marshall (1989) Table 6.2 (after Caspary 1987) that need only
+  diagonal blocks: tr(P Q_v P), tr(P Q_l̂ P) = tr P − tr(P Q_v P), the average
+  redundancy number f̄ = r / n. Their λ_max need the full matrices and are not formed
+  (in the whitened space Q_l̂ is a projection: λ_max = 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+CHUNK = 20000  # observations per vectorised block (bounds the (m, 16, 16) gathers)
+
+
+@dataclass
+class Reliability:
+    redundancy: np.ndarray   # (m, 2) redundancy numbers per coordinate
+    w: np.ndarray            # (m, 2) Baarda's w-test values
+    tau: np.ndarray          # (m, 2) Pope's tau values (w / sigma0)
+    mdb_mm: np.ndarray       # (m, 2) minimal detectable bias, image mm
+    effect: np.ndarray       # (m, 2, 3) effect of each MDB on its object point, object units
+    pqvp: np.ndarray         # (m, 2) diagonal of P Q_v P, image mm⁻² (Marshall Table 6.2)
+    p: np.ndarray            # (m, 2) diagonal of P, image mm⁻²
+    alpha0: float
+    beta0: float
+    delta0: float
+    w_critical: float
+    tau_critical: float
+
+    def worst(self, use_tau: bool = False):
+        """(observation, statistic) of the largest |w| (or |τ|) over both coordinates."""
+        t = np.abs(self.tau if use_tau else self.w).max(axis=1)
+        i = int(np.nanargmax(t))
+        return i, float(t[i])
+
+
+def critical_values(alpha0: float, beta0: float, redundancy: int) -> tuple[float, float, float]:
+    """Baarda's boundary value, δ0 and Pope's τ boundary."""
+    k = float(stats.norm.ppf(1 - alpha0 / 2))
+    delta0 = k + float(stats.norm.ppf(beta0))
+    dof = max(redundancy - 1, 1)
+    t = float(stats.t.ppf(1 - alpha0 / 2, dof))
+    tau = float(np.sqrt(redundancy) * t / np.sqrt(redundancy - 1 + t * t)) if redundancy > 1 else float("nan")
+    return k, delta0, tau
+
+
+def residual_cofactor_blocks(sol, cf):
+    """(m, 2, 2) whitened residual cofactor blocks R_i = I − J_i Q J_iᵀ and the (m, 3, 2)
+    rows Q_{point,·} J_iᵀ for the external reliability."""
+    net = sol.net
+    ix = cf.ix
+    J = sol.lin.image["J"]
+    m = len(net.obs_point)
+    n1 = cf.Q11.shape[0]
+    Qp = np.zeros((n1 + 1, n1 + 1))
+    Qp[:n1, :n1] = cf.Q11
+    E, M = cf.E, cf.M  # (n_points, 3, n1), (n_points, 3, 3), computational base
+    FE = (E.reshape(-1, n1) @ cf.Q11).reshape(E.shape)              # E_k Q11
+    FEp = np.concatenate([FE, np.zeros((len(E), 3, 1))], axis=2)
+    Qk = np.einsum("kap,kbp->kab", FE, E) + M                          # E_k Q11 E_kᵀ + M_k
+    idx = np.concatenate([ix.io[net.image_block[net.obs_image]], ix.eo[net.obs_image]], axis=1)
+    idx = np.where(idx >= 0, idx, n1)
+    fixed = ix.point_fixed[net.obs_point] if ix.point_fixed.size else np.zeros((m, 3), bool)
+    R = np.empty((m, 2, 2))
+    QJt = np.empty((m, 3, 2))
+    for s in range(0, m, CHUNK):  # a loop over blocks of observations, each vectorised
+        sl = slice(s, min(s + CHUNK, m))
+        c = idx[sl]
+        A = J[sl, :, :16]
+        B = J[sl, :, 16:] * (~fixed[sl])[:, None, :]
+        k = net.obs_point[sl]
+        Qcc = Qp[c[:, :, None], c[:, None, :]]                         # (b, 16, 16)
+        Qpc = np.take_along_axis(FEp[k], c[:, None, :], axis=2)          # (b, 3, 16): Q(point, camera)
+        At = np.swapaxes(A, 1, 2)
+        Bt = np.swapaxes(B, 1, 2)
+        PA = Qpc @ At                                                    # Q(point, camera) Aᵀ
+        JQJ = A @ Qcc @ At + np.swapaxes(PA, 1, 2) @ Bt + B @ PA + B @ Qk[k] @ Bt
+        R[sl] = np.eye(2) - JQJ
+        QJt[sl] = PA + Qk[k] @ Bt
+    return R, QJt
+
+
+def reliability(sol, cf=None, alpha0: float = 0.001, beta0: float = 0.8, estimated_sigma0: bool = False) -> Reliability:
+    """Redundancy numbers, w and τ tests, MDBs and their effect for every image
+    observation of the solution ``sol`` (module docstring). ``estimated_sigma0``: the
+    MDBs and their effects scaled by σ̂0 (with Pope's test)."""
+    from .collinearity import whitening
+    from .covariance import Cofactors
+    cf = cf or Cofactors(sol)
+    net = sol.net
+    R, QJt = residual_cofactor_blocks(sol, cf)
+    Lt = whitening(net.observations_mm()[1])  # e = Lt v, P = Ltᵀ Lt
+    e = sol.lin.image["e"]
+    Pv = np.einsum("kba,kb->ka", Lt, e)                                 # Ltᵀ e
+    PQP = np.einsum("kba,kbc,kcd->kad", Lt, R, Lt)                      # Ltᵀ R Lt
+    Lti = np.linalg.inv(Lt)
+    QvvP = np.einsum("kab,kbc,kcd->kad", Lti, R, Lt)                    # Lt⁻¹ R Lt
+    d = np.sqrt(np.maximum(np.einsum("kaa->ka", PQP), 1e-300))
+    w = Pv / d
+    w[np.einsum("kaa->ka", PQP) < 1e-12] = 0.0  # no redundancy: nothing to test
+    k, delta0, tau_c = critical_values(alpha0, beta0, sol.redundancy)
+    mdb = delta0 / d * (sol.sigma0 if estimated_sigma0 and sol.sigma0 > 0 else 1.0)
+    # effect of each coordinate's MDB on its point: Q_{x,·} Jᵀ (whitened) · Lt e_a · ∇
+    effect = np.einsum("kpb,kba,ka->kap", QJt, Lt, mdb)
+    P = np.einsum("kba,kbc->kac", Lt, Lt)
+    return Reliability(np.einsum("kaa->ka", QvvP), w, w / sol.sigma0 if sol.sigma0 > 0 else w, mdb, effect,
+                       np.einsum("kaa->ka", PQP), np.einsum("kaa->ka", P), alpha0, beta0, delta0, k, tau_c)
+

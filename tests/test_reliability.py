@@ -1,0 +1,84 @@
+"""Reliability (issue 7): redundancy numbers and residual cofactors against a dense
+reference (the full design matrix assembled loop by loop), the w-test's distribution
+on clean data, and injected blunders found by data snooping."""
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from adjust.bundle import SolverOptions, adjust
+from adjust.covariance import Cofactors
+from adjust.datum import DatumSpec
+from adjust.reliability import reliability, residual_cofactor_blocks
+from adjust.simulate import convergent_network
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from dense import analytic_jacobian  # noqa: E402
+from networks import kitchen_sink  # noqa: E402
+
+
+def _dense_R(sol):
+    """I − A (AᵀA)⁺ Aᵀ of the whole whitened system; the image observations' 2x2 blocks."""
+    obs_xy, obs_cov = sol.net.observations_mm()
+    st = sol.lin_state if sol.lin_state is not None else sol.state
+    A = analytic_jacobian(sol.net, st, sol.ix, obs_xy, obs_cov)
+    H = A @ np.linalg.pinv(A.T @ A) @ A.T
+    m = len(sol.net.obs_point)
+    Rd = np.eye(len(A)) - H
+    return np.array([Rd[2 * i:2 * i + 2, 2 * i:2 * i + 2] for i in range(m)]), Rd
+
+
+@pytest.mark.parametrize("kind", ["free", "kitchen_sink"])
+def test_residual_cofactor_blocks_equal_the_dense_ones(kind):
+    rng = np.random.default_rng(11)
+    if kind == "free":
+        sim = convergent_network(rng, n_points=30)
+        net, initial, datum = sim.net, sim.initial, DatumSpec("free")
+    else:
+        net, truth, initial, _ = kitchen_sink(rng, n_points=30)
+        datum = DatumSpec("absolute")
+    sol = adjust(net, initial, datum, SolverOptions(tolerance=1e-9))
+    R, _ = residual_cofactor_blocks(sol, Cofactors(sol))
+    Rd, full = _dense_R(sol)
+    assert np.abs(R - Rd).max() < 1e-7
+    # the redundancy numbers add up to the redundancy (all observation groups)
+    assert np.trace(full) == pytest.approx(sol.redundancy, abs=1e-4)
+    rel = reliability(sol)
+    if kind == "free":
+        assert rel.redundancy.sum() == pytest.approx(sol.redundancy, abs=1e-6)
+    assert (rel.redundancy > 0).all() and (rel.redundancy < 1).all()
+
+
+def test_w_test_is_standard_normal_on_clean_data():
+    """Clean simulated data: w ~ N(0, 1) per coordinate (mean 0, variance 1)."""
+    ws = []
+    for k in range(6):
+        sim = convergent_network(np.random.default_rng([7, k]), n_points=60)
+        sol = adjust(sim.net, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-9))
+        ws.append(reliability(sol).w.ravel())
+    w = np.concatenate(ws)
+    assert abs(w.mean()) < 0.05 and w.var() == pytest.approx(1.0, abs=0.06)
+
+
+def test_mdb_sized_blunder_is_detected_with_the_stated_power():
+    """A bias of k times an observation's MDB has a w-test of about k δ0 ... shifted by
+    noise: at k = 1 it exceeds the boundary in about β0 = 80 % of cases."""
+    hits, n = 0, 0
+    for k in range(20):
+        sim = convergent_network(np.random.default_rng([8, k]), n_points=60)
+        sol = adjust(sim.net, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-9))
+        rel = reliability(sol)
+        rng = np.random.default_rng([9, k])
+        for i in rng.choice(len(sim.net.obs_point), 5, replace=False):  # five single blunders per network
+            a = int(rng.integers(2))
+            uv = sim.net.obs_uv.copy()
+            pitch = sim.net.pixel_pitch()[sim.net.obs_image[i]]
+            uv[i, a] += rel.mdb_mm[i, a] / pitch[a] * (1 if a == 0 else -1)  # y up in mm, v down in px
+            bad = adjust(replace(sim.net, obs_uv=uv), sol.state, DatumSpec("free"), SolverOptions(tolerance=1e-9))
+            r2 = reliability(bad)
+            hits += abs(r2.w[i, a]) > r2.w_critical
+            n += 1
+    assert 0.65 < hits / n < 0.93  # 100 trials around the 80 % power

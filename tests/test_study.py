@@ -108,3 +108,28 @@ def test_bad_study_file_gives_one_line(tmp_path):
     assert r.stderr.strip().count("\n") == 0 and "[study] field 'draw'" in r.stderr
     r = kembla("study", tmp_path / "missing.toml", "--out", tmp_path / "o")
     assert r.returncode == 2 and "missing.toml" in r.stderr
+
+
+def test_blunders_injected_into_a_rendered_study_are_rejected(demo, tmp_path):
+    """The demo's measured observations with five blunders of 0.5 px (about 3 MDBs):
+    data snooping on the study's own project file finds all five, and rejects at most
+    2 alpha of the clean coordinate tests besides."""
+    import shutil
+    work = tmp_path / "adjust"
+    shutil.copytree(demo / "adjust" / "input", work / "input")
+    text = (demo / "adjust" / "project.toml").read_text()
+    (work / "project.toml").write_text(text + '\n[reliability]\ntest = "baarda"\nreject = true\nalpha = 0.001\n')
+    lines = (work / "input" / "observations.csv").read_text().splitlines()
+    picked = [5, 100, 250, 400, 600]
+    for k in picked:
+        f = lines[k + 1].split(", ")
+        f[2] = f"{float(f[2]) + 0.5:.6f}"
+        lines[k + 1] = ", ".join(f)
+    (work / "input" / "observations.csv").write_text("\n".join(lines) + "\n")
+    r = kembla("adjust", work / "project.toml", "--out", tmp_path / "out", "--quiet")
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    got = {(x["image"], x["point"]) for x in s["rejected"]}
+    want = {tuple(lines[k + 1].split(", ")[:2]) for k in picked}
+    assert want <= got
+    assert len(got - want) <= 2 * 0.001 * s["n_observations"] + 1  # n_observations counts coordinates

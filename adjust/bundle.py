@@ -41,7 +41,7 @@ import scipy.linalg as sla
 from .auxiliary_observations import apply_attitude_update
 from .datum import DatumSpec, computational_base, helmert_fit, transform_state
 from .network import Network, State
-from .diagnostics import explain_singular, precheck
+from .diagnostics import explain_ill_conditioning, explain_singular, precheck
 from .errors import AdjustmentError
 from .normals import (Linearisation, Reduced, SingularPointBlocks, back_substitute, linearise,
                       reduce_normals)
@@ -187,8 +187,9 @@ def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
             if np.isfinite(trial.cost) and trial.cost <= lin.cost * (1 + 1e-12):
                 break
             if not options.damping or lam > 1e8:
-                raise AdjustmentError(f"iteration {iterations}: no step lowers the sum of squared "
-                                      f"residuals (diverging; check approximate values)")
+                why = explain_ill_conditioning(reduce_normals(lin, 0.0).S, ix, net, initial.xyz)
+                raise AdjustmentError(f"iteration {iterations}: no step lowers the sum of squared residuals "
+                                      + (f"({why})" if why else "(diverging; check approximate values)"))
             lam = 1e-4 if lam == 0 else lam * 10
         predicted = float(lin.K1 @ dx1 + (lin.K2 * dx2).sum())  # ΔᵀNΔ for λ = 0
         step = np.sqrt(max(predicted, 0.0) / n_unk)
@@ -206,6 +207,10 @@ def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
             converged = True
             break
     red, cho, d, _, _ = _solve(lin, ix, net, 0.0, "final solution")
+    if not converged:  # slow convergence is the mark of an ill-conditioned network: say so
+        why = explain_ill_conditioning(red.S, ix, net, initial.xyz, limit=0.9999)
+        if why:
+            raise AdjustmentError(f"not converged in {iterations} iterations: {why}")
     lin_state, frame = st, np.eye(3)
     if free:
         # move the solution onto the approximations of the chosen points; residuals are

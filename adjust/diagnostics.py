@@ -50,9 +50,68 @@ def structural_check(net: Network):
                 f"camera {net.block_label(b)} has free interior parameters but no images")
 
 
+#: a point whose rays all lie within this angle of each other is not intersected
+MIN_INTERSECTION_DEG = 0.2
+
+
+def intersection_check(net: Network, st: State):
+    """Points seen only along (nearly) parallel rays cannot be intersected: name them
+    and the images involved (two images taken from the same place, say). Uses the
+    approximate values; controlled and fixed points are exempt."""
+    d = st.xyz[net.obs_point] - st.X0[net.obs_image]
+    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    mean = np.zeros((net.n_points, 3))
+    np.add.at(mean, net.obs_point, u)
+    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
+    ang = np.degrees(np.arccos(np.clip((u * mean[net.obs_point]).sum(axis=1), -1.0, 1.0)))
+    spread = np.zeros(net.n_points)
+    np.maximum.at(spread, net.obs_point, ang)
+    held = np.zeros(net.n_points, bool)
+    held[net.control_point] = True
+    held |= net.fixed_coordinates.all(axis=1)
+    bad = np.flatnonzero((spread < MIN_INTERSECTION_DEG) & ~held & (net.rays_per_point() >= 2))
+    if len(bad):
+        imgs = np.unique(net.obs_image[np.isin(net.obs_point, bad)])
+        raise AdjustmentError(
+            f"{len(bad)} point(s) seen only along nearly parallel rays (less than {MIN_INTERSECTION_DEG}° apart): "
+            f"{_ids(np.asarray(net.point_ids)[bad])}, in images {_ids(np.asarray(net.image_ids)[imgs])}; "
+            f"were these images taken from the same place?")
+
+
+def explain_ill_conditioning(S: np.ndarray, ix: UnknownIndex, net: Network, xyz: np.ndarray | None = None,
+                             limit: float = 0.99) -> str:
+    """The most correlated pairs of camera unknowns (|ρ| > ``limit``) from the reduced
+    normals S, or "" when there are none: the usual reason why a self-calibration does
+    not converge (e.g. the principal point against the rotations when the points are
+    coplanar and the images have no kappa rotations)."""
+    d = np.sqrt(np.maximum(np.diag(S), 1e-300))
+    try:
+        Q = np.linalg.pinv(S / d[:, None] / d[None, :], hermitian=True)
+    except np.linalg.LinAlgError:
+        return ""
+    q = np.sqrt(np.maximum(np.diag(Q), 1e-300))
+    C = Q / q[:, None] / q[None, :]
+    iu = np.triu_indices(len(C), 1)
+    r = np.abs(C[iu])
+    order = np.argsort(-r)[:4]
+    pairs = [(iu[0][k], iu[1][k], C[iu][k]) for k in order if r[k] > limit]
+    if not pairs:
+        return ""
+    names = "; ".join(f"{unknown_name(ix.labels[a], net)} and {unknown_name(ix.labels[b], net)} ({100 * c:+.2f} %)"
+                      for a, b, c in pairs)
+    hint = ""
+    if xyz is not None and len(xyz) >= 3:
+        sv = np.linalg.svd(xyz - xyz.mean(axis=0), compute_uv=False)
+        if sv[2] < 0.05 * sv[0]:  # within a few per cent of a plane
+            hint = ("; the points are (nearly) coplanar: a self-calibration needs strongly convergent images rotated "
+                    "about their axes (kappa) to separate the interior orientation from the exterior")
+    return f"the network is ill-conditioned: correlations {names}{hint}"
+
+
 def precheck(net: Network, st: State, ix: UnknownIndex, free_network: bool, scale_defined: bool):
     """All checks before the first iteration, the datum defect included."""
     structural_check(net)
+    intersection_check(net, st)
     if not free_network:
         defect, names = datum_defect(net, st, ix)
         if defect:

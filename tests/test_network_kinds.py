@@ -80,7 +80,7 @@ def test_parallel_rays_are_named(rng):
     net = replace(net, image_ids=[net.image_ids[i] for i in keep_images], image_camera=net.image_camera[keep_images],
                   obs_image=np.searchsorted(keep_images, net.obs_image))
     st = replace(st, R=st.R[keep_images], X0=st.X0[keep_images])
-    with pytest.raises(AdjustmentError, match="singular"):
+    with pytest.raises(AdjustmentError, match="parallel rays.*same place"):
         adjust(net, st)
 
 

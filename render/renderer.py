@@ -34,6 +34,14 @@ class RenderSettings:
     sensor: dict = field(default_factory=dict)
 
 
+def default_offset(design, settings: RenderSettings) -> float:
+    """The discs' height above the surface: ``settings.offset``, by default 1e-4 of the
+    targets' extent (set in ``settings``)."""
+    if settings.offset is None:
+        settings.offset = 1e-4 * (float(np.ptp(design.targets.xyz, axis=0).max()) or 1.0)
+    return settings.offset
+
+
 class Renderer:
     """Holds one Mitsuba scene of a design and renders any window of any station."""
 
@@ -48,9 +56,7 @@ class Renderer:
         self.design, self.settings = design, settings
         from adjust.results_files import MM_PER_UNIT
         self.mm_per_unit = MM_PER_UNIT.get(design.units, 1000.0)
-        ext = float(np.ptp(design.targets.xyz, axis=0).max()) or 1.0
-        if settings.offset is None:
-            settings.offset = 1e-4 * ext
+        default_offset(design, settings)
         self.folder = Path(folder or tempfile.mkdtemp(prefix="kembla-render-"))
         self._scene_dict = lambda w, h: scene_dict(design, settings, self._sensor_props(w, h), self.folder)
         self._scenes = {}

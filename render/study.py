@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from adjust.design.visibility import visibility
+from adjust.design.visibility import REASONS, visibility
 from adjust.errors import InputError
 from adjust.rotation import opk_from_rotation
 from adjust.tables import atomic_write_json, atomic_write_text, format_csv
@@ -82,19 +82,24 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
     settings = load_settings(study_path)
     sensor = SensorModel.from_dict(settings.sensor)
     out = Path(out)
-    (out / "images").mkdir(parents=True, exist_ok=True)
-    (out / "truth").mkdir(parents=True, exist_ok=True)
-    (out / "cache").mkdir(parents=True, exist_ok=True)
-    renderer = Renderer(design, settings, out / "cache" / "scene")
     t = design.targets
     from .scene import disc_centres
-    centres = disc_centres(t, settings.offset)
+    from .renderer import default_offset
+    centres = disc_centres(t, default_offset(design, settings))
     stations = design.stations
     cams = [design.cameras[s.camera].camera for s in stations]
     R = np.array([s.R for s in stations])
     X0 = np.array([s.X0 for s in stations])
     vis = visibility(cams, R, X0, centres, t.normal, t.diameter, design.triangles, design.margin_px,
                      design.max_incidence_deg, design.min_diameter_px, design.all_visible)
+    if not vis.visible.any():
+        counts = ", ".join(f"{k} {int((vis.reason == i).sum())}" for i, k in enumerate(REASONS) if (vis.reason == i).any())
+        raise InputError(f"{study_path}: no target is visible in any image ({counts}): check the stations, the "
+                         f"camera and [visibility]")
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    (out / "truth").mkdir(parents=True, exist_ok=True)
+    (out / "cache").mkdir(parents=True, exist_ok=True)
+    renderer = Renderer(design, settings, out / "cache" / "scene")
     rows, cam_json, radiance_files = [], [], {}
     truths = [target_truth(cams[j], R[j], X0[j], centres, t.normal, 0.5 * t.diameter) for j in range(len(stations))]
     big = max((float(np.nanmax(np.where(vis.visible[j], tr[2][:, 0], np.nan))) for j, tr in enumerate(truths)

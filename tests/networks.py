@@ -66,3 +66,38 @@ def redraw_all(net, truth, cameras, sigma_px, rng):
 
 def truth_state(sim) -> State:
     return sim.truth.copy()
+
+
+def write_project_files(folder, net, approx_xyz, free, c=None, extra=""):
+    """A free-network project file of ``net`` (one camera, 0.1 px sigmas) with its
+    observation and approximate-point tables, for tests that go through the command
+    line. Returns the project file's path."""
+    from pathlib import Path
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = ["image, point, x_px, y_px, sigma_px"] + [
+        f"{net.image_ids[a]}, {net.point_ids[b]}, {u:.6f}, {v:.6f}, 0.1"
+        for a, b, (u, v) in zip(net.obs_image, net.obs_point, net.obs_uv)]
+    (folder / "obs.csv").write_text("\n".join(rows) + "\n")
+    pts = ["id, X, Y, Z"] + [f"{p}, {x:.6f}, {y:.6f}, {z:.6f}" for p, (x, y, z) in zip(net.point_ids, approx_xyz)]
+    (folder / "points.csv").write_text("\n".join(pts) + "\n")
+    cam = net.cameras[0].camera
+    names = ", ".join(f'"{n}"' for n in free)
+    (folder / "p.toml").write_text(f"""[[camera]]
+id = "cam"
+width_px = {cam.width_px}
+height_px = {cam.height_px}
+pixel_pitch_mm = {cam.pixel_pitch_mm[0]}
+c = {cam.c if c is None else c}
+free = [{names}]
+
+[observations]
+file = "obs.csv"
+
+[points]
+file = "points.csv"
+
+[datum]
+type = "free"
+{extra}""")
+    return folder / "p.toml"

@@ -3,7 +3,9 @@ snooping with automatic rejection (adjust.snooping); the rate of detection again
 blunder's size in minimal detectable biases, the false rejections on clean data, and
 the solution after rejection against the clean one."""
 
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +16,9 @@ from adjust.datum import DatumSpec, helmert_fit
 from adjust.reliability import reliability
 from adjust.simulate import convergent_network, project_state
 from adjust.snooping import snoop
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from networks import write_project_files  # noqa: E402
 
 FREE = DatumSpec("free")
 SOLVER = SolverOptions(tolerance=1e-8)
@@ -139,31 +144,9 @@ def test_rejected_observations_are_written_with_their_test_values(tmp_path):
     net = sim.net
     uv = net.obs_uv.copy()
     uv[10, 0] += 4.0
-    lines = ["image, point, x_px, y_px, sigma_px"]
-    lines += [f"{net.image_ids[a]}, {net.point_ids[b]}, {u:.6f}, {v:.6f}, 0.1"
-              for a, b, (u, v) in zip(net.obs_image, net.obs_point, uv)]
-    (tmp_path / "obs.csv").write_text("\n".join(lines) + "\n")
-    pts = ["id, X, Y, Z"] + [f"{p}, {x:.6f}, {y:.6f}, {z:.6f}" for p, (x, y, z) in zip(net.point_ids, sim.initial.xyz)]
-    (tmp_path / "points.csv").write_text("\n".join(pts) + "\n")
-    cam = net.cameras[0].camera
-    (tmp_path / "p.toml").write_text(f"""
-[[camera]]
-id = "cam"
-width_px = {cam.width_px}
-height_px = {cam.height_px}
-pixel_pitch_mm = {cam.pixel_pitch_mm[0]}
-c = {cam.c * 1.01}
-free = ["c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2"]
-[observations]
-file = "obs.csv"
-[points]
-file = "points.csv"
-[datum]
-type = "free"
-[reliability]
-test = "baarda"
-reject = true
-""")
+    free = ["c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2"]
+    write_project_files(tmp_path, replace(net, obs_uv=uv), sim.initial.xyz, free, c=net.cameras[0].camera.c * 1.01,
+                        extra='[reliability]\ntest = "baarda"\nreject = true\n')
     assert main(["adjust", str(tmp_path / "p.toml"), "--out", str(tmp_path / "out"), "--quiet"]) == 0
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert [(r["image"], r["point"]) for r in s["rejected"]][:1] == [_key(net, 10)]

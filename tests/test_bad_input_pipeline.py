@@ -1,0 +1,128 @@
+"""Bad input and degenerate networks across the pipeline (issue 7; the table is in
+docs/bad-input.md): each gives one clear line and exit status 2, writes nothing, and a
+property-based test feeds random malformed project files to ``kembla adjust``, which
+must never raise anything but its own errors."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as hs
+
+from adjust.network import CameraSetup, Network, State
+from adjust.simulate import default_camera, look_at, simulate_observations, visible_pairs
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from networks import write_project_files  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def write_project(folder: Path, X0, xyz, free, kappas=None, seed=1):
+    """A small simulated project: images at X0 looking at the origin, points xyz."""
+    rng = np.random.default_rng(seed)
+    cam = default_camera()
+    kappas = np.zeros(len(X0)) if kappas is None else np.radians(kappas)
+    R = np.stack([look_at(x, np.zeros(3), kappa=k) for x, k in zip(X0, kappas)])
+    img, pt = visible_pairs(cam, R, X0, xyz, 10)
+    setup = CameraSetup.self_calibrating(cam, free=tuple(free))
+    tmpl = Network([setup], [f"I{j + 1}" for j in range(len(X0))], np.zeros(len(X0), int),
+                   [str(i + 1) for i in range(len(xyz))], img, pt, np.zeros((len(img), 2)), np.full(len(img), 0.1))
+    net, _ = simulate_observations(tmpl, State.from_network(tmpl, R, X0, xyz), [cam], 0.1, rng)
+    return write_project_files(folder, net, xyz + rng.normal(0, 0.005, xyz.shape), free)
+
+
+def ring(n=6, distance=2.5, tilt_deg=35.0):
+    az = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    t = np.radians(tilt_deg)
+    return distance * np.stack([np.cos(az) * np.cos(t), np.sin(az) * np.cos(t), np.full(n, np.sin(t))], 1)
+
+
+def run(*args):
+    out = Path(args[-1])
+    p = subprocess.run([sys.executable, "-m", "experiments.cli", *map(str, args)], capture_output=True, text=True,
+                       cwd=ROOT, timeout=300)
+    lines = [ln for ln in p.stderr.splitlines() if ": error: " in ln]
+    assert p.returncode == 2, p.stderr
+    assert "Traceback" not in p.stderr and len(lines) == 1, p.stderr
+    assert not out.exists() or not any(out.iterdir())
+    return lines[0]
+
+
+def test_wrong_column_names(tmp_path):
+    p = write_project(tmp_path / "p", ring(), np.random.default_rng(2).uniform(-0.5, 0.5, (30, 3)), [])
+    obs = p.parent / "obs.csv"
+    obs.write_text(obs.read_text().replace("image, point, x_px", "img, pt, x_px", 1))
+    assert "header has no column 'image'" in run("adjust", p, "--out", tmp_path / "out")
+
+
+def test_two_images_from_the_same_place(tmp_path):
+    X0 = np.array([[0.0, -3.0, 0.5], [0.0, -3.0, 0.5]])
+    p = write_project(tmp_path / "p", X0, np.random.default_rng(3).uniform(-0.5, 0.5, (30, 3)), [])
+    msg = run("adjust", p, "--out", tmp_path / "out")
+    assert "nearly parallel rays" in msg and "same place" in msg and "I1, I2" in msg
+
+
+def test_coplanar_points_self_calibrating_the_principal_point_without_kappa(tmp_path):
+    rng = np.random.default_rng(1)
+    xyz = np.c_[rng.uniform(-0.5, 0.5, (60, 2)), np.zeros(60)]
+    p = write_project(tmp_path / "p", ring(6, 2.0, 57.3), xyz, ["c", "xp", "yp", "K1", "K2", "P1", "P2"])
+    msg = run("adjust", p, "--out", tmp_path / "out")
+    assert "ill-conditioned" in msg and "coplanar" in msg and "kappa" in msg
+
+
+def test_a_render_with_no_target_visible(tmp_path):
+    pytest.importorskip("mitsuba")
+    text = (ROOT / "studies" / "cube-render.toml").read_text().replace("min_diameter_px = 3", "min_diameter_px = 300")
+    (tmp_path / "s.toml").write_text(text)
+    assert "no target is visible in any image" in run("render", tmp_path / "s.toml", "--out", tmp_path / "out")
+
+
+NASTY = ["", "0", "-1", "1e400", "nan", "inf", '"text"', "[]", "[1, 2]", "true", "{}", '"', "[[", "0.0000001",
+         '["c", "xp", "nonsense"]', '"free"', '"minimal"', '"control"', "999999999999"]
+
+
+@pytest.fixture(scope="module")
+def small_project(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("small")
+    write_project(folder, ring(), np.random.default_rng(4).uniform(-0.5, 0.5, (25, 3)), ["c", "xp", "yp", "K1"])
+    return folder
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=hs.data())
+def test_random_malformed_project_files_never_give_a_traceback(small_project, data, tmp_path_factory):
+    """Random edits of a valid project: a value replaced by a nasty one, a line dropped
+    or duplicated, the file cut short, a CSV row mangled. ``kembla adjust`` returns 0,
+    1 or 2 and raises nothing."""
+    import shutil
+    from experiments.cli import main
+    work = tmp_path_factory.mktemp("fuzz")
+    for f in small_project.iterdir():
+        shutil.copy(f, work / f.name)
+    lines = (work / "p.toml").read_text().splitlines()
+    what = data.draw(hs.sampled_from(["value", "drop", "duplicate", "cut", "csv"]))
+    k = data.draw(hs.integers(0, len(lines) - 1))
+    if what == "value" and "=" in lines[k]:
+        lines[k] = lines[k].split("=")[0] + "= " + data.draw(hs.sampled_from(NASTY))
+    elif what == "drop":
+        del lines[k]
+    elif what == "duplicate":
+        lines.insert(k, lines[k])
+    elif what == "cut":
+        lines = lines[:k]
+    (work / "p.toml").write_text("\n".join(lines) + "\n")
+    if what == "csv":
+        target = data.draw(hs.sampled_from(["obs.csv", "points.csv"]))
+        rows = (work / target).read_text().splitlines()
+        j = data.draw(hs.integers(0, len(rows) - 1))
+        fields = rows[j].split(",")
+        q = data.draw(hs.integers(0, len(fields) - 1))
+        fields[q] = data.draw(hs.sampled_from(["", "x", "nan", "-0.1", "1e999", "0", "\"", "  "]))
+        rows[j] = ",".join(fields)
+        (work / target).write_text("\n".join(rows) + "\n")
+    rc = main(["adjust", str(work / "p.toml"), "--out", str(work / "out"), "--quiet"])
+    assert rc in (0, 1, 2)

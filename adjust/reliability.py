@@ -22,8 +22,11 @@ observation (Baarda's one-dimensional alternative, a bias in that coordinate):
   freedom (Pope 1976);
 * minimal detectable bias ∇_a = δ0 / sqrt((P Q_vv P)_aa), δ0 = N⁻¹(1 − α0/2) + N⁻¹(β0)
   (Baarda's non-centrality: 4.13 for α0 = 0.001, β0 = 0.8);
-* external reliability: the effect of that bias on its own object point,
-  ∇x = Q_{x,·} Aᵀ P ∇ e_a (object units);
+* external reliability: Baarda's δ̄_a = δ0 sqrt((1 − f_a) / f_a), the largest effect of
+  an undetected bias of one MDB on any function of the unknowns, in units of that
+  function's sigma (datum invariant); and, for an absolute datum, the effect on its own
+  object point ∇x = Q_{x,·} Aᵀ P ∇ e_a (object units). In a free network that effect
+  depends on the datum, so it is not given;
 * the global measures of Marshall (1989) Table 6.2 (after Caspary 1987) that need only
   diagonal blocks: tr(P Q_v P), tr(P Q_l̂ P) = tr P − tr(P Q_v P), the average
   redundancy number f̄ = r / n. Their λ_max need the full matrices and are not formed
@@ -37,16 +40,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-CHUNK = 20000  # observations per vectorised block (bounds the (m, 16, 16) gathers)
-
-
 @dataclass
 class Reliability:
     redundancy: np.ndarray   # (m, 2) redundancy numbers per coordinate
     w: np.ndarray            # (m, 2) Baarda's w-test values
     tau: np.ndarray          # (m, 2) Pope's tau values (w / sigma0)
     mdb_mm: np.ndarray       # (m, 2) minimal detectable bias, image mm
-    effect: np.ndarray       # (m, 2, 3) effect of each MDB on its object point, object units
+    effect: np.ndarray       # (m, 2, 3) effect of each MDB on its object point, object units (NaN: free network)
+    bar_delta: np.ndarray    # (m, 2) Baarda's datum-invariant external reliability δ0 sqrt((1 − f) / f)
     pqvp: np.ndarray         # (m, 2) diagonal of P Q_v P, image mm⁻² (Marshall Table 6.2)
     p: np.ndarray            # (m, 2) diagonal of P, image mm⁻²
     alpha0: float
@@ -74,7 +75,11 @@ def critical_values(alpha0: float, beta0: float, redundancy: int) -> tuple[float
 
 def residual_cofactor_blocks(sol, cf):
     """(m, 2, 2) whitened residual cofactor blocks R_i = I − J_i Q J_iᵀ and the (m, 3, 2)
-    rows Q_{point,·} J_iᵀ for the external reliability."""
+    rows Q_{point,·} J_iᵀ for the external reliability.
+
+    The observations of one image share their 16 camera columns, so the camera part
+    A Q_cc Aᵀ is one matrix product per image (a loop over images, not observations);
+    the point parts are vectorised over all observations."""
     net = sol.net
     ix = cf.ix
     J = sol.lin.image["J"]
@@ -83,29 +88,31 @@ def residual_cofactor_blocks(sol, cf):
     Qp = np.zeros((n1 + 1, n1 + 1))
     Qp[:n1, :n1] = cf.Q11
     E, M = cf.E, cf.M  # (n_points, 3, n1), (n_points, 3, 3), computational base
-    FE = (E.reshape(-1, n1) @ cf.Q11).reshape(E.shape)              # E_k Q11
+    FE = (E.reshape(-1, n1) @ cf.Q11).reshape(E.shape)              # E_k Q11 = Q(point k, X1)
     FEp = np.concatenate([FE, np.zeros((len(E), 3, 1))], axis=2)
     Qk = np.einsum("kap,kbp->kab", FE, E) + M                          # E_k Q11 E_kᵀ + M_k
-    idx = np.concatenate([ix.io[net.image_block[net.obs_image]], ix.eo[net.obs_image]], axis=1)
-    idx = np.where(idx >= 0, idx, n1)
+    idx_img = np.concatenate([ix.io[net.image_block], ix.eo], axis=1)   # (n_images, 16)
+    idx_img = np.where(idx_img >= 0, idx_img, n1)
     fixed = ix.point_fixed[net.obs_point] if ix.point_fixed.size else np.zeros((m, 3), bool)
-    R = np.empty((m, 2, 2))
-    QJt = np.empty((m, 3, 2))
-    for s in range(0, m, CHUNK):  # a loop over blocks of observations, each vectorised
-        sl = slice(s, min(s + CHUNK, m))
-        c = idx[sl]
-        A = J[sl, :, :16]
-        B = J[sl, :, 16:] * (~fixed[sl])[:, None, :]
-        k = net.obs_point[sl]
-        Qcc = Qp[c[:, :, None], c[:, None, :]]                         # (b, 16, 16)
-        Qpc = np.take_along_axis(FEp[k], c[:, None, :], axis=2)          # (b, 3, 16): Q(point, camera)
-        At = np.swapaxes(A, 1, 2)
-        Bt = np.swapaxes(B, 1, 2)
-        PA = Qpc @ At                                                    # Q(point, camera) Aᵀ
-        JQJ = A @ Qcc @ At + np.swapaxes(PA, 1, 2) @ Bt + B @ PA + B @ Qk[k] @ Bt
-        R[sl] = np.eye(2) - JQJ
-        QJt[sl] = PA + Qk[k] @ Bt
-    return R, QJt
+    A = J[:, :, :16]
+    B = J[:, :, 16:] * (~fixed)[:, None, :]
+    AQA = np.empty((m, 2, 2))
+    PA = np.empty((m, 3, 2))                                            # Q(point, camera) Aᵀ
+    order = np.argsort(net.obs_image, kind="stable")
+    starts = np.searchsorted(net.obs_image[order], np.arange(net.n_images + 1))
+    for j in range(net.n_images):  # a loop over images, not observations
+        sel = order[starts[j]:starts[j + 1]]
+        c = idx_img[j]
+        Aj = A[sel]
+        AQ = (Aj.reshape(-1, 16) @ Qp[np.ix_(c, c)]).reshape(Aj.shape)
+        AjT = np.swapaxes(Aj, 1, 2)
+        AQA[sel] = AQ @ AjT
+        PA[sel] = FEp[net.obs_point[sel]][:, :, c] @ AjT
+    Bt = np.swapaxes(B, 1, 2)
+    BPA = B @ PA                                                        # B Q(point, camera) Aᵀ
+    QkBt = Qk[net.obs_point] @ Bt
+    R = np.eye(2) - (AQA + BPA + np.swapaxes(BPA, 1, 2) + B @ QkBt)
+    return R, PA + QkBt
 
 
 def reliability(sol, cf=None, alpha0: float = 0.001, beta0: float = 0.8, estimated_sigma0: bool = False) -> Reliability:
@@ -119,18 +126,24 @@ def reliability(sol, cf=None, alpha0: float = 0.001, beta0: float = 0.8, estimat
     R, QJt = residual_cofactor_blocks(sol, cf)
     Lt = whitening(net.observations_mm()[1])  # e = Lt v, P = Ltᵀ Lt
     e = sol.lin.image["e"]
-    Pv = np.einsum("kba,kb->ka", Lt, e)                                 # Ltᵀ e
-    PQP = np.einsum("kba,kbc,kcd->kad", Lt, R, Lt)                      # Ltᵀ R Lt
+    LtT = np.swapaxes(Lt, 1, 2)
+    Pv = (LtT @ e[:, :, None])[:, :, 0]                                 # Ltᵀ e
+    RLt = R @ Lt
+    PQP = LtT @ RLt                                                     # Ltᵀ R Lt
     Lti = np.linalg.inv(Lt)
-    QvvP = np.einsum("kab,kbc,kcd->kad", Lti, R, Lt)                    # Lt⁻¹ R Lt
+    QvvP = Lti @ RLt                                                    # Lt⁻¹ R Lt
     d = np.sqrt(np.maximum(np.einsum("kaa->ka", PQP), 1e-300))
     w = Pv / d
     w[np.einsum("kaa->ka", PQP) < 1e-12] = 0.0  # no redundancy: nothing to test
     k, delta0, tau_c = critical_values(alpha0, beta0, sol.redundancy)
     mdb = delta0 / d * (sol.sigma0 if estimated_sigma0 and sol.sigma0 > 0 else 1.0)
     # effect of each coordinate's MDB on its point: Q_{x,·} Jᵀ (whitened) · Lt e_a · ∇
-    effect = np.einsum("kpb,kba,ka->kap", QJt, Lt, mdb)
-    P = np.einsum("kba,kbc->kac", Lt, Lt)
-    return Reliability(np.einsum("kaa->ka", QvvP), w, w / sol.sigma0 if sol.sigma0 > 0 else w, mdb, effect,
+    effect = np.swapaxes(QJt @ Lt, 1, 2) * mdb[:, :, None]
+    if sol.datum.kind == "free":  # in the solver's computational base, not a datum anyone chose
+        effect[:] = np.nan
+    f = np.einsum("kaa->ka", QvvP)
+    bar_delta = delta0 * np.sqrt(np.maximum(1 - f, 0.0) / np.maximum(f, 1e-300))
+    P = LtT @ Lt
+    return Reliability(f, w, w / sol.sigma0 if sol.sigma0 > 0 else w, mdb, effect, bar_delta,
                        np.einsum("kaa->ka", PQP), np.einsum("kaa->ka", P), alpha0, beta0, delta0, k, tau_c)
 

@@ -145,9 +145,10 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
         rel = reliability(sol, cf, ro["alpha"], ro["power"], ro["test"] == "pope")
         mdb_px = rel.mdb_mm / pitch
         cols += ["redundancy_x", "redundancy_y", "w_x", "w_y", "tau_x", "tau_y", "mdb_x_px", "mdb_y_px",
-                 "mdb_effect"]
+                 "bar_delta", "mdb_effect"]
         vals += [rel.redundancy[:, 0], rel.redundancy[:, 1], rel.w[:, 0], -rel.w[:, 1], rel.tau[:, 0],
-                 -rel.tau[:, 1], mdb_px[:, 0], mdb_px[:, 1], np.linalg.norm(rel.effect, axis=2).max(axis=1)]
+                 -rel.tau[:, 1], mdb_px[:, 0], mdb_px[:, 1], rel.bar_delta.max(axis=1),
+                 np.linalg.norm(rel.effect, axis=2).max(axis=1)]
     residuals_csv = format_csv(cols, vals)
     tables = {"points.csv": points_csv, "images.csv": images_csv, "residuals.csv": residuals_csv,
               "interior.csv": format_csv(["camera", "parameter", "value", "sigma", "status", "units"],
@@ -240,6 +241,8 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
         stat = np.abs(rel.tau if ro["test"] == "pope" else rel.w).max(axis=1)
         mdb_px = rel.mdb_mm / pitch
         eff = np.linalg.norm(rel.effect, axis=2).max(axis=1) * MM_PER_UNIT.get(units, 1.0)
+        eff_summary = None if not np.isfinite(eff).any() else {"median": float(np.nanmedian(eff)),
+                                                               "max": float(np.nanmax(eff))}
         r_img = rel.redundancy.sum()
         summary["reliability"] = {
             "test": ro["test"], "alpha_per_coordinate": rel.alpha0, "power": rel.beta0, "delta0": rel.delta0,
@@ -248,7 +251,8 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
             "image_redundancy": float(r_img), "mean_redundancy_number": float(rel.redundancy.mean()),
             "min_redundancy_number": float(rel.redundancy.min()),
             "mdb_px": {"median": float(np.median(mdb_px)), "max": float(mdb_px.max())},
-            "mdb_effect_on_point_mm": {"median": float(np.median(eff)), "max": float(eff.max())},
+            "mdb_effect_on_point_mm": eff_summary,
+            "bar_delta": {"median": float(np.median(rel.bar_delta)), "max": float(rel.bar_delta.max())},
             "rejection": "on" if ro.get("reject") else "off",
             # Marshall Table 6.2 (Caspary 1987), in px⁻²: tr(P Q_v P) max, tr(P Q_l̂ P) min
             "trace_PQvP_px-2": float((rel.pqvp * pitch**2).sum()),

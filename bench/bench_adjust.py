@@ -60,6 +60,9 @@ def surface_network(rng, n_images, n_points):
     return net, initial
 
 
+RELIABILITY = "baarda"  # --no-reliability: "none"
+
+
 def run(label, net, initial, repeat):
     print(f"{label}: {net.n_images} images, {net.n_points} points, {len(net.obs_point)} image "
           f"observations ({len(net.obs_point) / net.n_points:.1f} rays per point), 10 interior "
@@ -69,7 +72,7 @@ def run(label, net, initial, repeat):
         t0 = time.perf_counter()
         sol = adjust(net, initial)
         t1 = time.perf_counter()
-        build_results(sol, elapsed=t1 - t0)
+        build_results(sol, elapsed=t1 - t0, reliability_options={"test": RELIABILITY})
         t2 = time.perf_counter()
         row = (t1 - t0, t2 - t1, t2 - t0, sol.iterations)
         best = row if best is None or row[2] < best[2] else best
@@ -85,7 +88,10 @@ def main():
     ap.add_argument("--images", type=int, default=50)
     ap.add_argument("--points", type=int, default=2000)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--no-reliability", action="store_true", help="skip the redundancy numbers, w-tests and MDBs")
     args = ap.parse_args()
+    global RELIABILITY
+    RELIABILITY = "none" if args.no_reliability else "baarda"
     rng = np.random.default_rng(1)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"numpy {np.__version__}")

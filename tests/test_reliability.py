@@ -82,3 +82,22 @@ def test_mdb_sized_blunder_is_detected_with_the_stated_power():
             hits += abs(r2.w[i, a]) > r2.w_critical
             n += 1
     assert 0.65 < hits / n < 0.93  # 100 trials around the 80 % power
+
+
+def test_external_reliability_is_the_effect_of_the_mdb_on_the_point():
+    """Absolute datum (control and every other kind of observation): adding one MDB to
+    an observation moves its point by the predicted effect (first order), and no
+    function of the unknowns by more than δ̄ of its sigma."""
+    net, truth, initial, _ = kitchen_sink(np.random.default_rng(12), n_points=30)
+    datum = DatumSpec("absolute")
+    sol = adjust(net, initial, datum, SolverOptions(tolerance=1e-10))
+    rel = reliability(sol)
+    i, a = 17, 0
+    uv = net.obs_uv.copy()
+    uv[i, a] += rel.mdb_mm[i, a] / net.pixel_pitch()[net.obs_image[i], a]
+    moved = adjust(replace(net, obs_uv=uv), sol.state, datum, SolverOptions(tolerance=1e-10))
+    k = net.obs_point[i]
+    shift = moved.state.xyz[k] - sol.state.xyz[k]
+    assert np.allclose(shift, rel.effect[i, a], rtol=0.02, atol=1e-3 * np.abs(rel.effect[i, a]).max())
+    sig = np.sqrt(np.diag(Cofactors(sol).point_blocks()[k]))
+    assert np.abs(shift / sig).max() <= rel.bar_delta[i, a] * 1.01

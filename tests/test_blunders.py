@@ -157,3 +157,22 @@ def test_rejected_observations_are_written_with_their_test_values(tmp_path):
         assert col in head
     assert (tmp_path / "out" / "rejected.csv").exists()
     assert s["reliability"]["image_redundancy"] == pytest.approx(s["redundancy"], abs=1e-6)
+
+
+def test_robust_first_pass_on_badly_contaminated_data():
+    """8 % of the observations displaced by 3-15 px: with the Huber pass first, snooping
+    finds at least 95 % of them and rejects few clean ones."""
+    sim, clean = _network(500, n_points=60)
+    net = sim.net
+    rng = np.random.default_rng(34)
+    bad = rng.choice(len(net.obs_point), int(0.08 * len(net.obs_point)), replace=False)
+    uv = net.obs_uv.copy()
+    ang = rng.uniform(0, 2 * np.pi, len(bad))
+    uv[bad] += rng.uniform(3, 15, len(bad))[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    res = snoop(replace(net, obs_uv=uv), sim.initial, FREE, SOLVER, robust=True, max_rejections=len(bad) + 20)
+    got = {(r.image, r.point) for r in res.rejected}
+    want = {_key(net, i) for i in bad}
+    print(f"robust: {len(got & want)} of {len(want)} blunders found, {len(got - want)} clean rejected")
+    assert len(got & want) >= 0.95 * len(want)
+    assert len(got - want) <= 0.02 * len(net.obs_point)
+    assert _agree_with_clean(clean, res.solution) < 3.0

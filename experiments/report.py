@@ -128,8 +128,8 @@ def build_html(ctx, res, mc, design=None, analysis=None) -> str:
     parts.append(_figure(_png(rp.nees_histogram(a["nees"], mc)),
                          "Normalised squared errors against χ²(3)" + (" and the Monte Carlo draws." if mc else ".")))
     # interior orientation
-    rows = [[r["name"], r["truth"], r["estimate"], r["sigma"], r["z"], IO_UNITS.get(r["name"], "")]
-            for r in s["interior"]]
+    rows = [[r["name"], _fmt(r["truth"], 7), _fmt(r["estimate"], 7), r["sigma"], r["z"], IO_UNITS.get(r["name"], "")]
+            for r in s["interior"]]  # truth and estimate to 7 digits: they differ in the 4th
     parts += ["<h2>Interior orientation recovery</h2>",
               "<p>Parameters the study does not self-calibrate are held at their nominal values (distortion zero "
               "unless the study says <code>initial_camera = \"truth\"</code>).</p>",

@@ -34,7 +34,7 @@ def one_draw(ctx, radiance: dict, sensor, draw: int) -> dict:
     for j, image_id in enumerate(ctx.image_ids):  # a loop over images
         rng = np.random.default_rng(noise_seed(ctx.seed, j, draw))
         images[image_id], _ = sensor.expose(np.asarray(radiance[image_id], dtype=np.float64), rng)
-    res = measure_and_adjust(ctx, images)
+    res = measure_and_adjust(ctx, images, rng=np.random.default_rng([ctx.seed, 77, draw]))
     a, s = res.arrays, res.summary
     return {"draw": draw, "point_ids": a["point_ids"].astype(str), "errors": a["errors"], "cov": a["cov"],
             "nees": a["nees"], "sigma0": s["sigma0"], "mean_nees": s["mean_nees"], "coverage_95": s["coverage_95"],

@@ -165,6 +165,17 @@ def build_html(ctx, res, mc, design=None, analysis=None) -> str:
         parts += ["<h2>Eccentricity correction</h2>",
                   _table(["measurement", "RMSE X [mm]", "RMSE Y [mm]", "RMSE Z [mm]", "mean NEES",
                           "eccentricity [px]", "verdict"], rows)]
+    if s.get("rejected") or s.get("blunders"):
+        parts.append("<h2>Blunders: data snooping</h2>")
+        if s.get("blunders"):
+            bl = s["blunders"]
+            parts.append(f"<p>{bl['injected']} observations were displaced by {bl['size_px'][0]:g}–{bl['size_px'][1]:g} px "
+                         f"before the adjustment: <b>{bl['found']} found</b>; {bl['clean_rejected']} clean observations "
+                         f"rejected by the test besides, of {bl['coordinate_tests']} coordinate tests, and "
+                         f"{bl['removed_with_their_point']} removed as the last ray of a rejected point (a point "
+                         f"seen twice cannot tell which of its rays is wrong).</p>")
+        rows = [[r["image"], r["point"], r["w"], r["critical"], r["mdb_px"], r["reason"]] for r in s["rejected"][:30]]
+        parts.append(_table(["image", "point", "w", "boundary", "MDB [px]", "why"], rows))
     if mc:
         m = mc["summary"]
         rows = [[f"variance ratio {ax.upper()} (empirical / predicted)", m["variance_ratio"][ax]] for ax in "xyz"]

@@ -33,6 +33,7 @@ class RunResult:
     results: object = None   # adjust.results_files.Results
     observations_csv: str = ""
     measure_summary: dict = field(default_factory=dict)
+    rejected: list = field(default_factory=list)   # adjust.snooping.Rejection
 
 
 def measure_images(ctx: StudyContext, images: dict, options=None):
@@ -72,8 +73,14 @@ def adjust_observations(ctx: StudyContext, obs_csv: str, folder: Path | None = N
         if ctx.control_csv:
             atomic_write_text(d / "input" / "control.csv", ctx.control_csv)
         project = load_project(d / "project.toml")
+        ro = project.reliability
+        if ro["reject"]:  # data snooping, exactly as kembla adjust does with this project file
+            from adjust.snooping import snoop
+            res = snoop(project.net, initial_state(project), project.datum, project.solver, ro["alpha"],
+                        ro["power"], ro["test"], ro["max_rejections"], ro["robust"])
+            return project, res.solution, res.rejected
         sol = adjust(project.net, initial_state(project), project.datum, project.solver)
-        return project, sol
+        return project, sol, []
 
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
@@ -143,14 +150,49 @@ def compare_with_truth(ctx: StudyContext, project, sol, obs_summary: dict | None
     return RunResult(s, arrays, sol)
 
 
+def inject_blunders(ctx: StudyContext, obs_csv: str, rng: np.random.Generator):
+    """``[study] inject_blunders``: that many measured observations displaced by
+    ``blunder_px`` (uniform between its two values) in a random direction. Returns the
+    new CSV text and the (image, point) keys displaced."""
+    n = int(ctx.options.get("inject_blunders", 0))
+    if not n:
+        return obs_csv, []
+    lines = obs_csv.rstrip("\n").split("\n")
+    rows = np.sort(rng.choice(np.arange(1, len(lines)), min(n, len(lines) - 1), replace=False))
+    lo, hi = ctx.options["blunder_px"]
+    size = rng.uniform(lo, hi, len(rows))
+    ang = rng.uniform(0, 2 * np.pi, len(rows))
+    keys = []
+    for k, r in enumerate(rows):  # a loop over the (few) injected blunders
+        f = lines[r].split(", ")
+        f[2] = f"{float(f[2]) + size[k] * np.cos(ang[k]):.6f}"
+        f[3] = f"{float(f[3]) + size[k] * np.sin(ang[k]):.6f}"
+        lines[r] = ", ".join(f)
+        keys.append((f[0], f[1]))
+    return "\n".join(lines) + "\n", keys
+
+
 def measure_and_adjust(ctx: StudyContext, images: dict, folder: Path | None = None, options=None,
-                       measured: tuple | None = None) -> RunResult:
-    """Steps 2-4 on one set of images (``measured``: step 2's result, when done)."""
+                       measured: tuple | None = None, rng: np.random.Generator | None = None) -> RunResult:
+    """Steps 2-4 on one set of images (``measured``: step 2's result, when done; ``rng``:
+    for the injected blunders of ``[study] inject_blunders``)."""
     obs_csv, msum = measured or measure_images(ctx, images, options)
+    obs_csv, injected = inject_blunders(ctx, obs_csv, rng or np.random.default_rng([ctx.seed, 77]))
     if not obs_csv.count("\n") > 1:
         raise InputError(f"{ctx.path}: no target was identified in any image")
-    project, sol = adjust_observations(ctx, obs_csv, folder)
+    project, sol, rejected = adjust_observations(ctx, obs_csv, folder)
     res = compare_with_truth(ctx, project, sol)
+    res.rejected = rejected
+    res.summary["rejected"] = [r.as_dict() for r in rejected]
+    if injected:
+        got = {(r.image, r.point) for r in rejected}
+        tested = {(r.image, r.point) for r in rejected if r.reason == "test"}
+        res.summary["blunders"] = {"injected": len(injected), "size_px": list(ctx.options["blunder_px"]),
+                                   "found": int(sum(k in got for k in injected)),
+                                   "clean_rejected": int(len(tested - set(injected))),
+                                   "removed_with_their_point": int(len(got - tested - set(injected))),
+                                   "coordinate_tests": int(2 * sol.net.obs_point.size + 2 * len(rejected)),
+                                   "missed": [list(k) for k in injected if k not in got]}
     res.observations_csv, res.measure_summary = obs_csv, msum
     found = sum(v.get("found", 0) for v in msum.values())
     matched = sum(v.get("matched", 0) for v in msum.values())
@@ -191,7 +233,8 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
     atomic_write_json(out / "measure" / "summary.json", measured[1])
     say("  measured: " + ", ".join(f"{i} {v['matched']}" for i, v in measured[1].items()) + " targets identified")
     res = measure_and_adjust(ctx, images, out / "adjust", measured=measured)
-    r = build_results(res.solution, "a_posteriori", ctx.units)
+    r = build_results(res.solution, "a_posteriori", ctx.units, rejected=res.rejected,
+                      reliability_options={"test": "baarda", **ctx.reliability})
     write_results(r, out / "adjust")
     s = res.summary
     s["timing_s"] = {"render": t_render, "measure_adjust_compare": time.perf_counter() - t1}

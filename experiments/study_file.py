@@ -20,7 +20,8 @@ from adjust.tables import format_csv, read_table
 from adjust.toml_fields import TomlFields, load_toml
 
 STUDY_FIELDS = {"initial_camera": "nominal", "approximation_sigma": None, "space": "image",
-                "compare_eccentricity_correction": False, "draws": 0}
+                "compare_eccentricity_correction": False, "draws": 0, "reject_blunders": False,
+                "alpha": 0.001, "inject_blunders": 0, "blunder_px": [0.5, 2.0]}
 
 
 @dataclass
@@ -50,6 +51,10 @@ class StudyContext:
     control_csv: str = ""
 
     @property
+    def reliability(self) -> dict:
+        return {"alpha": self.options.get("alpha", 0.001), "reject": self.options.get("reject_blunders", False)}
+
+    @property
     def mm(self) -> float:
         return MM_PER_UNIT.get(self.units, 1000.0)
 
@@ -67,6 +72,18 @@ def study_options(path: Path, doc: dict) -> dict:
         f.fail("[study] field 'space'", "must be 'image' or 'corrected'")
     if out["approximation_sigma"] is not None:
         out["approximation_sigma"] = f.number(s, "approximation_sigma", "[study]", positive=True)
+    if not isinstance(out["reject_blunders"], bool):
+        f.fail("[study] field 'reject_blunders'", f"must be true or false, got {out['reject_blunders']!r}")
+    out["alpha"] = f.number(out, "alpha", "[study]", 0.001, positive=True)
+    if not out["alpha"] < 0.5:
+        f.fail("[study] field 'alpha'", f"must be between 0 and 0.5, got {out['alpha']}")
+    nb = out["inject_blunders"]
+    if isinstance(nb, bool) or not isinstance(nb, int) or nb < 0:
+        f.fail("[study] field 'inject_blunders'", f"must be a whole number >= 0, got {nb!r}")
+    bp = out["blunder_px"]
+    if not (isinstance(bp, list) and len(bp) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                           for x in bp) and 0 < bp[0] <= bp[1]):
+        f.fail("[study] field 'blunder_px'", f"must be [smallest, largest] in px, 0 < smallest <= largest, got {bp!r}")
     if not isinstance(out["draws"], int) or out["draws"] < 0:
         f.fail("[study] field 'draws'", f"must be a whole number >= 0, got {out['draws']!r}")
     return out
@@ -112,7 +129,9 @@ def project_toml(design, opts: dict, point_ids: list) -> str:
         lines += ["[datum]", 'type = "minimal"']
         if design.fixed:
             lines.append("fixed = " + _toml_value([[t.ids[k], ax] for k, ax in design.fixed]))
-    lines += ["", "[output]", 'covariance = "a_posteriori"', ""]
+    lines += ["", "[output]", 'covariance = "a_posteriori"', "",
+              "[reliability]", 'test = "baarda"', f"alpha = {float(opts['alpha'])!r}",
+              f"reject = {_toml_value(bool(opts['reject_blunders']))}", ""]
     return "\n".join(lines)
 
 

@@ -133,3 +133,21 @@ def test_blunders_injected_into_a_rendered_study_are_rejected(demo, tmp_path):
     want = {tuple(lines[k + 1].split(", ")[:2]) for k in picked}
     assert want <= got
     assert len(got - want) <= 2 * 0.001 * s["n_observations"] + 1  # n_observations counts coordinates
+
+
+def test_the_blunder_study_finds_its_injected_blunders(demo, tmp_path):
+    """studies/blunders.toml: the demo with 12 measured observations displaced by
+    0.3-2 px and data snooping on: all 12 found, few clean ones rejected, and the
+    prediction still consistent with the truth (the renders come from the demo's cache)."""
+    import shutil
+    shutil.copytree(demo / "render" / "cache", tmp_path / "render" / "cache")
+    r = kembla("study", STUDIES / "blunders.toml", "--out", tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "rendered" not in r.stderr  # the same scene and cameras: every image from the cache
+    s = json.loads((tmp_path / "summary.json").read_text())
+    b = s["blunders"]
+    assert b["injected"] == 12 and b["found"] == 12, b
+    assert b["clean_rejected"] <= 6
+    assert s["verdict"] == "predicted precision is consistent with achieved accuracy"
+    assert "Blunders: data snooping" in (tmp_path / "report.html").read_text()
+    assert "reject = true" in (tmp_path / "adjust" / "project.toml").read_text()

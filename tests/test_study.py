@@ -118,7 +118,8 @@ def test_blunders_injected_into_a_rendered_study_are_rejected(demo, tmp_path):
     work = tmp_path / "adjust"
     shutil.copytree(demo / "adjust" / "input", work / "input")
     text = (demo / "adjust" / "project.toml").read_text()
-    (work / "project.toml").write_text(text + '\n[reliability]\ntest = "baarda"\nreject = true\nalpha = 0.001\n')
+    assert "reject = false" in text  # the study writes its [reliability] section: switch rejection on
+    (work / "project.toml").write_text(text.replace("reject = false", "reject = true"))
     lines = (work / "input" / "observations.csv").read_text().splitlines()
     picked = [5, 100, 250, 400, 600]
     for k in picked:

@@ -46,14 +46,24 @@ def opk_sigmas(R: np.ndarray, Q_theta: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(np.einsum("kii->ki", cov), 0.0))
 
 
+def image_residuals_px(sol: Solution) -> np.ndarray:
+    """(m, 2) image residuals in pixels, u right and v down (the solver's are in mm, y up)."""
+    v = sol.lin.image["v"]
+    pitch = sol.net.pixel_pitch()[sol.net.obs_image]
+    return np.stack([v[:, 0] / pitch[:, 0], -v[:, 1] / pitch[:, 1]], axis=1)
+
+
 def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = "m",
                   joint_points: list | None = None, elapsed: float | None = None,
                   distance_pairs: list | None = None, reliability_options: dict | None = None,
-                  rejected: list | None = None, snooping_stopped: str | None = None) -> Results:
+                  rejected: list | None = None, snooping_stopped: str | None = None,
+                  reliability=None) -> Results:
     """Everything ``kembla adjust`` writes, computed in memory (docs/files.md).
 
     ``distance_pairs``: extra (point index, point index) pairs whose adjusted distance
-    and standard error are reported besides the distance observations."""
+    and standard error are reported besides the distance observations. ``reliability``:
+    the ``adjust.reliability.Reliability`` of ``sol`` when already computed (data
+    snooping ends with it), else it is computed here."""
     t0 = time.perf_counter()
     net, st = sol.net, sol.state
     cf = Cofactors(sol)
@@ -133,7 +143,7 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
     # residuals
     img = sol.lin.image
     pitch = net.pixel_pitch()[net.obs_image]
-    v_px = np.stack([img["v"][:, 0] / pitch[:, 0], -img["v"][:, 1] / pitch[:, 1]], axis=1)
+    v_px = image_residuals_px(sol)
     w_norm = np.linalg.norm(img["e"], axis=1)
     ro = {"test": "baarda", "alpha": 0.001, "power": 0.8, **(reliability_options or {})}
     rel = None
@@ -141,8 +151,8 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
     vals = [np.array(net.image_ids)[net.obs_image], np.array(net.point_ids)[net.obs_point],
             net.obs_uv[:, 0], net.obs_uv[:, 1], v_px[:, 0], v_px[:, 1], w_norm]
     if ro["test"] != "none":
-        from .reliability import reliability
-        rel = reliability(sol, cf, ro["alpha"], ro["power"], ro["test"] == "pope")
+        from .reliability import reliability as compute_reliability
+        rel = reliability or compute_reliability(sol, cf, ro["alpha"], ro["power"], ro["test"] == "pope")
         mdb_px = rel.mdb_mm / pitch
         cols += ["redundancy_x", "redundancy_y", "w_x", "w_y", "tau_x", "tau_y", "mdb_x_px", "mdb_y_px",
                  "bar_delta", "mdb_effect"]
@@ -239,7 +249,6 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
     if rel is not None:
         crit = rel.tau_critical if ro["test"] == "pope" else rel.w_critical
         stat = np.abs(rel.tau if ro["test"] == "pope" else rel.w).max(axis=1)
-        mdb_px = rel.mdb_mm / pitch
         eff = np.linalg.norm(rel.effect, axis=2).max(axis=1) * MM_PER_UNIT.get(units, 1.0)
         eff_summary = None if not np.isfinite(eff).any() else {"median": float(np.nanmedian(eff)),
                                                                "max": float(np.nanmax(eff))}

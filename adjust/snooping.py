@@ -52,6 +52,7 @@ class SnoopingResult:
     rejected: list = field(default_factory=list)
     stopped: str = ""        # why the iteration ended
     removed_points: list = field(default_factory=list)
+    reliability: object = None   # adjust.reliability.Reliability of ``solution``
 
 
 def without_observations(net, state, drop: np.ndarray):
@@ -112,6 +113,7 @@ def snoop(net, initial, datum=None, solver: SolverOptions | None = None, alpha0:
     for it in range(limit + 1):  # one rejection per adjustment
         rel = reliability(sol, alpha0=alpha0, beta0=beta0, estimated_sigma0=test == "pope")
         i, value = rel.worst(use_tau=test == "pope")
+        stat = np.abs(rel.tau if test == "pope" else rel.w).max(axis=1)
         critical = rel.tau_critical if test == "pope" else rel.w_critical
         if value <= critical:
             break
@@ -139,7 +141,7 @@ def snoop(net, initial, datum=None, solver: SolverOptions | None = None, alpha0:
                                   float(cur.obs_uv[i, 1]), value, critical, mdb_px, it + 1))
         for j in last:
             rejected.append(Rejection(cur.image_ids[cur.obs_image[j]], cur.point_ids[p], float(cur.obs_uv[j, 0]),
-                                      float(cur.obs_uv[j, 1]), float(np.abs(rel.w[j]).max()), critical,
+                                      float(cur.obs_uv[j, 1]), float(stat[j]), critical,
                                       float(np.max(rel.mdb_mm[j] / cur.pixel_pitch()[cur.obs_image[j]])), it + 1,
                                       "last ray of its point"))
         if len(last):
@@ -158,4 +160,4 @@ def snoop(net, initial, datum=None, solver: SolverOptions | None = None, alpha0:
             stopped = f"the adjustment failed after rejecting {len(rejected)} observations: {exc}"
             break
         datum = datum2
-    return SnoopingResult(sol, rejected, stopped, removed_points)
+    return SnoopingResult(sol, rejected, stopped, removed_points, rel)

@@ -69,7 +69,7 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
         # required column named
         named = all(n.lower() in low for n in names if n not in optional)
         if named or any(not is_number(first[i]) for i in numeric_pos):
-            header = [h.lower() for h in first]
+            header = low
             order = []
             for name in names:
                 spellings = (name.lower(),) + tuple(a.lower() for a in aliases.get(name, ()))

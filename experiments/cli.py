@@ -45,13 +45,13 @@ def _adjust(args) -> int:
             + (", after a robust (Huber) pass" if ro["robust"] else ""))
         result = snoop(project.net, state, project.datum, project.solver, ro["alpha"], ro["power"], ro["test"],
                        ro["max_rejections"], ro["robust"], rejecting)
-        sol, rejected, stopped = result.solution, result.rejected, result.stopped
+        sol, rejected, stopped, rel = result.solution, result.rejected, result.stopped, result.reliability
         say(f"  {len(rejected)} observation(s) rejected; stopped: {stopped}")
     else:
-        sol = adjust(project.net, state, project.datum, project.solver, progress=progress)
+        sol, rel = adjust(project.net, state, project.datum, project.solver, progress=progress), None
     elapsed = time.perf_counter() - t1
     res = build_results(sol, project.covariance, project.units, project.joint_points, elapsed,
-                        project.distance_pairs, ro, rejected, stopped)
+                        project.distance_pairs, ro, rejected, stopped, rel)
     write_results(res, args.out)
     s = res.summary
     say(f"  {'converged' if sol.converged else 'NOT converged'} in {sol.iterations} iterations; "

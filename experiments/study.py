@@ -89,9 +89,10 @@ def adjust_observations(ctx: StudyContext, obs_csv: str, folder: Path | None = N
         return run(Path(d))
 
 
-def compare_with_truth(ctx: StudyContext, project, sol, obs_summary: dict | None = None) -> RunResult:
+def compare_with_truth(ctx: StudyContext, sol) -> RunResult:
     """Step 4: points, interior orientation and image errors against truth, verdict."""
     from adjust.covariance import Cofactors
+    from adjust.results_files import image_residuals_px
     from .truth_comparison import JOINT_MAX_POINTS, compare_points, error_budget, io_z_scores, verdict
     net, st = sol.net, sol.state
     cf = Cofactors(sol)
@@ -132,9 +133,7 @@ def compare_with_truth(ctx: StudyContext, project, sol, obs_summary: dict | None
     ok = idx >= 0
     ell = np.where(ok[:, None], ctx.truth_ellipse[np.maximum(idx, 0)], np.nan)
     proj = np.where(ok[:, None], ctx.truth_proj[np.maximum(idx, 0)], np.nan)
-    img = sol.lin.image
-    pitch = net.pixel_pitch()[net.obs_image]
-    v_px = np.stack([img["v"][:, 0] / pitch[:, 0], -img["v"][:, 1] / pitch[:, 1]], axis=1)
+    v_px = image_residuals_px(sol)
     sigma_px = np.sqrt(0.5 * np.einsum("kii->k", net.obs_cov_px))
     budget = error_budget(net.obs_uv, net.obs_cov_px, ell, proj, v_px)
     verdict_line, checks = verdict(pc.summary, sol.sigma0, sol.redundancy, io_z, budget)
@@ -181,7 +180,7 @@ def measure_and_adjust(ctx: StudyContext, images: dict, folder: Path | None = No
     if not obs_csv.count("\n") > 1:
         raise InputError(f"{ctx.path}: no target was identified in any image")
     project, sol, rejected = adjust_observations(ctx, obs_csv, folder)
-    res = compare_with_truth(ctx, project, sol)
+    res = compare_with_truth(ctx, sol)
     res.rejected = rejected
     res.summary["rejected"] = [r.as_dict() for r in rejected]
     if injected:
@@ -200,15 +199,10 @@ def measure_and_adjust(ctx: StudyContext, images: dict, folder: Path | None = No
     return res
 
 
-def load_images(folder: Path, ids: list) -> dict:
-    import cv2
-    out = {}
-    for i in ids:  # a loop over images
-        img = cv2.imread(str(folder / f"{i}.png"), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise InputError(f"{folder / f'{i}.png'}: cannot read the image")
-        out[i] = img
-    return out
+def load_images(folder: Path, ctx: StudyContext) -> dict:
+    """The rendered images of the study, read and checked as ``kembla measure`` does."""
+    from measure.run import read_image
+    return {i: read_image(folder / f"{i}.png", ctx.image_camera[i]) for i in ctx.image_ids}
 
 
 def run_study(study_path, out, draws: int | None = None, scheduler: str | None = None, workers: int | None = None,
@@ -226,7 +220,7 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
     info = render_study(study_path, out / "render", progress=progress)
     t_render = time.perf_counter() - t0
     ctx = build_context(study_path, out / "render")
-    images = load_images(out / "render" / "images", ctx.image_ids)
+    images = load_images(out / "render" / "images", ctx)
     t1 = time.perf_counter()
     measured = measure_images(ctx, images)
     atomic_write_text(out / "measure" / "observations.csv", measured[0])

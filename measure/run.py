@@ -119,7 +119,8 @@ def _image_list(f: TomlFields, it: dict) -> list[tuple[str, Path]]:
     f.fail("[images]", "give 'file' (id, path) or 'folder'")
 
 
-def _read_image(path: Path, camera) -> np.ndarray:
+def read_image(path: Path, camera) -> np.ndarray:
+    """One image as a single channel in its native type, checked against the camera's size."""
     import cv2
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
@@ -257,7 +258,7 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
         try:
             if coded is not None:
                 cam0 = next(iter(coded.cameras.values())).camera
-                img = _read_image(ipath, cam0)
+                img = read_image(ipath, cam0)
                 ap = coded_approximation(img, coded, cam0)
                 if ap is None:
                     raise InputError(f"{ipath}: fewer than one coded marker decoded: no orientation for image "
@@ -265,7 +266,7 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
             elif ap is None:
                 raise InputError(f"{ipath}: no approximate orientation for image '{image_id}'")
             else:
-                img = _read_image(ipath, ap.camera)
+                img = read_image(ipath, ap.camera)
         except InputError as exc:
             say(f"kembla measure: error: {exc}")
             summary[image_id] = {"error": str(exc)}

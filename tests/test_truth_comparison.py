@@ -60,7 +60,7 @@ def test_scaled_errors_are_found_inconsistent():
     good = compare_points(sol.state.xyz, cf.point_blocks() * vf, sim.truth.xyz, True, 1000.0,
                           cf.joint(np.arange(sol.net.n_points)) * vf, redundancy=sol.redundancy)
     line, _ = verdict(good.summary, sol.sigma0, sol.redundancy, {"c": 0.5}, budget)
-    assert line == "predicted precision is consistent with achieved accuracy" or "coverage" in line
+    assert line == "predicted precision is consistent with achieved accuracy"  # the true errors of this network
     line, _ = verdict(good.summary, sol.sigma0, sol.redundancy, {"K3": 4.2}, budget)
     assert "K3 is +4.2 sigma" in line
     line, _ = verdict(good.summary, 1.5 * sol.sigma0, sol.redundancy, {}, budget)

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
+
 @dataclass
 class Reliability:
     redundancy: np.ndarray   # (m, 2) redundancy numbers per coordinate

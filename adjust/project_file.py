@@ -38,6 +38,7 @@ class Project:
     units: str = "m"
     distance_pairs: list = field(default_factory=list)
     reliability: dict = field(default_factory=dict)   # [reliability] (docs/project-file.md)
+    variance_components: dict | None = None            # [variance_components], None: not estimated
 
 
 def _camera(ctx: TomlFields, i: int, t: dict) -> CameraSetup:
@@ -339,7 +340,8 @@ def load_project(path) -> Project:
         pairs.append((point_index[str(entry[0])], point_index[str(entry[1])]))
     units = str(doc.get("project", {}).get("units", "m"))
     return Project(path, net, known_xyz, known, initial_eo, DatumSpec("free" if dtype == "free" else "absolute", inner),
-                   solver, space, cov, joint, check_points, units, pairs, reliability_options(ctx, doc))
+                   solver, space, cov, joint, check_points, units, pairs, reliability_options(ctx, doc),
+                   variance_component_options(ctx, doc))
 
 
 RELIABILITY_FIELDS = ("test", "alpha", "power", "reject", "max_rejections", "robust")
@@ -374,6 +376,43 @@ def reliability_options(ctx: TomlFields, doc: dict) -> dict:
         ctx.fail("[reliability] field 'reject'", "rejection needs a test ('baarda' or 'pope')")
     return {"test": test, "alpha": alpha, "power": power, "reject": bool(r.get("reject", False)),
             "max_rejections": mr, "robust": bool(r.get("robust", False))}
+
+
+VARIANCE_COMPONENT_FIELDS = ("by", "min_redundancy", "tolerance", "max_iterations")
+
+
+def variance_component_options(ctx: TomlFields, doc: dict) -> dict | None:
+    """``[variance_components]``: the groupings whose variance factors are estimated
+    (``adjust.variance_components``), the least redundancy a group needs, the
+    convergence tolerance and the iteration limit. None when the section is absent."""
+    from .variance_components import GROUPINGS
+    if "variance_components" not in doc:
+        return None
+    v = doc["variance_components"]
+    where = "[variance_components]"
+    if not isinstance(v, dict):
+        ctx.fail(where, "must be a table")
+    for k in v:
+        if k not in VARIANCE_COMPONENT_FIELDS:
+            ctx.fail(f"{where} field '{k}'", f"unknown (known: {', '.join(VARIANCE_COMPONENT_FIELDS)})")
+    by = v.get("by", ["point", "image"])
+    if isinstance(by, str):
+        by = [by]
+    if not (isinstance(by, list) and by and all(isinstance(g, str) for g in by)):
+        ctx.fail(f"{where} field 'by'", f"must be a list of groupings ({', '.join(GROUPINGS)}), got {by!r}")
+    for g in by:
+        if g not in GROUPINGS:
+            ctx.fail(f"{where} field 'by'", f"unknown grouping '{g}' (known: {', '.join(GROUPINGS)})")
+    if len(set(by)) < len(by):
+        ctx.fail(f"{where} field 'by'", f"a grouping is named twice: {by!r}")
+    min_r = ctx.number(v, "min_redundancy", where, 5.0, positive=True)
+    tol = ctx.number(v, "tolerance", where, 0.01, positive=True)
+    if not tol < 1:
+        ctx.fail(f"{where} field 'tolerance'", f"must be between 0 and 1, got {tol}")
+    it = v.get("max_iterations", 30)
+    if isinstance(it, bool) or not isinstance(it, int) or it < 1:
+        ctx.fail(f"{where} field 'max_iterations'", f"must be a whole number >= 1, got {it!r}")
+    return {"by": tuple(by), "min_redundancy": float(min_r), "tolerance": float(tol), "max_iterations": it}
 
 
 def auto_minimal_constraints(xyz: np.ndarray, known: np.ndarray, obs_point: np.ndarray,

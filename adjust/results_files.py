@@ -57,13 +57,15 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
                   joint_points: list | None = None, elapsed: float | None = None,
                   distance_pairs: list | None = None, reliability_options: dict | None = None,
                   rejected: list | None = None, snooping_stopped: str | None = None,
-                  reliability=None) -> Results:
+                  reliability=None, variance_components=None) -> Results:
     """Everything ``kembla adjust`` writes, computed in memory (docs/files.md).
 
     ``distance_pairs``: extra (point index, point index) pairs whose adjusted distance
     and standard error are reported besides the distance observations. ``reliability``:
     the ``adjust.reliability.Reliability`` of ``sol`` when already computed (data
-    snooping ends with it), else it is computed here."""
+    snooping ends with it), else it is computed here. ``variance_components``: the
+    ``adjust.variance_components.VarianceComponents`` the covariances of ``sol`` were
+    scaled by, for summary.json, variance_components.csv and residuals.csv."""
     t0 = time.perf_counter()
     net, st = sol.net, sol.state
     cf = Cofactors(sol)
@@ -159,6 +161,9 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
         vals += [rel.redundancy[:, 0], rel.redundancy[:, 1], rel.w[:, 0], -rel.w[:, 1], rel.tau[:, 0],
                  -rel.tau[:, 1], mdb_px[:, 0], mdb_px[:, 1], rel.bar_delta.max(axis=1),
                  np.linalg.norm(rel.effect, axis=2).max(axis=1)]
+    if variance_components is not None:
+        cols.append("sigma_factor")
+        vals.append(np.sqrt(variance_components.observation_factors(net)))
     residuals_csv = format_csv(cols, vals)
     tables = {"points.csv": points_csv, "images.csv": images_csv, "residuals.csv": residuals_csv,
               "interior.csv": format_csv(["camera", "parameter", "value", "sigma", "status", "units"],
@@ -270,6 +275,9 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
         }
         if snooping_stopped:
             summary["reliability"]["rejection_stopped"] = snooping_stopped
+    if variance_components is not None:
+        summary["variance_components"] = variance_components.as_dict()
+        tables["variance_components.csv"] = format_csv(*variance_components.table())
     arrays = {"covariance.npz": {"labels": np.array([unknown_name(lbl, net, key=True) for lbl in ix.labels]),
                                  "parameters": Qp * vf}}
     if joint_points:

@@ -39,6 +39,7 @@ class Rejection:
     mdb_px: float       # the larger coordinate's MDB at the time, px
     iteration: int
     reason: str = "test"   # test | last ray of its point
+    redundancy: float = float("nan")   # the deciding coordinate's redundancy number at the time
 
     def as_dict(self) -> dict:
         return {"image": self.image, "point": self.point, "x_px": self.x_px, "y_px": self.y_px, "w": self.w,
@@ -77,6 +78,18 @@ def without_observations(net, state, drop: np.ndarray):
     return out, st, keep_obs, kp
 
 
+def without_observations_and_datum(net, state, datum, drop: np.ndarray):
+    """``without_observations`` and the datum's inner-constraint points renumbered for
+    the points kept. Returns (net, state, datum, kept observation indices)."""
+    net2, st2, keep_obs, kp = without_observations(net, state, drop)
+    if datum is not None and datum.inner_points is not None:
+        remap = np.full(net.n_points, -1)
+        remap[kp] = np.arange(len(kp))
+        pts = remap[np.asarray(datum.inner_points)]
+        datum = replace(datum, inner_points=pts[pts >= 0])
+    return net2, st2, datum, keep_obs
+
+
 def robust_reweighting(net, initial, datum, solver, k: float = 1.5, iterations: int = 5):
     """Huber IRLS: observations whose whitened residual norm exceeds ``k`` get their
     covariance inflated by |e|/k (Huber's weight k/|e|); returns the solution of the
@@ -113,7 +126,8 @@ def snoop(net, initial, datum=None, solver: SolverOptions | None = None, alpha0:
     for it in range(limit + 1):  # one rejection per adjustment
         rel = reliability(sol, alpha0=alpha0, beta0=beta0, estimated_sigma0=test == "pope")
         i, value = rel.worst(use_tau=test == "pope")
-        stat = np.abs(rel.tau if test == "pope" else rel.w).max(axis=1)
+        stat_coord = np.abs(rel.tau if test == "pope" else rel.w)
+        stat = stat_coord.max(axis=1)
         critical = rel.tau_critical if test == "pope" else rel.w_critical
         if value <= critical:
             break
@@ -137,8 +151,10 @@ def snoop(net, initial, datum=None, solver: SolverOptions | None = None, alpha0:
             break
         pitch = cur.pixel_pitch()[cur.obs_image[i]]
         mdb_px = float(np.max(rel.mdb_mm[i] / pitch))
+        a = int(np.argmax(stat_coord[i]))
         rejected.append(Rejection(cur.image_ids[cur.obs_image[i]], cur.point_ids[p], float(cur.obs_uv[i, 0]),
-                                  float(cur.obs_uv[i, 1]), value, critical, mdb_px, it + 1))
+                                  float(cur.obs_uv[i, 1]), value, critical, mdb_px, it + 1,
+                                  redundancy=float(rel.redundancy[i, a])))
         for j in last:
             rejected.append(Rejection(cur.image_ids[cur.obs_image[j]], cur.point_ids[p], float(cur.obs_uv[j, 0]),
                                       float(cur.obs_uv[j, 1]), float(stat[j]), critical,
@@ -146,13 +162,7 @@ def snoop(net, initial, datum=None, solver: SolverOptions | None = None, alpha0:
                                       "last ray of its point"))
         if len(last):
             removed_points.append(cur.point_ids[p])
-        net2, st2, _, kp = without_observations(cur, sol.state, drop)
-        datum2 = datum
-        if datum is not None and datum.inner_points is not None:
-            remap = np.full(cur.n_points, -1)
-            remap[kp] = np.arange(len(kp))
-            pts = remap[np.asarray(datum.inner_points)]
-            datum2 = replace(datum, inner_points=pts[pts >= 0])
+        net2, st2, datum2, _ = without_observations_and_datum(cur, sol.state, datum, drop)
         progress(it + 1, rejected[-1 - len(last)])
         try:
             sol = adjust(net2, st2, datum2, solver)

@@ -34,8 +34,32 @@ def _adjust(args) -> int:
 
     t1 = time.perf_counter()
     ro = project.reliability
-    rejected, stopped = [], None
-    if ro.get("reject"):
+    vc = project.variance_components
+    rejected, stopped, comp = [], None, None
+
+    def ranges(c):
+        return "; ".join(f"{g} sigma factors {lo:.2f}-{hi:.2f}" for g in c.by
+                         for lo, hi in [c.as_dict()["groups"][g]["sigma_factor_range"] or (1.0, 1.0)])
+    if vc:
+        say(f"  variance components by {' x '.join(vc['by'])} (groups with redundancy >= {vc['min_redundancy']:g})")
+    if vc and ro.get("reject"):
+        from adjust.variance_components import snoop_with_components
+        say(f"  data snooping: {ro['test']}, alpha {ro['alpha']} per coordinate, power {ro['power']}, "
+            "alternated with the variance components")
+        result, comp = snoop_with_components(
+            project.net, state, project.datum, project.solver, vc["by"], ro["alpha"], ro["power"], ro["test"],
+            ro["max_rejections"], ro["robust"], vc["min_redundancy"], vc["tolerance"], vc["max_iterations"],
+            progress=lambda k, n, c: say(f"  round {k}: {n} observation(s) rejected with {ranges(c)}"))
+        sol, rejected, stopped, rel = result.solution, result.rejected, result.stopped, result.reliability
+        say(f"  {len(rejected)} observation(s) rejected; stopped: {stopped}")
+    elif vc:
+        from adjust.variance_components import estimate_components
+        comp, sol = estimate_components(
+            project.net, state, project.datum, project.solver, vc["by"], None, vc["min_redundancy"],
+            vc["tolerance"], vc["max_iterations"],
+            progress=lambda k, change: say(f"  variance components, iteration {k}: largest change {change:.3f}"))
+        rel = None
+    elif ro.get("reject"):
         from adjust.snooping import snoop
 
         def rejecting(k, r):
@@ -51,7 +75,7 @@ def _adjust(args) -> int:
         sol, rel = adjust(project.net, state, project.datum, project.solver, progress=progress), None
     elapsed = time.perf_counter() - t1
     res = build_results(sol, project.covariance, project.units, project.joint_points, elapsed,
-                        project.distance_pairs, ro, rejected, stopped, rel)
+                        project.distance_pairs, ro, rejected, stopped, rel, comp)
     write_results(res, args.out)
     s = res.summary
     say(f"  {'converged' if sol.converged else 'NOT converged'} in {sol.iterations} iterations; "
@@ -59,6 +83,9 @@ def _adjust(args) -> int:
     for cam in s["cameras"]:
         p, sg = cam["parameters"], cam["sigmas"]
         say(f"  camera {cam['id']}: " + ", ".join(f"{n} = {p[n]:.6g} ± {sg[n]:.2g}" for n in sg))
+    if comp is not None:
+        say(f"  variance components ({'converged' if comp.converged else 'NOT converged'}, "
+            f"{comp.iterations} iterations): {ranges(comp)}")
     say(f"  wrote {args.out}/summary.json and tables")
     return 0 if sol.converged else 1
 

@@ -109,3 +109,13 @@ def test_missing_observation_file(project):
 def test_empty_observation_file(project):
     (project / "markpts.txt").write_text("# nothing\n")
     assert "markpts.txt: no data rows" in run(project)
+
+
+def test_unknown_variance_component_grouping(project):
+    edit(project / "project.toml", "[datum]", '[variance_components]\nby = ["point", "photo"]\n\n[datum]')
+    assert "[variance_components] field 'by': unknown grouping 'photo' (known: point, image, camera)" in run(project)
+
+
+def test_unknown_variance_component_field(project):
+    edit(project / "project.toml", "[datum]", '[variance_components]\nby = ["image"]\nmin_redundncy = 3\n\n[datum]')
+    assert "[variance_components] field 'min_redundncy': unknown (known: by, min_redundancy," in run(project)

@@ -88,7 +88,9 @@ NASTY = ["", "0", "-1", "1e400", "nan", "inf", '"text"', "[]", "[1, 2]", "true",
 @pytest.fixture(scope="module")
 def small_project(tmp_path_factory):
     folder = tmp_path_factory.mktemp("small")
-    write_project(folder, ring(), np.random.default_rng(4).uniform(-0.5, 0.5, (25, 3)), ["c", "xp", "yp", "K1"])
+    toml = write_project(folder, ring(), np.random.default_rng(4).uniform(-0.5, 0.5, (25, 3)), ["c", "xp", "yp", "K1"])
+    # so that the random edits reach the variance components' fields too
+    toml.write_text(toml.read_text() + '\n[variance_components]\nby = ["image"]\nmin_redundancy = 5\n')
     return folder
 
 

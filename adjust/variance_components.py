@@ -29,10 +29,15 @@ every grouping after the first are normalised to a geometric mean of 1, so the f
 carries the overall level (with ``by = ["point", "image"]``, a point factor is that
 point's variance relative to the a priori one in an average image).
 
-Blunders inflate the factors of their groups, so the estimate must not see them: with
-data snooping (``snoop_with_components``) the two are alternated — snoop all
-observations with the current factors, estimate the factors from the observations kept,
-snoop again from the start — until the rejected set repeats.
+Blunders would inflate the factors of their groups, so every coordinate's e² counts at
+most c²·r (c = 3; the sums are divided by κ(c) = E[min(z², c²)], which keeps the
+estimate unbiased for normal errors). With data snooping (``snoop_with_components``) the
+two are alternated: estimate from every observation; snoop all of them with the current
+factors; estimate again from the observations kept, each rejected one counted with its
+clipped value c²·r (it was beyond a boundary of at least c, so that is all the clipped
+estimate needs of it: leaving it out would bias its group's factor low and sustain the
+rejections); snoop again from the start; until the rejected set repeats
+(docs/variance-components.md).
 """
 
 from __future__ import annotations
@@ -88,7 +93,8 @@ class VarianceComponents:
             est = self.estimated[g]
             out["groups"][g] = {
                 "sigma_factor": {str(lbl): float(v) for lbl, v in zip(self.labels[g], s)},
-                "estimated": int(est.sum()), "not_estimated": [str(lbl) for lbl, e in zip(self.labels[g], est) if not e],
+                "estimated": int(est.sum()),
+                "not_estimated": [str(lbl) for lbl, e in zip(self.labels[g], est) if not e],
                 "sigma_factor_range": [float(s[est].min()), float(s[est].max())] if est.any() else None,
             }
         return out
@@ -207,6 +213,13 @@ def estimate_components(net, initial, datum=None, solver=None, by=("point", "ima
     return comp, sol
 
 
+def observation_keys(image_ids, point_ids, obs_image, obs_point) -> np.ndarray:
+    """(m,) one string per observation, image and point id joined by the unit separator
+    (U+001F, which no id contains), for matching by id."""
+    return np.char.add(np.char.add(np.asarray(image_ids, str)[obs_image], "\x1f"),
+                       np.asarray(point_ids, str)[obs_point])
+
+
 def censored_redundancy(comp: VarianceComponents, net, rejected) -> dict:
     """grouping -> (G,) sums of the redundancy numbers of the observations rejected by
     the test (not those removed as the last ray of their point), for ``update_factors``."""
@@ -247,8 +260,8 @@ def snoop_with_components(net, initial, datum=None, solver=None, by=("point", "i
         if rejected == previous or (previous is None and not rejected):
             break   # the factors were estimated from exactly the observations kept
         previous = rejected
-        keys = zip(np.array(net.image_ids)[net.obs_image], np.array(net.point_ids)[net.obs_point])
-        drop = np.array([k in rejected for k in keys], bool)
+        drop = np.isin(observation_keys(net.image_ids, net.point_ids, net.obs_image, net.obs_point),
+                       [f"{i}\x1f{p}" for i, p in rejected])
         kept, kept_state, kept_datum, _ = without_observations_and_datum(net, initial, datum, drop)
         comp, _ = estimate_components(kept, kept_state, kept_datum, solver, by, comp, min_redundancy, tolerance,
                                       max_iterations, clip, censored_redundancy(comp, net, res.rejected))

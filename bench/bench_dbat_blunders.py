@@ -51,7 +51,8 @@ def main():
     clean, _ = run(net)
     cn = clean.solution.net
     mdb_clean = clean.reliability.mdb_mm / cn.pixel_pitch()[cn.obs_image]   # (m, 2) px
-    where = {k: i for i, k in enumerate(zip(np.array(cn.image_ids)[cn.obs_image], np.array(cn.point_ids)[cn.obs_point]))}
+    clean_keys = zip(np.array(cn.image_ids)[cn.obs_image], np.array(cn.point_ids)[cn.obs_point])
+    where = {k: i for i, k in enumerate(clean_keys)}
     keys = list(zip(np.array(net.image_ids)[net.obs_image], np.array(net.point_ids)[net.obs_point]))
     mdb = np.array([mdb_clean[where[k]] if k in where else [np.nan, np.nan] for k in keys])
     print(f"clean marks: {len(clean.rejected)} rejected ({time.perf_counter() - t0:.1f} s)")

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from adjust.bundle import SolverOptions, adjust
+from adjust.bundle import SolverOptions
 from adjust.datum import DatumSpec
 from adjust.simulate import convergent_network, default_camera, simulate_observations
 from adjust.snooping import snoop

@@ -123,3 +123,21 @@ def test_kembla_adjust_writes_the_components(tmp_path):
     # the estimated factors follow the true ones
     est = np.array([point[p] for p in net.point_ids]) ** 2
     assert np.corrcoef(np.log(est), np.log(s))[0, 1] > 0.8
+
+
+def test_groups_short_of_redundancy_keep_factor_one_and_the_camera_grouping():
+    """A point factor needs min_redundancy: with a bar above every point's redundancy the
+    points keep 1 and the image factors take it all; one camera is one group, whose
+    factor is the ratio of true to a priori variance (4 here)."""
+    net, initial, s, t = heterogeneous(3, n_images=8, n_points=60)
+    comp, _ = estimate_components(net, initial, DatumSpec("free"), SOLVER, ("point", "image"), min_redundancy=50)
+    assert not comp.estimated["point"].any() and np.all(comp.factors["point"] == 1.0)
+    assert comp.estimated["image"].all()
+    rng = np.random.default_rng(9)
+    sim = convergent_network(rng, n_images=8, n_points=60, sigma_px=SIGMA)
+    noisy, _ = simulate_observations(sim.net, sim.truth, [default_camera()], 2 * SIGMA, rng)
+    noisy = replace(noisy, obs_cov_px=np.full(len(noisy.obs_point), SIGMA))
+    comp, sol = estimate_components(noisy, sim.initial, DatumSpec("free"), SOLVER, ("camera",))
+    assert comp.labels["camera"] == [noisy.block_label(0)]
+    assert comp.factors["camera"][0] == pytest.approx(4.0, rel=0.1)
+    assert sol.sigma0 == pytest.approx(1.0, abs=0.01)

@@ -267,3 +267,41 @@ def snoop_with_components(net, initial, datum=None, solver=None, by=("point", "i
                                       max_iterations, clip, censored_redundancy(comp, net, res.rejected))
         comp.outer_iterations = rnd
     return res, comp
+
+
+def weight_sensitivity(sol, comp: VarianceComponents, solver=None) -> dict:
+    """How far the estimated weights moved the solution: the same observations adjusted
+    with the a priori weights, and every estimated interior parameter's change in units of
+    the larger of its two a posteriori sigmas, with the largest change of an object-point
+    coordinate in the same units.
+
+    With a correct functional model, the change between two unbiased estimates has a
+    variance below the larger one's, so it stays within a few sigmas. Many sigmas say
+    that the weights choose between observations that disagree for a reason the model
+    does not contain (docs/variance-components.md: the DBAT principal point moves by 9)."""
+    from .bundle import adjust
+    from .camera import IO_NAMES
+    from .covariance import Cofactors
+
+    uniform = adjust(scaled(sol.net, 1.0 / comp.observation_factors(sol.net)), sol.state, sol.datum, solver)
+    cw, cu = Cofactors(sol), Cofactors(uniform)
+    sw = np.sqrt(np.maximum(np.diag(cw.params()), 0.0)) * sol.sigma0
+    su = np.sqrt(np.maximum(np.diag(cu.params()), 0.0)) * uniform.sigma0
+    interior, largest = {}, None
+    for b in range(sol.net.n_blocks):
+        label = sol.net.block_label(b)
+        interior[label] = {}
+        for k, name in enumerate(IO_NAMES):
+            col = sol.ix.io[b, k]
+            if col < 0:
+                continue
+            shift = float((sol.state.io[b, k] - uniform.state.io[b, k]) / max(sw[col], su[col]))
+            interior[label][name] = shift
+            if largest is None or abs(shift) > abs(largest["shift_sigma"]):
+                largest = {"camera": label, "parameter": name, "shift_sigma": shift}
+    pw = np.sqrt(np.maximum(np.einsum("kii->ki", cw.point_blocks()), 0.0)) * sol.sigma0
+    pu = np.sqrt(np.maximum(np.einsum("kii->ki", cu.point_blocks()), 0.0)) * uniform.sigma0
+    held = np.maximum(pw, pu) > 0
+    dp = np.abs(sol.state.xyz - uniform.state.xyz)[held] / np.maximum(pw, pu)[held]
+    return {"sigma0_a_priori_weights": uniform.sigma0, "interior_shift_sigma": interior, "largest_interior": largest,
+            "point_shift_sigma_max": float(dp.max()) if dp.size else None}

@@ -86,6 +86,11 @@ def _adjust(args) -> int:
     if comp is not None:
         say(f"  variance components ({'converged' if comp.converged else 'NOT converged'}, "
             f"{comp.iterations} iterations): {ranges(comp)}")
+        big = s["variance_components"]["against_a_priori_weights"]["largest_interior"]
+        if big and abs(big["shift_sigma"]) > 3:
+            say(f"  warning: the estimated weights move {big['parameter']} of camera {big['camera']} by "
+                f"{big['shift_sigma']:+.1f} sigma from its value with the a priori weights: the functional model "
+                "misses something these data contain (docs/variance-components.md)")
     say(f"  wrote {args.out}/summary.json and tables")
     return 0 if sol.converged else 1
 

@@ -80,3 +80,16 @@ def test_fixed_control_on_the_warped_sheet_shows_in_the_control_points():
                                     ("point", "image"))
     z = sol.state.xyz[weighted.net.control_point, 2]
     assert np.abs(z).min() > 0.0004   # every corner more than 0.4 mm off the plane (0.66 mm)
+
+
+def test_the_weights_move_the_dbat_interior_orientation(project, clean):
+    """The estimated weights move the principal point, the decentring terms and the
+    affinity by many of their sigmas, while a correct model moves them by less than 3
+    (test_variance_components.py): the camera is not one camera through the session
+    (docs/variance-components.md). The object points hardly move."""
+    from adjust.variance_components import weight_sensitivity
+    res, comp = clean
+    ws = weight_sensitivity(res.solution, comp, project.solver)
+    io = ws["interior_shift_sigma"]["C4040Z"]
+    assert abs(io["xp"]) > 5 and abs(io["yp"]) > 5 and abs(ws["largest_interior"]["shift_sigma"]) > 8
+    assert ws["point_shift_sigma_max"] < 1

@@ -112,6 +112,7 @@ def test_kembla_adjust_writes_the_components(tmp_path):
     vc = summary["variance_components"]
     assert vc["by"] == ["point", "image"] and vc["converged"]
     assert summary["sigma0"] == pytest.approx(1.0, abs=0.03)
+    assert abs(vc["against_a_priori_weights"]["largest_interior"]["shift_sigma"]) < 3
     point = vc["groups"]["point"]["sigma_factor"]
     image = vc["groups"]["image"]["sigma_factor"]
     assert len(point) == net.n_points and len(image) == net.n_images
@@ -141,3 +142,17 @@ def test_groups_short_of_redundancy_keep_factor_one_and_the_camera_grouping():
     assert comp.labels["camera"] == [noisy.block_label(0)]
     assert comp.factors["camera"][0] == pytest.approx(4.0, rel=0.1)
     assert sol.sigma0 == pytest.approx(1.0, abs=0.01)
+
+
+def test_the_weights_do_not_move_a_correct_model():
+    """With the functional model right, the estimated weights change the interior
+    orientation and the points by less than their sigmas would allow (the difference of
+    two unbiased estimates); on the real DBAT data they move it by 9 (test_blunders_dbat)."""
+    from adjust.variance_components import weight_sensitivity
+    for seed in (0, 3):
+        net, initial, s, t = heterogeneous(seed)
+        comp, sol = estimate_components(net, initial, DatumSpec("free"), SOLVER, ("point", "image"))
+        ws = weight_sensitivity(sol, comp, SOLVER)
+        assert abs(ws["largest_interior"]["shift_sigma"]) < 3
+        assert ws["point_shift_sigma_max"] < 3
+        assert ws["sigma0_a_priori_weights"] > 1.3   # the a priori weights fit much worse

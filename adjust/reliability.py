@@ -56,12 +56,56 @@ class Reliability:
     delta0: float
     w_critical: float
     tau_critical: float
+    control: "ControlReliability | None" = None   # weighted control points, when there are any
 
     def worst(self, use_tau: bool = False):
         """(observation, statistic) of the largest |w| (or |τ|) over both coordinates."""
         t = np.abs(self.tau if use_tau else self.w).max(axis=1)
         i = int(np.nanargmax(t))
         return i, float(t[i])
+
+
+@dataclass
+class ControlReliability:
+    """The same measures for the weighted control points, per coordinate X, Y, Z (object
+    units): each point's 3 x 3 whitened residual cofactor is R = I − C⁻¹ Q_x C⁻ᵀ, with
+    Σ_c = C Cᵀ its control covariance and Q_x the cofactor of its adjusted coordinates
+    (coordinates held fixed have none)."""
+
+    point: np.ndarray        # (k,) point indices
+    redundancy: np.ndarray   # (k, 3)
+    w: np.ndarray            # (k, 3)
+    tau: np.ndarray          # (k, 3)
+    mdb: np.ndarray          # (k, 3) object units
+
+    def statistic(self, use_tau: bool = False) -> np.ndarray:
+        return np.abs(self.tau if use_tau else self.w)
+
+
+def control_reliability(sol, cf, delta0: float, estimated_sigma0: bool) -> ControlReliability | None:
+    """Redundancy numbers, w, τ and MDBs of the weighted control (``ControlReliability``).
+    Control always comes with an absolute datum (``adjust.bundle``), so the point
+    cofactors need no S-transformation."""
+    net = sol.net
+    pts = net.control_point
+    if not len(pts):
+        return None
+    Qx = cf.point_blocks()[pts]
+    Lt = np.linalg.inv(np.linalg.cholesky(net.control_cov))            # e = Lt v
+    free = ~net.fixed_coordinates[pts]
+    J = Lt * free[:, None, :]
+    R = np.eye(3) - J @ Qx @ np.swapaxes(J, 1, 2)
+    e = np.einsum("kab,kb->ka", Lt, sol.state.xyz[pts] - net.control_xyz)
+    LtT = np.swapaxes(Lt, 1, 2)
+    PQP = LtT @ R @ Lt
+    dPQP = np.einsum("kaa->ka", PQP)
+    d = np.sqrt(np.maximum(dPQP, 1e-300))
+    w = np.einsum("kab,kb->ka", LtT, e) / d
+    w[dPQP < 1e-12] = 0.0
+    f = np.einsum("kaa->ka", np.linalg.inv(Lt) @ R @ Lt)
+    scale = sol.sigma0 if estimated_sigma0 and sol.sigma0 > 0 else 1.0
+    tau = w / sol.sigma0 if sol.sigma0 > 0 else w
+    return ControlReliability(pts.copy(), f, w, tau, delta0 / d * scale)
 
 
 def critical_values(alpha0: float, beta0: float, redundancy: int) -> tuple[float, float, float]:
@@ -146,5 +190,6 @@ def reliability(sol, cf=None, alpha0: float = 0.001, beta0: float = 0.8, estimat
     bar_delta = delta0 * np.sqrt(np.maximum(1 - f, 0.0) / np.maximum(f, 1e-300))
     P = LtT @ Lt
     return Reliability(f, w, w / sol.sigma0 if sol.sigma0 > 0 else w, mdb, effect, bar_delta,
-                       np.einsum("kaa->ka", PQP), np.einsum("kaa->ka", P), alpha0, beta0, delta0, k, tau_c)
+                       np.einsum("kaa->ka", PQP), np.einsum("kaa->ka", P), alpha0, beta0, delta0, k, tau_c,
+                       control_reliability(sol, cf, delta0, estimated_sigma0))
 

@@ -177,8 +177,14 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
                              "rms_normalised": float(np.sqrt((sol.lin.control_e**2).mean()))}
     if len(net.control_point):
         d = st.xyz[net.control_point] - net.control_xyz
-        tables["control_residuals.csv"] = format_csv(
-            ["point", "vX", "vY", "vZ"], [np.array(net.point_ids)[net.control_point], d[:, 0], d[:, 1], d[:, 2]])
+        cols = ["point", "vX", "vY", "vZ"]
+        vals = [np.array(net.point_ids)[net.control_point], d[:, 0], d[:, 1], d[:, 2]]
+        if rel is not None and rel.control is not None:
+            c = rel.control
+            for name, arr in (("redundancy", c.redundancy), ("w", c.w), ("tau", c.tau), ("mdb", c.mdb)):
+                cols += [f"{name}_{x}" for x in "XYZ"]
+                vals += [arr[:, 0], arr[:, 1], arr[:, 2]]
+        tables["control_residuals.csv"] = format_csv(cols, vals)
     groups_by_name = {g.name: g for g in sol.lin.groups}
     if "position" in groups_by_name or "attitude" in groups_by_name:
         # exterior orientation observations: estimated minus observed
@@ -275,6 +281,16 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
         }
         if snooping_stopped:
             summary["reliability"]["rejection_stopped"] = snooping_stopped
+        if rel.control is not None:
+            c = rel.control
+            cstat = c.statistic(ro["test"] == "pope").max(axis=1)
+            summary["reliability"]["control"] = {
+                "n": int(len(c.point)), "redundancy": float(c.redundancy.sum()),
+                "max_statistic": float(cstat.max()),
+                # tested, never rejected automatically: a wrong control point is for a person to judge
+                "above_boundary": [{"point": net.point_ids[p], "statistic": float(v)}
+                                   for p, v in zip(c.point, cstat) if v > crit],
+            }
     if variance_components is not None:
         from .variance_components import weight_sensitivity
         summary["variance_components"] = variance_components.as_dict()

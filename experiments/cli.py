@@ -83,6 +83,9 @@ def _adjust(args) -> int:
     for cam in s["cameras"]:
         p, sg = cam["parameters"], cam["sigmas"]
         say(f"  camera {cam['id']}: " + ", ".join(f"{n} = {p[n]:.6g} ± {sg[n]:.2g}" for n in sg))
+    for bad in s.get("reliability", {}).get("control", {}).get("above_boundary", []):
+        say(f"  warning: control point {bad['point']} fails the test ({bad['statistic']:.2f} > "
+            f"{s['reliability']['boundary']:.2f}); control is tested, not rejected: check its coordinates")
     if comp is not None:
         say(f"  variance components ({'converged' if comp.converged else 'NOT converged'}, "
             f"{comp.iterations} iterations): {ranges(comp)}")

@@ -101,3 +101,66 @@ def test_external_reliability_is_the_effect_of_the_mdb_on_the_point():
     assert np.allclose(shift, rel.effect[i, a], rtol=0.02, atol=1e-3 * np.abs(rel.effect[i, a]).max())
     sig = np.sqrt(np.diag(Cofactors(sol).point_blocks()[k]))
     assert np.abs(shift / sig).max() <= rel.bar_delta[i, a] * 1.01
+
+
+def _controlled(seed, n_control=8, sigma=0.002):
+    """A convergent network with weighted control on some points (correlated 3 x 3
+    covariances) and nothing else besides the images: absolute datum."""
+    rng = np.random.default_rng(seed)
+    sim = convergent_network(rng, n_points=50)
+    truth = sim.truth
+    cp = np.arange(n_control)
+    A = rng.normal(0, 1, (n_control, 3, 3)) * 0.3 + np.eye(3)
+    cov = sigma**2 * A @ np.swapaxes(A, 1, 2)
+    xyz = truth.xyz[cp] + np.einsum("kab,kb->ka", np.linalg.cholesky(cov), rng.normal(0, 1, (n_control, 3)))
+    net = replace(sim.net, control_point=cp, control_xyz=xyz, control_cov=cov)
+    return net, sim.initial
+
+
+def test_control_redundancy_numbers_close_the_redundancy():
+    """Image and control observations only: their redundancy numbers sum to the
+    redundancy, each between 0 and 1."""
+    net, initial = _controlled(40)
+    sol = adjust(net, initial, DatumSpec("absolute"), SolverOptions(tolerance=1e-10))
+    rel = reliability(sol)
+    c = rel.control
+    assert c is not None and c.redundancy.shape == (8, 3)
+    assert ((c.redundancy > 0) & (c.redundancy < 1)).all()
+    assert rel.redundancy.sum() + c.redundancy.sum() == pytest.approx(sol.redundancy, abs=1e-6)
+
+
+def test_control_mdb_moves_its_w_test_by_delta0():
+    """One MDB added to a control coordinate raises that coordinate's w by δ0 (the
+    non-centrality the MDB is defined by), to first order."""
+    net, initial = _controlled(41)
+    datum, solver = DatumSpec("absolute"), SolverOptions(tolerance=1e-11)
+    sol = adjust(net, initial, datum, solver)
+    rel = reliability(sol)
+    for k, a in [(2, 0), (5, 2)]:
+        xyz = net.control_xyz.copy()
+        xyz[k, a] -= rel.control.mdb[k, a]     # the residual is adjusted minus given: w rises
+        moved = reliability(adjust(replace(net, control_xyz=xyz), sol.state, datum, solver))
+        assert moved.control.w[k, a] - rel.control.w[k, a] == pytest.approx(rel.delta0, rel=0.01)
+
+
+def test_a_wrong_control_coordinate_is_named_not_rejected():
+    """A control height wrong by 10 sigma: summary.json lists it above the boundary with
+    the largest statistic (the similarity fit to the eight control points spreads some of
+    it to others), control_residuals.csv carries its w, and the control stays in. On the
+    clean control none is listed."""
+    from adjust.results_files import build_results
+    net, initial = _controlled(42)
+    clean = build_results(adjust(net, initial, DatumSpec("absolute"), SolverOptions(tolerance=1e-10)))
+    assert clean.summary["reliability"]["control"]["above_boundary"] == []
+    xyz = net.control_xyz.copy()
+    xyz[3, 2] += 10 * np.sqrt(net.control_cov[3, 2, 2])
+    sol = adjust(replace(net, control_xyz=xyz), initial, DatumSpec("absolute"), SolverOptions(tolerance=1e-10))
+    res = build_results(sol)
+    c = res.summary["reliability"]["control"]
+    worst = max(c["above_boundary"], key=lambda b: b["statistic"])
+    assert worst["point"] == net.point_ids[3] and worst["statistic"] == pytest.approx(c["max_statistic"])
+    assert c["n"] == 8 and len(sol.net.control_point) == 8
+    header, *rows = res.tables["control_residuals.csv"].splitlines()
+    cols = [h.strip() for h in header.split(",")]
+    w_z = float(rows[3].split(",")[cols.index("w_Z")])
+    assert abs(w_z) > res.summary["reliability"]["boundary"]

@@ -28,6 +28,7 @@ class Results:
     summary: dict
     tables: dict  # file name -> CSV text
     arrays: dict  # file name -> dict of arrays (npz)
+    reliability: object = None   # adjust.reliability.Reliability, unless [reliability] test = "none"
 
 
 def opk_sigmas(R: np.ndarray, Q_theta: np.ndarray) -> np.ndarray:
@@ -303,7 +304,7 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
         arrays["covariance.npz"]["joint_points"] = np.array(joint_points)
         arrays["covariance.npz"]["joint"] = cf.joint(idx) * vf
     summary["timing_s"] = {"adjustment": elapsed, "covariance_and_measures": time.perf_counter() - t0}
-    return Results(summary, tables, arrays)
+    return Results(summary, tables, arrays, rel)
 
 
 def write_results(res: Results, out_dir):

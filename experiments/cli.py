@@ -78,6 +78,10 @@ def _adjust(args) -> int:
                         project.distance_pairs, ro, rejected, stopped, rel, comp)
     write_results(res, args.out)
     s = res.summary
+    if args.pictures:
+        from experiments.adjust_plots import draw_all
+        pics = draw_all(sol, args.out, res.reliability, rejected, comp)
+        say(f"  pictures: {', '.join(p.name for p in pics)}")
     say(f"  {'converged' if sol.converged else 'NOT converged'} in {sol.iterations} iterations; "
         f"sigma0 = {s['sigma0']:.4f} ({s['sigma0_px']:.4f} px), redundancy {s['redundancy']}")
     for cam in s["cameras"]:
@@ -192,6 +196,8 @@ def main(argv=None) -> int:
                                    "summary.json and CSV tables to DIR (docs/files.md).")
     p.add_argument("project", metavar="PROJECT.toml")
     p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--pictures", action="store_true",
+                   help="also draw residuals.png (and variance_components.png) into DIR")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_adjust)
     p = sub.add_parser("design", help="network design and pre-analysis of a design file",

@@ -147,7 +147,9 @@ def test_rejected_observations_are_written_with_their_test_values(tmp_path):
     free = ["c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2"]
     write_project_files(tmp_path, replace(net, obs_uv=uv), sim.initial.xyz, free, c=net.cameras[0].camera.c * 1.01,
                         extra='[reliability]\ntest = "baarda"\nreject = true\n')
-    assert main(["adjust", str(tmp_path / "p.toml"), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    assert main(["adjust", str(tmp_path / "p.toml"), "--out", str(tmp_path / "out"), "--quiet", "--pictures"]) == 0
+    assert (tmp_path / "out" / "residuals.png").stat().st_size > 10_000
+    assert not (tmp_path / "out" / "variance_components.png").exists()
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert [(r["image"], r["point"]) for r in s["rejected"]][:1] == [_key(net, 10)]
     r0 = s["rejected"][0]

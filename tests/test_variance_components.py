@@ -106,8 +106,10 @@ def test_kembla_adjust_writes_the_components(tmp_path):
     free = ["c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2"]
     toml = write_project_files(tmp_path, net, initial.xyz, free, c=net.cameras[0].camera.c * 1.01,
                                extra='[variance_components]\nby = ["point", "image"]\n')
-    assert main(["adjust", str(toml), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    assert main(["adjust", str(toml), "--out", str(tmp_path / "out"), "--quiet", "--pictures"]) == 0
     out = tmp_path / "out"
+    for name in ("residuals.png", "variance_components.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     summary = json.loads((out / "summary.json").read_text())
     vc = summary["variance_components"]
     assert vc["by"] == ["point", "image"] and vc["converged"]

@@ -188,7 +188,8 @@ def estimate_components(net, initial, datum=None, solver=None, by=("point", "ima
                         clip: float | None = 3.0, censored: dict | None = None, progress=lambda *a: None):
     """Iterated variance component estimation (module docstring) on ``net``. ``start``:
     factors to begin from (default all 1); groups of ``start`` absent from ``net`` keep
-    their value. Returns (VarianceComponents, the adjustment with the final factors)."""
+    their value. ``clip`` and ``censored``: see ``update_factors`` (None: Förstner's
+    plain sums). Returns (VarianceComponents, the adjustment with the final factors)."""
     from .bundle import adjust
     from .reliability import reliability
 
@@ -242,9 +243,9 @@ def snoop_with_components(net, initial, datum=None, solver=None, by=("point", "i
     observation with the current factors; estimate the factors from the observations
     kept; repeat until the rejected set is the one of the round before (or
     ``max_rounds``). Returns (SnoopingResult of the last round, VarianceComponents)."""
+    from .reliability import critical_values
     from .snooping import snoop, without_observations_and_datum
 
-    from .reliability import critical_values
     # the clip no larger than the boundary, so every rejected observation is beyond it
     clip = min(3.0, critical_values(alpha0, beta0, 2)[0])
     # first from every observation: the clipping bounds what the blunders do to it
@@ -292,10 +293,10 @@ def weight_sensitivity(sol, comp: VarianceComponents, solver=None) -> dict:
         label = sol.net.block_label(b)
         interior[label] = {}
         for k, name in enumerate(IO_NAMES):
-            col = sol.ix.io[b, k]
-            if col < 0:
+            cw_col, cu_col = cw.ix.io[b, k], cu.ix.io[b, k]
+            if cw_col < 0 or cu_col < 0:
                 continue
-            shift = float((sol.state.io[b, k] - uniform.state.io[b, k]) / max(sw[col], su[col]))
+            shift = float((sol.state.io[b, k] - uniform.state.io[b, k]) / max(sw[cw_col], su[cu_col]))
             interior[label][name] = shift
             if largest is None or abs(shift) > abs(largest["shift_sigma"]):
                 largest = {"camera": label, "parameter": name, "shift_sigma": shift}

@@ -76,12 +76,12 @@ def _adjust(args) -> int:
     elapsed = time.perf_counter() - t1
     res = build_results(sol, project.covariance, project.units, project.joint_points, elapsed,
                         project.distance_pairs, ro, rejected, stopped, rel, comp)
-    write_results(res, args.out)
-    s = res.summary
-    if args.pictures:
+    if args.pictures:   # before the files: summary.json comes last, when everything is there
         from experiments.adjust_plots import draw_all
         pics = draw_all(sol, args.out, res.reliability, rejected, comp)
         say(f"  pictures: {', '.join(p.name for p in pics)}")
+    write_results(res, args.out)
+    s = res.summary
     say(f"  {'converged' if sol.converged else 'NOT converged'} in {sol.iterations} iterations; "
         f"sigma0 = {s['sigma0']:.4f} ({s['sigma0_px']:.4f} px), redundancy {s['redundancy']}")
     for cam in s["cameras"]:

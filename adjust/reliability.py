@@ -57,6 +57,7 @@ class Reliability:
     w_critical: float
     tau_critical: float
     control: "ControlReliability | None" = None   # weighted control points, when there are any
+    auxiliary: list = None   # GroupReliability of the other observations (scale bars, exterior, interior priors)
 
     def worst(self, use_tau: bool = False):
         """(observation, statistic) of the largest |w| (or |τ|) over both coordinates."""
@@ -106,6 +107,91 @@ def control_reliability(sol, cf, delta0: float, estimated_sigma0: bool) -> Contr
     scale = sol.sigma0 if estimated_sigma0 and sol.sigma0 > 0 else 1.0
     tau = w / sol.sigma0 if sol.sigma0 > 0 else w
     return ControlReliability(pts.copy(), f, w, tau, delta0 / d * scale)
+
+
+@dataclass
+class GroupReliability:
+    """The same measures for one group of the other observations, per component, in
+    the observations' own units: ``position`` (projection centres, object units),
+    ``attitude`` (rad about the camera axes), ``distance`` (object units), ``interior``
+    (interior-parameter priors, their units)."""
+
+    name: str
+    labels: list             # (k,) what each observation is: an image, "from-to", "camera:parameter"
+    components: tuple        # names of the r components
+    redundancy: np.ndarray   # (k, r)
+    w: np.ndarray            # (k, r)
+    tau: np.ndarray          # (k, r)
+    mdb: np.ndarray          # (k, r)
+
+    def statistic(self, use_tau: bool = False) -> np.ndarray:
+        return np.abs(self.tau if use_tau else self.w)
+
+
+def _group_whitening(net, name: str, k: int) -> np.ndarray:
+    """(k, r, r) the whitening L (e = L v) of an auxiliary group (its Jacobian already
+    contains it; the tests need it apart)."""
+    from .auxiliary_observations import _chol_whitening
+    if name == "position":
+        return _chol_whitening(net.position_cov)
+    if name == "attitude":
+        return np.einsum("ka,ab->kab", 1.0 / net.attitude_sigma, np.eye(3))
+    if name == "distance":
+        return (1.0 / net.distance_sigma)[:, None, None]
+    if name == "interior":
+        from .network import WEIGHTED
+        b, c = np.nonzero(net.block_status() == WEIGHTED)
+        return (1.0 / net.block_prior()[1][b, c])[:, None, None]
+    raise ValueError(f"no whitening known for group {name!r}")
+
+
+def _group_labels(net, name: str) -> tuple[list, tuple]:
+    from .camera import IO_NAMES
+    if name == "position":
+        return [net.image_ids[j] for j in net.position_image], ("X0", "Y0", "Z0")
+    if name == "attitude":
+        return [net.image_ids[j] for j in net.attitude_image], ("rx", "ry", "rz")
+    if name == "distance":
+        return [f"{net.point_ids[a]}-{net.point_ids[b]}" for a, b in net.distance_points], ("length",)
+    from .network import WEIGHTED
+    b, c = np.nonzero(net.block_status() == WEIGHTED)
+    return [f"{net.block_label(i)}:{IO_NAMES[k]}" for i, k in zip(b, c)], ("value",)
+
+
+def auxiliary_reliability(sol, cf, delta0: float, estimated_sigma0: bool) -> list:
+    """``GroupReliability`` of every auxiliary group but the control on coupled points
+    (``control_reliability`` has every control point). Each group's observations enter
+    X1 unknowns only: R = I − J Q11[idx, idx] Jᵀ, with J the whitened Jacobian of the
+    last linearisation and Q11 the cofactor of X1 in the computational base (R is datum
+    invariant, as for the image observations)."""
+    n1 = cf.Q11.shape[0]
+    Qp = np.zeros((n1 + 1, n1 + 1))
+    Qp[:n1, :n1] = cf.Q11
+    # the groups index the solver's X1; a free network's cofactors have their own index
+    where = {lbl: i for i, lbl in enumerate(cf.ix.labels)}
+    to_cf = np.array([where[lbl] for lbl in sol.ix.labels] + [n1], int)
+    out = []
+    for g in sol.lin.groups:
+        if g.name == "control":
+            continue
+        valid = g.idx >= 0
+        cols = to_cf[np.where(valid, g.idx, -1)]
+        Qg = Qp[cols[:, :, None], cols[:, None, :]]
+        J = g.J * valid[:, None, :]
+        r = g.e.shape[1]
+        R = np.eye(r) - J @ Qg @ np.swapaxes(J, 1, 2)
+        Lt = _group_whitening(sol.net, g.name, len(g.e))
+        LtT = np.swapaxes(Lt, 1, 2)
+        dPQP = np.einsum("kaa->ka", LtT @ R @ Lt)
+        d = np.sqrt(np.maximum(dPQP, 1e-300))
+        w = np.einsum("kab,kb->ka", LtT, g.e) / d
+        w[dPQP < 1e-12] = 0.0
+        f = np.einsum("kaa->ka", np.linalg.inv(Lt) @ R @ Lt)
+        scale = sol.sigma0 if estimated_sigma0 and sol.sigma0 > 0 else 1.0
+        labels, comps = _group_labels(sol.net, g.name)
+        out.append(GroupReliability(g.name, labels, comps, f, w, w / sol.sigma0 if sol.sigma0 > 0 else w,
+                                    delta0 / d * scale))
+    return out
 
 
 def critical_values(alpha0: float, beta0: float, redundancy: int) -> tuple[float, float, float]:
@@ -191,5 +277,6 @@ def reliability(sol, cf=None, alpha0: float = 0.001, beta0: float = 0.8, estimat
     P = LtT @ Lt
     return Reliability(f, w, w / sol.sigma0 if sol.sigma0 > 0 else w, mdb, effect, bar_delta,
                        np.einsum("kaa->ka", PQP), np.einsum("kaa->ka", P), alpha0, beta0, delta0, k, tau_c,
-                       control_reliability(sol, cf, delta0, estimated_sigma0))
+                       control_reliability(sol, cf, delta0, estimated_sigma0),
+                       auxiliary_reliability(sol, cf, delta0, estimated_sigma0))
 

@@ -292,6 +292,18 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
                 "above_boundary": [{"point": net.point_ids[p], "statistic": float(v)}
                                    for p, v in zip(c.point, cstat) if v > crit],
             }
+        if rel.auxiliary:
+            use_tau = ro["test"] == "pope"
+            rows = [(g.name, lbl, comp, g.redundancy[k, a], g.w[k, a], g.tau[k, a], g.mdb[k, a])
+                    for g in rel.auxiliary for k, lbl in enumerate(g.labels) for a, comp in enumerate(g.components)]
+            tables["auxiliary_reliability.csv"] = format_csv(
+                ["group", "id", "component", "redundancy", "w", "tau", "mdb"], [np.array(c) for c in zip(*rows)])
+            summary["reliability"]["auxiliary"] = {
+                g.name: {"n": len(g.labels), "redundancy": float(g.redundancy.sum()),
+                         "max_statistic": float(g.statistic(use_tau).max()),
+                         "above_boundary": [{"id": lbl, "statistic": float(v)}
+                                            for lbl, v in zip(g.labels, g.statistic(use_tau).max(axis=1)) if v > crit]}
+                for g in rel.auxiliary}
     if variance_components is not None:
         from .variance_components import weight_sensitivity
         summary["variance_components"] = variance_components.as_dict()

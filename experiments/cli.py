@@ -90,6 +90,10 @@ def _adjust(args) -> int:
     for bad in s.get("reliability", {}).get("control", {}).get("above_boundary", []):
         say(f"  warning: control point {bad['point']} fails the test ({bad['statistic']:.2f} > "
             f"{s['reliability']['boundary']:.2f}); control is tested, not rejected: check its coordinates")
+    for name, grp in s.get("reliability", {}).get("auxiliary", {}).items():
+        for bad in grp["above_boundary"]:
+            say(f"  warning: {name} observation {bad['id']} fails the test ({bad['statistic']:.2f} > "
+                f"{s['reliability']['boundary']:.2f}); it is tested, not rejected: check it")
     if comp is not None:
         say(f"  variance components ({'converged' if comp.converged else 'NOT converged'}, "
             f"{comp.iterations} iterations): {ranges(comp)}")

@@ -164,3 +164,50 @@ def test_a_wrong_control_coordinate_is_named_not_rejected():
     cols = [h.strip() for h in header.split(",")]
     w_z = float(rows[3].split(",")[cols.index("w_Z")])
     assert abs(w_z) > res.summary["reliability"]["boundary"]
+
+
+def _all_redundancy(rel):
+    return (rel.redundancy.sum() + (rel.control.redundancy.sum() if rel.control is not None else 0.0)
+            + sum(g.redundancy.sum() for g in rel.auxiliary))
+
+
+def test_every_observation_kind_closes_the_redundancy():
+    """Every kind at once (image points, control on X2 and on coupled points, scale bars,
+    observed projection centres and attitudes, an interior prior): all the redundancy
+    numbers together sum to the redundancy. Also in a free network with scale bars,
+    where the cofactors carry an index of their own."""
+    net, truth, initial, _ = kitchen_sink(np.random.default_rng(12), n_points=30)
+    sol = adjust(net, initial, DatumSpec("absolute"), SolverOptions(tolerance=1e-10))
+    rel = reliability(sol)
+    assert {g.name for g in rel.auxiliary} == {"position", "attitude", "distance", "interior"}
+    assert _all_redundancy(rel) == pytest.approx(sol.redundancy, abs=1e-6)
+    for g in rel.auxiliary:
+        assert ((g.redundancy > 0) & (g.redundancy < 1)).all()
+    rng = np.random.default_rng(3)
+    sim = convergent_network(rng, n_points=40)
+    d = np.array([[0, 1], [2, 3]])
+    val = np.linalg.norm(sim.truth.xyz[d[:, 0]] - sim.truth.xyz[d[:, 1]], axis=1) + rng.normal(0, 1e-4, 2)
+    free = replace(sim.net, distance_points=d, distance_value=val, distance_sigma=np.full(2, 1e-4))
+    sol = adjust(free, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-10))
+    rel = reliability(sol)
+    assert _all_redundancy(rel) == pytest.approx(sol.redundancy, abs=1e-6)
+
+
+def test_scale_bar_mdb_moves_its_w_test_by_delta0_and_a_wrong_centre_is_named():
+    from adjust.results_files import build_results
+    net, truth, initial, _ = kitchen_sink(np.random.default_rng(12), n_points=30)
+    datum, solver = DatumSpec("absolute"), SolverOptions(tolerance=1e-11)
+    sol = adjust(net, initial, datum, solver)
+    rel = reliability(sol)
+    dist = next(g for g in rel.auxiliary if g.name == "distance")
+    value = net.distance_value.copy()
+    value[0] -= dist.mdb[0, 0]          # residual = adjusted − observed: w rises
+    moved = reliability(adjust(replace(net, distance_value=value), sol.state, datum, solver))
+    w2 = next(g for g in moved.auxiliary if g.name == "distance").w[0, 0]
+    assert w2 - dist.w[0, 0] == pytest.approx(rel.delta0, rel=0.02)
+    pos = net.position_xyz.copy()
+    pos[1, 2] += 10 * np.sqrt(net.position_cov[1, 2, 2])
+    res = build_results(adjust(replace(net, position_xyz=pos), sol.state, datum, solver))
+    bad = res.summary["reliability"]["auxiliary"]["position"]["above_boundary"]
+    assert [b["id"] for b in bad] == [net.image_ids[net.position_image[1]]]
+    assert "auxiliary_reliability.csv" in res.tables

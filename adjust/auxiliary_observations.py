@@ -9,8 +9,9 @@
 * distances between object points (scale bars), sigma in object units;
 * interior parameters with a prior value and sigma.
 
-Each group is returned as ``Group(e, J, idx)``: whitened residuals e (k, r), Jacobian
-J (k, r, w) with respect to X1 unknowns ``idx`` (k, w) (-1: not an unknown).
+Each group is returned as ``Group(e, J, idx, L)``: whitened residuals e (k, r), Jacobian
+J (k, r, w) with respect to X1 unknowns ``idx`` (k, w) (-1: not an unknown), and the
+whitening L (k, r, r), e = L v, which the reliability tests need apart from J.
 Control points of X2 blocks are returned separately (``control_blocks``).
 """
 
@@ -31,6 +32,7 @@ class Group:
     e: np.ndarray    # (k, r)
     J: np.ndarray    # (k, r, w)
     idx: np.ndarray  # (k, w)
+    L: np.ndarray    # (k, r, r) whitening of the observations: e = L v, P = Lᵀ L
 
 
 def _chol_whitening(cov: np.ndarray) -> np.ndarray:
@@ -70,19 +72,20 @@ def auxiliary_groups(net: Network, st: State, ix: UnknownIndex) -> list[Group]:
     if sel.any():
         Ci = _chol_whitening(net.control_cov[sel])
         d = st.xyz[pts[sel]] - net.control_xyz[sel]
-        groups.append(Group("control", np.einsum("kab,kb->ka", Ci, d), Ci, ix.point_x1[pts[sel]]))
+        groups.append(Group("control", np.einsum("kab,kb->ka", Ci, d), Ci, ix.point_x1[pts[sel]], Ci))
     # projection centres
     if len(net.position_image):
         j = net.position_image
         Ci = _chol_whitening(net.position_cov)
         d = st.X0[j] - net.position_xyz
-        groups.append(Group("position", np.einsum("kab,kb->ka", Ci, d), Ci, ix.eo[j, 3:]))
+        groups.append(Group("position", np.einsum("kab,kb->ka", Ci, d), Ci, ix.eo[j, 3:], Ci))
     # attitudes
     if len(net.attitude_image):
         j = net.attitude_image
         psi = vector_from_rotation(st.R[j] @ np.swapaxes(net.attitude_R, 1, 2))
         Ji = _so3_left_jacobian_inverse(psi) / net.attitude_sigma[:, :, None]
-        groups.append(Group("attitude", psi / net.attitude_sigma, Ji, ix.eo[j, :3]))
+        groups.append(Group("attitude", psi / net.attitude_sigma, Ji, ix.eo[j, :3],
+                            np.einsum("ka,ab->kab", 1.0 / net.attitude_sigma, np.eye(3))))
     # distances
     if len(net.distance_value):
         a, b = net.distance_points[:, 0], net.distance_points[:, 1]
@@ -92,7 +95,7 @@ def auxiliary_groups(net: Network, st: State, ix: UnknownIndex) -> list[Group]:
         J = np.concatenate([u, -u], axis=1)[:, None, :]
         idx = np.concatenate([ix.point_x1[a], ix.point_x1[b]], axis=1)
         e = ((dist - net.distance_value) / net.distance_sigma)[:, None]
-        groups.append(Group("distance", e, J, idx))
+        groups.append(Group("distance", e, J, idx, (1.0 / net.distance_sigma)[:, None, None]))
     # interior parameters with priors
     status = net.block_status()
     prior, sigma = net.block_prior()
@@ -100,7 +103,7 @@ def auxiliary_groups(net: Network, st: State, ix: UnknownIndex) -> list[Group]:
     if len(b):
         e = ((st.io[b, k] - prior[b, k]) / sigma[b, k])[:, None]
         J = (1.0 / sigma[b, k])[:, None, None]
-        groups.append(Group("interior", e, J, ix.io[b, k][:, None]))
+        groups.append(Group("interior", e, J, ix.io[b, k][:, None], J.copy()))
     return groups
 
 

@@ -83,6 +83,21 @@ class ControlReliability:
         return np.abs(self.tau if use_tau else self.w)
 
 
+def whitened_tests(R: np.ndarray, Lt: np.ndarray, e: np.ndarray):
+    """Per component of a group of observations with whitened residual cofactor blocks
+    R (k, r, r), whitening Lt (e = Lt v, P = Ltᵀ Lt) and whitened residuals e (k, r):
+    the redundancy numbers f = diag(Lt⁻¹ R Lt), Baarda's w = (Ltᵀ e) / sqrt(diag(Ltᵀ R Lt))
+    (0 where there is no redundancy) and diag(P Q_v P) = diag(Ltᵀ R Lt), from which the
+    MDB is δ0 / sqrt(·). Returns (f, w, diag P Q_v P)."""
+    LtT = np.swapaxes(Lt, 1, 2)
+    RLt = R @ Lt
+    pqp = np.einsum("kaa->ka", LtT @ RLt)
+    w = np.einsum("kab,kb->ka", LtT, e) / np.sqrt(np.maximum(pqp, 1e-300))
+    w[pqp < 1e-12] = 0.0
+    f = np.einsum("kaa->ka", np.linalg.inv(Lt) @ RLt)
+    return f, w, pqp
+
+
 def control_reliability(sol, cf, delta0: float, estimated_sigma0: bool) -> ControlReliability | None:
     """Redundancy numbers, w, τ and MDBs of the weighted control (``ControlReliability``).
     Control always comes with an absolute datum (``adjust.bundle``), so the point
@@ -97,16 +112,16 @@ def control_reliability(sol, cf, delta0: float, estimated_sigma0: bool) -> Contr
     J = Lt * free[:, None, :]
     R = np.eye(3) - J @ Qx @ np.swapaxes(J, 1, 2)
     e = np.einsum("kab,kb->ka", Lt, sol.state.xyz[pts] - net.control_xyz)
-    LtT = np.swapaxes(Lt, 1, 2)
-    PQP = LtT @ R @ Lt
-    dPQP = np.einsum("kaa->ka", PQP)
-    d = np.sqrt(np.maximum(dPQP, 1e-300))
-    w = np.einsum("kab,kb->ka", LtT, e) / d
-    w[dPQP < 1e-12] = 0.0
-    f = np.einsum("kaa->ka", np.linalg.inv(Lt) @ R @ Lt)
-    scale = sol.sigma0 if estimated_sigma0 and sol.sigma0 > 0 else 1.0
-    tau = w / sol.sigma0 if sol.sigma0 > 0 else w
-    return ControlReliability(pts.copy(), f, w, tau, delta0 / d * scale)
+    f, w, pqp = whitened_tests(R, Lt, e)
+    tau, mdb = _tau_and_mdb(sol, w, pqp, delta0, estimated_sigma0)
+    return ControlReliability(pts.copy(), f, w, tau, mdb)
+
+
+def _tau_and_mdb(sol, w, pqp, delta0, estimated_sigma0):
+    """Pope's τ = w / σ̂0 and the MDB δ0 / sqrt(diag P Q_v P), scaled by σ̂0 with Pope's test."""
+    s0 = sol.sigma0 if sol.sigma0 > 0 else 1.0
+    mdb = delta0 / np.sqrt(np.maximum(pqp, 1e-300)) * (s0 if estimated_sigma0 else 1.0)
+    return w / s0, mdb
 
 
 @dataclass
@@ -126,23 +141,6 @@ class GroupReliability:
 
     def statistic(self, use_tau: bool = False) -> np.ndarray:
         return np.abs(self.tau if use_tau else self.w)
-
-
-def _group_whitening(net, name: str, k: int) -> np.ndarray:
-    """(k, r, r) the whitening L (e = L v) of an auxiliary group (its Jacobian already
-    contains it; the tests need it apart)."""
-    from .auxiliary_observations import _chol_whitening
-    if name == "position":
-        return _chol_whitening(net.position_cov)
-    if name == "attitude":
-        return np.einsum("ka,ab->kab", 1.0 / net.attitude_sigma, np.eye(3))
-    if name == "distance":
-        return (1.0 / net.distance_sigma)[:, None, None]
-    if name == "interior":
-        from .network import WEIGHTED
-        b, c = np.nonzero(net.block_status() == WEIGHTED)
-        return (1.0 / net.block_prior()[1][b, c])[:, None, None]
-    raise ValueError(f"no whitening known for group {name!r}")
 
 
 def _group_labels(net, name: str) -> tuple[list, tuple]:
@@ -180,17 +178,10 @@ def auxiliary_reliability(sol, cf, delta0: float, estimated_sigma0: bool) -> lis
         J = g.J * valid[:, None, :]
         r = g.e.shape[1]
         R = np.eye(r) - J @ Qg @ np.swapaxes(J, 1, 2)
-        Lt = _group_whitening(sol.net, g.name, len(g.e))
-        LtT = np.swapaxes(Lt, 1, 2)
-        dPQP = np.einsum("kaa->ka", LtT @ R @ Lt)
-        d = np.sqrt(np.maximum(dPQP, 1e-300))
-        w = np.einsum("kab,kb->ka", LtT, g.e) / d
-        w[dPQP < 1e-12] = 0.0
-        f = np.einsum("kaa->ka", np.linalg.inv(Lt) @ R @ Lt)
-        scale = sol.sigma0 if estimated_sigma0 and sol.sigma0 > 0 else 1.0
+        f, w, pqp = whitened_tests(R, g.L, g.e)
+        tau, mdb = _tau_and_mdb(sol, w, pqp, delta0, estimated_sigma0)
         labels, comps = _group_labels(sol.net, g.name)
-        out.append(GroupReliability(g.name, labels, comps, f, w, w / sol.sigma0 if sol.sigma0 > 0 else w,
-                                    delta0 / d * scale))
+        out.append(GroupReliability(g.name, labels, comps, f, w, tau, mdb))
     return out
 
 
@@ -256,27 +247,17 @@ def reliability(sol, cf=None, alpha0: float = 0.001, beta0: float = 0.8, estimat
     net = sol.net
     R, QJt = residual_cofactor_blocks(sol, cf)
     Lt = whitening(net.observations_mm()[1])  # e = Lt v, P = Ltᵀ Lt
-    e = sol.lin.image["e"]
-    LtT = np.swapaxes(Lt, 1, 2)
-    Pv = (LtT @ e[:, :, None])[:, :, 0]                                 # Ltᵀ e
-    RLt = R @ Lt
-    PQP = LtT @ RLt                                                     # Ltᵀ R Lt
-    Lti = np.linalg.inv(Lt)
-    QvvP = Lti @ RLt                                                    # Lt⁻¹ R Lt
-    d = np.sqrt(np.maximum(np.einsum("kaa->ka", PQP), 1e-300))
-    w = Pv / d
-    w[np.einsum("kaa->ka", PQP) < 1e-12] = 0.0  # no redundancy: nothing to test
+    f, w, pqp = whitened_tests(R, Lt, sol.lin.image["e"])
     k, delta0, tau_c = critical_values(alpha0, beta0, sol.redundancy)
-    mdb = delta0 / d * (sol.sigma0 if estimated_sigma0 and sol.sigma0 > 0 else 1.0)
+    tau, mdb = _tau_and_mdb(sol, w, pqp, delta0, estimated_sigma0)
     # effect of each coordinate's MDB on its point: Q_{x,·} Jᵀ (whitened) · Lt e_a · ∇
     effect = np.swapaxes(QJt @ Lt, 1, 2) * mdb[:, :, None]
     if sol.datum.kind == "free":  # in the solver's computational base, not a datum anyone chose
         effect[:] = np.nan
-    f = np.einsum("kaa->ka", QvvP)
     bar_delta = delta0 * np.sqrt(np.maximum(1 - f, 0.0) / np.maximum(f, 1e-300))
-    P = LtT @ Lt
-    return Reliability(f, w, w / sol.sigma0 if sol.sigma0 > 0 else w, mdb, effect, bar_delta,
-                       np.einsum("kaa->ka", PQP), np.einsum("kaa->ka", P), alpha0, beta0, delta0, k, tau_c,
+    P = np.swapaxes(Lt, 1, 2) @ Lt
+    return Reliability(f, w, tau, mdb, effect, bar_delta, pqp, np.einsum("kaa->ka", P), alpha0, beta0, delta0,
+                       k, tau_c,
                        control_reliability(sol, cf, delta0, estimated_sigma0),
                        auxiliary_reliability(sol, cf, delta0, estimated_sigma0))
 

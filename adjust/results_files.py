@@ -307,7 +307,7 @@ def build_results(sol: Solution, covariance: str = "a_posteriori", units: str = 
     if variance_components is not None:
         from .variance_components import weight_sensitivity
         summary["variance_components"] = variance_components.as_dict()
-        summary["variance_components"]["against_a_priori_weights"] = weight_sensitivity(sol, variance_components)
+        summary["variance_components"]["against_a_priori_weights"] = weight_sensitivity(sol, variance_components, cf=cf)
         tables["variance_components.csv"] = format_csv(*variance_components.table())
     arrays = {"covariance.npz": {"labels": np.array([unknown_name(lbl, net, key=True) for lbl in ix.labels]),
                                  "parameters": Qp * vf}}

@@ -249,11 +249,12 @@ def snoop_with_components(net, initial, datum=None, solver=None, by=("point", "i
     # the clip no larger than the boundary, so every rejected observation is beyond it
     clip = min(3.0, critical_values(alpha0, beta0, 2)[0])
     # first from every observation: the clipping bounds what the blunders do to it
-    comp, _ = estimate_components(net, initial, datum, solver, by, None, min_redundancy, tolerance, max_iterations,
-                                  clip)
+    comp, first = estimate_components(net, initial, datum, solver, by, None, min_redundancy, tolerance,
+                                      max_iterations, clip)
+    start = first.state   # every round snoops all observations, from this solution
     previous = None
     for rnd in range(1, max_rounds + 1):
-        res = snoop(scaled(net, comp.observation_factors(net)), initial, datum, solver, alpha0, beta0, test,
+        res = snoop(scaled(net, comp.observation_factors(net)), start, datum, solver, alpha0, beta0, test,
                     max_rejections, robust)
         rejected = {(r.image, r.point) for r in res.rejected}
         comp.outer_iterations = rnd
@@ -263,14 +264,14 @@ def snoop_with_components(net, initial, datum=None, solver=None, by=("point", "i
         previous = rejected
         drop = np.isin(observation_keys(net.image_ids, net.point_ids, net.obs_image, net.obs_point),
                        [f"{i}\x1f{p}" for i, p in rejected])
-        kept, kept_state, kept_datum, _ = without_observations_and_datum(net, initial, datum, drop)
+        kept, kept_state, kept_datum, _ = without_observations_and_datum(net, start, datum, drop)
         comp, _ = estimate_components(kept, kept_state, kept_datum, solver, by, comp, min_redundancy, tolerance,
                                       max_iterations, clip, censored_redundancy(comp, net, res.rejected))
         comp.outer_iterations = rnd
     return res, comp
 
 
-def weight_sensitivity(sol, comp: VarianceComponents, solver=None) -> dict:
+def weight_sensitivity(sol, comp: VarianceComponents, solver=None, cf=None) -> dict:
     """How far the estimated weights moved the solution: the same observations adjusted
     with the a priori weights, and every estimated interior parameter's change in units of
     the larger of its two a posteriori sigmas, with the largest change of an object-point
@@ -279,13 +280,14 @@ def weight_sensitivity(sol, comp: VarianceComponents, solver=None) -> dict:
     With a correct functional model, the change between two unbiased estimates has a
     variance below the larger one's, so it stays within a few sigmas. Many sigmas say
     that the weights choose between observations that disagree for a reason the model
-    does not contain (docs/variance-components.md: the DBAT principal point moves by 9)."""
+    does not contain (docs/variance-components.md: the DBAT principal point moves by 9).
+    ``cf``: the cofactors of ``sol`` when already formed."""
     from .bundle import adjust
     from .camera import IO_NAMES
     from .covariance import Cofactors
 
     uniform = adjust(scaled(sol.net, 1.0 / comp.observation_factors(sol.net)), sol.state, sol.datum, solver)
-    cw, cu = Cofactors(sol), Cofactors(uniform)
+    cw, cu = cf or Cofactors(sol), Cofactors(uniform)
     sw = np.sqrt(np.maximum(np.diag(cw.params()), 0.0)) * sol.sigma0
     su = np.sqrt(np.maximum(np.diag(cu.params()), 0.0)) * uniform.sigma0
     interior, largest = {}, None

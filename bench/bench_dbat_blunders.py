@@ -7,7 +7,7 @@ clean solution) and the false-rejection rate against α0.
 
     .venv/bin/python bench/bench_dbat_blunders.py [--injections 20] [--first-seed 100]
 
-About 12 s per injection on a 2-core machine.
+About 8 s per injection on a 2-core machine.
 """
 
 import argparse

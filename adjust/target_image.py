@@ -41,3 +41,49 @@ def target_images(camera, R, X0, centres, normals, radius):
     ell = np.stack(camera.image_to_pixel(x, y), axis=1)
     axes_px = axes_mm / camera.pixel_pitch_mm[0]
     return proj, ell, np.sort(axes_px, axis=1)[:, ::-1]
+
+
+def rim_points(camera, R, X0, centres, normals, radius, n: int = 512) -> np.ndarray:
+    """The rim of every disc projected through the lens model point by point: (k, n, 2)
+    pixels (exact through distortion, unlike the ellipse of the conic)."""
+    e1, e2 = plane_basis(normals)
+    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    rim = centres[:, None, :] + radius * (np.cos(th)[None, :, None] * e1[:, None, :]
+                                          + np.sin(th)[None, :, None] * e2[:, None, :])
+    Xc = (rim - X0) @ R.T
+    return camera.project(Xc.reshape(-1, 3)).reshape(len(centres), n, 2)
+
+
+def area_centroid(rim: np.ndarray) -> np.ndarray:
+    """Area centroid (k, 2) of the polygons ``rim`` (k, n, 2) (shoelace formula; error
+    O(n⁻²)): what a perfect centroid of a uniform target image measures. Under strong
+    distortion it differs from the distorted ellipse centre by a second-order term,
+    about ½ ∂²Δ · ρ²/4 for an image of radius ρ."""
+    x, y = rim[..., 0], rim[..., 1]
+    xn, yn = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+    cross = x * yn - xn * y
+    area = 0.5 * cross.sum(axis=1)
+    return np.stack([((x + xn) * cross).sum(axis=1) / (6 * area), ((y + yn) * cross).sum(axis=1) / (6 * area)], 1)
+
+
+def rim_ellipse_centre(rim: np.ndarray) -> np.ndarray:
+    """Centre (k, 2) of the least-squares ellipse through the rim points: what an
+    ellipse fitted to the image's edge (or a template of a uniform ellipse) measures.
+    The conic a x² + b xy + c y² + d x + e y + f = 0 is the smallest right singular
+    vector of the points' design matrix, in coordinates about each rim's mean."""
+    m = rim.mean(axis=1, keepdims=True)
+    x, y = (rim - m)[..., 0], (rim - m)[..., 1]
+    A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=2)
+    a, b, c, d, e, _ = np.moveaxis(np.linalg.svd(A)[2][:, -1, :], 1, 0)
+    det = 4 * a * c - b * b
+    return m[:, 0, :] + np.stack([(b * e - 2 * c * d) / det, (b * d - 2 * a * e) / det], axis=1)
+
+
+#: what each kind of centre estimator measures of a target's image
+ESTIMATED_CENTRE = {"area": area_centroid, "ellipse": rim_ellipse_centre}
+
+
+def measured_centres(camera, R, X0, centres, normals, radius, kind: str = "area") -> np.ndarray:
+    """The image point a perfect estimator of ``kind`` (``area``: centroids; ``ellipse``:
+    edge and template fits) measures for each disc (k, 2) pixels."""
+    return ESTIMATED_CENTRE[kind](rim_points(camera, R, X0, centres, normals, radius))

@@ -26,4 +26,4 @@ def perspective_props(camera, R, X0, spp: int, fmt: str = "luminance") -> dict:
             "near_clip": 1e-3, "far_clip": 1e7,
             "film": {"type": "hdrfilm", "width": W, "height": H, "rfilter": {"type": "box"},
                      "pixel_format": fmt, "sample_border": False},
-            "sampler": {"type": "stratified", "sample_count": int(spp)}}
+            "sampler": {"type": "multijitter", "sample_count": int(spp)}}

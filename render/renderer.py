@@ -16,13 +16,15 @@ class RenderSettings:
 
     spp: int = 16
     material: str = "retro"            # retro | printed
-    target_radiance: float = 1.0       # retro targets
+    retro_coefficient: float = 329.0   # retro sheeting's R_A at zero angles, sr⁻¹ (render.retro_sheeting)
     dark_reflectance: float = 0.05     # the object behind retro targets
     object_reflectance: float = 0.8    # the white surface of printed targets
     dot_reflectance: float = 0.03      # printed dots
-    flash_intensity: float = 1.0       # point light at the projection centre (W/sr, scene units)
+    ring_diameter: float = 0.0         # a dark ring around every target out to this diameter (object units)
+    ring_reflectance: float = 0.02
+    flash_intensity: float = 1.0       # point light near the projection centre (W/sr, scene units)
+    flash_offset: tuple = (0.0, 0.0)   # the flash's offset from the projection centre, camera x, y (object units)
     ambient: float = 0.0               # constant environment radiance
-    offset: float | None = None        # disc above the surface (object units); default 1e-4 of the extent
     crop: bool = True                  # render windows around the targets only
     window_margin_px: int = 4
     psf_sigma_px: float = 0.0          # Gaussian point-spread function, linear radiance
@@ -32,14 +34,6 @@ class RenderSettings:
     seed: int = 1
     variant: str | None = None
     sensor: dict = field(default_factory=dict)
-
-
-def default_offset(design, settings: RenderSettings) -> float:
-    """The discs' height above the surface: ``settings.offset``, by default 1e-4 of the
-    targets' extent (set in ``settings``)."""
-    if settings.offset is None:
-        settings.offset = 1e-4 * (float(np.ptp(design.targets.xyz, axis=0).max()) or 1.0)
-    return settings.offset
 
 
 class Renderer:
@@ -55,18 +49,29 @@ class Renderer:
         self.mi = mi
         self.design, self.settings = design, settings
         from adjust.results_files import MM_PER_UNIT
+        from .scene import scene_origin
         self.mm_per_unit = MM_PER_UNIT.get(design.units, 1000.0)
-        default_offset(design, settings)
+        self.origin = scene_origin(design)
         self.folder = Path(folder or tempfile.mkdtemp(prefix="kembla-render-"))
-        self._scene_dict = lambda w, h: scene_dict(design, settings, self._sensor_props(w, h), self.folder)
+        self._scene_dict = lambda w, h: scene_dict(design, settings, self._sensor_props(w, h), self.folder,
+                                                   key=str(id(self)), origin=self.origin)
         self._scenes = {}
+
+    def _place(self, params, sensor, camera, R, X0):
+        """Camera and flash of one station, in the scene frame."""
+        s = self.settings
+        X0s = np.asarray(X0, float) - self.origin
+        sensor.set_camera(camera, R, X0s, s.f_number, s.focus_distance)
+        fx, fy = (float(v) for v in s.flash_offset)
+        params["flash.position"] = [float(x) for x in X0s + np.asarray(R).T @ np.array([fx, fy, 0.0])]
+        params.update()
 
     def _sensor_props(self, w, h):
         fmt = "luminance" if self.variant.endswith("mono") else "rgb"
         return {"type": "kembla_camera", "key": f"{id(self)}:{w}x{h}", "mm_per_unit": self.mm_per_unit,
                 "film": {"type": "hdrfilm", "width": int(w), "height": int(h), "rfilter": {"type": "box"},
                          "pixel_format": fmt, "sample_border": False},
-                "sampler": {"type": "stratified", "sample_count": int(self.settings.spp)}}
+                "sampler": {"type": "multijitter", "sample_count": int(self.settings.spp)}}
 
     def _scene(self, w, h):
         key = (int(w), int(h))
@@ -80,10 +85,8 @@ class Renderer:
         """Linear radiance of the pixels [u0, u0 + w) x [v0, v0 + h), (h, w)."""
         scene, params, sensor = self._scene(w, h)
         s = self.settings
-        sensor.set_camera(camera, R, X0, s.f_number, s.focus_distance)
         sensor.set_window(float(u0), float(v0), float(w), float(h))
-        params["flash.position"] = [float(x) for x in X0]
-        params.update()
+        self._place(params, sensor, camera, R, X0)
         img = np.array(self.mi.render(scene, seed=int(seed), spp=int(s.spp)), dtype=np.float64)
         return img[..., 0] if img.ndim == 3 and img.shape[2] == 1 else img.reshape(h, w, -1).mean(axis=2)
 
@@ -96,10 +99,8 @@ class Renderer:
             rows = int(np.ceil(len(uu) / cols))
             scene, params, sensor = self._scene(cols * w, rows * h)
             s = self.settings
-            sensor.set_camera(camera, R, X0, s.f_number, s.focus_distance)
             sensor.set_tiles(uu, vv, w, h, cols, rows)
-            params["flash.position"] = [float(x) for x in X0]
-            params.update()
+            self._place(params, sensor, camera, R, X0)
             img = np.array(self.mi.render(scene, seed=int(seed) + start, spp=int(s.spp)), dtype=np.float64)
             img = img.reshape(rows * h, cols * w, -1).mean(axis=2)
             mosaic = img.reshape(rows, h, cols, w).transpose(0, 2, 1, 3).reshape(rows * cols, h, w)

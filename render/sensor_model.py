@@ -52,6 +52,18 @@ class SensorModel:
         return m
 
     @property
+    def black_level_dn(self) -> float:
+        """Mean DN of a pixel without light: the offset plus the mean dark signal."""
+        return self.offset_dn + self.gain_dn_per_e * self.dark_current_e_s * self.exposure_s
+
+    @property
+    def dark_noise_dn(self) -> float:
+        """Standard deviation (DN) of a pixel without light, quantisation left out: read
+        noise, dark-current shot noise and DSNU (fixed, but random from pixel to pixel)."""
+        return self.gain_dn_per_e * float(np.sqrt(self.read_noise_e ** 2 + self.dsnu_e ** 2
+                                                  + self.dark_current_e_s * self.exposure_s))
+
+    @property
     def max_dn(self) -> int:
         return 2 ** int(self.bits) - 1
 

@@ -21,13 +21,13 @@ from adjust.design.visibility import REASONS, visibility
 from adjust.errors import InputError
 from adjust.rotation import opk_from_rotation
 from adjust.tables import atomic_write_json, atomic_write_text, format_csv
-from adjust.toml_fields import load_toml
+from adjust.toml_fields import TomlFields, load_toml
 
 from .renderer import RenderSettings
 from .sensor_model import SensorModel
-from .truth import image_centroid, target_truth, truth_rows
+from .truth import image_centroid, rim_ellipse, target_truth, truth_rows
 
-CACHE_VERSION = "kembla-render-2"  # bump whenever the rendering of pixels changes
+CACHE_VERSION = "kembla-render-4"  # bump whenever the rendering of pixels changes
 
 
 def load_settings(path: Path) -> RenderSettings:
@@ -42,6 +42,15 @@ def load_settings(path: Path) -> RenderSettings:
     spp = r.get("spp", 16)
     if not isinstance(spp, int) or spp < 1:
         raise InputError(f"{path}: [render] field 'spp': must be a positive whole number, got {spp!r}")
+    f = TomlFields(path)
+    for k in ("retro_coefficient", "dark_reflectance", "object_reflectance", "dot_reflectance", "ring_reflectance",
+              "flash_intensity", "ambient", "ring_diameter"):
+        if k in r:
+            f.number(r, k, "[render]", lo=None if k != "retro_coefficient" else 0.0)
+            if r[k] < 0:
+                f.fail(f"[render] field '{k}'", f"must not be negative, got {r[k]!r}")
+    if "flash_offset" in r:
+        r["flash_offset"] = tuple(f.vector(r, "flash_offset", "[render]", n=2))
     s = RenderSettings(**r)
     SensorModel.from_dict(s.sensor, f"{path}: [render.sensor]")
     return s
@@ -83,9 +92,7 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
     sensor = SensorModel.from_dict(settings.sensor)
     out = Path(out)
     t = design.targets
-    from .scene import disc_centres
-    from .renderer import default_offset
-    centres = disc_centres(t, default_offset(design, settings))
+    centres = t.xyz  # targets are drawn on the surface (render.target_surface)
     stations = design.stations
     cams = [design.cameras[s.camera].camera for s in stations]
     R = np.array([s.R for s in stations])
@@ -150,7 +157,9 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
         sat_t[ok] = cnt[ok] > 0
         with np.errstate(all="ignore"):
             cen = image_centroid(cam, R[j], X0[j], centres, t.normal, 0.5 * t.diameter)
-        rows.append(truth_rows(st.label, t.ids, proj, ell, axes, vis.reason[j], vis.incidence_deg[j], sat_t, cen))
+            rim = rim_ellipse(cam, R[j], X0[j], centres, t.normal, 0.5 * t.diameter)
+        rows.append(truth_rows(st.label, t.ids, proj, ell, axes, vis.reason[j], vis.incidence_deg[j], sat_t, cen,
+                               rim))
         omega, phi, kappa = opk_from_rotation(R[j])
         cam_json.append({"id": st.label, "camera": cam.id,
                          "interior": {n: float(v) for n, v in zip(("c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2"),
@@ -161,12 +170,13 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
                          "omega_phi_kappa_deg": [float(np.degrees(a)) for a in (omega, phi, kappa)]})
         progress(j + 1, len(stations), st.label, how)
     cols = ["image", "point", "proj_u", "proj_v", "ellipse_u", "ellipse_v", "ecc_u", "ecc_v", "visible", "reason",
-            "radius_px", "incidence_deg", "semi_major_px", "semi_minor_px", "saturated", "centroid_u", "centroid_v"]
+            "radius_px", "incidence_deg", "semi_major_px", "semi_minor_px", "saturated", "centroid_u", "centroid_v",
+            "rim_ellipse_u", "rim_ellipse_v"]
     table = {c: np.concatenate([r[c] for r in rows]) for c in cols}
     atomic_write_text(out / "truth" / "targets.csv",
                       format_csv(cols, [table[c].astype(str) if table[c].dtype == object else table[c] for c in cols]))
     atomic_write_json(out / "truth" / "cameras.json",
-                      {"units": design.units, "target_diameter": t.diameter, "disc_offset": settings.offset,
+                      {"units": design.units, "target_diameter": t.diameter,
                        "variant": renderer.variant, "images": cam_json})
     return {"images": len(stations), "variant": renderer.variant, "window_px": size if settings.crop else None,
             "radiance_files": radiance_files}

@@ -77,11 +77,12 @@ def test_our_sensor_equals_mitsubas_perspective_sensor(renderer_cls):
     cam = replace(d.cameras["ci256"].camera, xp=0.05, yp=-0.03)  # principal point off centre
     ours = r.render_image(cam, st.R, st.X0, 1)
     again = r.render_image(cam, st.R, st.X0, 2)
-    sd = scene_dict(d, s, perspective_props(cam, st.R, st.X0, 64), r.folder)
-    sd["flash"]["position"] = [float(v) for v in st.X0]
+    X0 = st.X0 - r.origin  # the scene frame
+    sd = scene_dict(d, s, perspective_props(cam, st.R, X0, 64), r.folder, origin=r.origin)
+    sd["flash"]["position"] = [float(v) for v in X0]
     ref = np.array(mi.render(mi.load_dict(sd), seed=3, spp=64)).reshape(cam.height_px, cam.width_px, -1).mean(axis=2)
     noise = np.sqrt(np.mean((ours - again) ** 2))  # Monte Carlo noise between two seeds
-    assert ours.max() > 0.5 and (ours > 0.5).sum() > 100
+    assert (ours > 0.5 * ours.max()).sum() > 100
     assert np.sqrt(np.mean((ours - ref) ** 2)) < 1.3 * noise
     shifted = np.roll(ref, 1, axis=1)  # the comparison can fail: one pixel off is far beyond noise
     assert np.sqrt(np.mean((ours - shifted) ** 2)) > 3 * noise
@@ -107,7 +108,6 @@ def weighted_centroids(img, centres, half):
 def test_distorted_target_centroids_match_the_truth(tmp_path, renderer_cls, diameter, truth, limit):
     Renderer, RenderSettings = renderer_cls
     from adjust.design.visibility import visibility
-    from render.scene import disc_centres
     from render.truth import image_centroid, target_truth
     p = tmp_path / "plate.toml"
     p.write_text(PLATE.replace("diameter = 0.07", f"diameter = {diameter}"))
@@ -115,11 +115,13 @@ def test_distorted_target_centroids_match_the_truth(tmp_path, renderer_cls, diam
     cam = d.cameras["distorted"].camera
     x, y = cam.pixel_to_image(0.0, 0.0)
     assert np.hypot(*cam.ideal_from_measured(x, y)) - np.hypot(x, y) > 0.2  # ≥ 20 px at the corner
-    # a black object behind the targets: the test is of the rendering, not of background removal
-    s = RenderSettings(spp=256, dark_reflectance=0.0)
+    # bright discs of uniform radiance on a black object, lit by a uniform environment only:
+    # the test is of the rendered geometry, not of lighting or background removal
+    s = RenderSettings(spp=256, material="printed", dot_reflectance=0.8, object_reflectance=0.0,
+                       flash_intensity=0.0, ambient=1.0)
     r = Renderer(d, s, tmp_path / "scene")
     t = d.targets
-    centres = disc_centres(t, s.offset)
+    centres = t.xyz
     errs, ecc = [], []
     for st in d.stations:
         vis = visibility([cam], st.R[None], st.X0[None], centres, t.normal, t.diameter, d.triangles, 8.0, 80.0)
@@ -131,6 +133,9 @@ def test_distorted_target_centroids_match_the_truth(tmp_path, renderer_cls, diam
         wins = np.stack([np.round(ell[ok, 0]).astype(int) - half, np.round(ell[ok, 1]).astype(int) - half,
                          np.full(ok.sum(), 2 * half), np.full(ok.sum(), 2 * half)], 1)
         img = r.render_image(cam, st.R, st.X0, 5, wins)
+        # windows that reach past the plate see the environment (radiance 1 > the discs' 0.8)
+        on_plate = np.array([img[v0:v0 + h, u0:u0 + w].max() < 0.9 for u0, v0, w, h in wins])
+        ok[ok] = on_plate
         c = weighted_centroids(img, ell[ok], half)
         ref = ell[ok] if truth == "ellipse" else image_centroid(cam, st.R, st.X0, centres[ok], t.normal[ok],
                                                                  0.5 * t.diameter)
@@ -150,14 +155,13 @@ def test_crop_windows_equal_the_full_frame(renderer_cls):
     Renderer, RenderSettings = renderer_cls
     from render.study import windows_for
     from render.truth import target_truth
-    from render.scene import disc_centres
     d = load_design(STUDY)
     s = RenderSettings(spp=64)
     r = Renderer(d, s)
     cam, st = d.cameras["ci256"].camera, d.stations[0]
     full = r.render_image(cam, st.R, st.X0, 11)
     full2 = r.render_image(cam, st.R, st.X0, 12)
-    _, ell, axes = target_truth(cam, st.R, st.X0, disc_centres(d.targets, s.offset), d.targets.normal,
+    _, ell, axes = target_truth(cam, st.R, st.X0, d.targets.xyz, d.targets.normal,
                                 0.5 * d.targets.diameter)
     inside = (ell[:, 0] > 12) & (ell[:, 0] < cam.width_px - 12) & (ell[:, 1] > 12) & (ell[:, 1] < cam.height_px - 12)
     wins = windows_for(ell, axes, inside, 24, cam.width_px, cam.height_px)
@@ -166,7 +170,7 @@ def test_crop_windows_equal_the_full_frame(renderer_cls):
     for u0, v0, w, h in wins:
         mask[v0:v0 + h, u0:u0 + w] = True
     noise = np.sqrt(np.mean((full - full2)[mask] ** 2))
-    assert mask.sum() > 1000 and (crop[mask] > 0.5).sum() > 50
+    assert mask.sum() > 1000 and (crop[mask] > 0.5 * crop.max()).sum() > 50
     assert np.sqrt(np.mean((crop - full)[mask] ** 2)) < 1.3 * noise
     assert np.all(crop[~mask] == 0)
 
@@ -222,12 +226,17 @@ def test_thin_lens_defocus_blurs_what_is_out_of_focus(renderer_cls):
     d = load_design(STUDY)
     cam, st = d.cameras["ci256"].camera, d.stations[0]
     dist = float(np.linalg.norm(st.X0 - d.targets.xyz.mean(axis=0)))
-    peaks = {}
+    images = {}
     for name, focus in (("pinhole", 0.0), ("in focus", dist), ("out of focus", 0.15 * dist)):
         # f/0.5: a blur circle of about 6 px for the out-of-focus case
         s = RenderSettings(spp=64, crop=False, f_number=0.5 if focus else 0.0, focus_distance=focus)
-        img = Renderer(d, s).render_image(cam, st.R, st.X0, 3)
-        peaks[name] = ((img > 0.99).sum(), img.sum())  # fully covered (sharp) pixels, total light
+        images[name] = Renderer(d, s).render_image(cam, st.R, st.X0, 3)
+    top = 0.9 * images["pinhole"].max()
+    peaks = {k: ((img > top).sum(), img.sum()) for k, img in images.items()}  # bright (sharp) pixels, total light
+    # the lens rim sees the retro lobe under a larger observation angle (up to 0.07° here):
+    # in focus, the targets are a few per cent darker, not blurred
+    focused = images["in focus"]
+    peaks["in focus"] = ((focused > 0.9 * focused.max()).sum(), focused.sum())
     # the total light is the same; defocus spreads it (few fully bright pixels left),
     # focus keeps it sharp
     assert peaks["out of focus"][1] == pytest.approx(peaks["pinhole"][1], rel=0.05)
@@ -252,14 +261,13 @@ def test_bad_render_sections(tmp_path, line, message):
 
 def test_printed_dots_are_dark_on_a_white_surface(renderer_cls):
     Renderer, RenderSettings = renderer_cls
-    from render.scene import disc_centres
     from render.truth import target_truth
     d = load_design(STUDY)
     s = RenderSettings(spp=16, crop=False, material="printed", ambient=0.2)
     r = Renderer(d, s)
     cam, st = d.cameras["ci256"].camera, d.stations[0]
     img = r.render_image(cam, st.R, st.X0, 1)
-    _, ell, axes = target_truth(cam, st.R, st.X0, disc_centres(d.targets, s.offset), d.targets.normal,
+    _, ell, axes = target_truth(cam, st.R, st.X0, d.targets.xyz, d.targets.normal,
                                 0.5 * d.targets.diameter)
     facing = d.targets.normal @ (st.X0 - d.targets.xyz.mean(axis=0)) > 0
     inside = facing & (ell[:, 0] > 5) & (ell[:, 0] < cam.width_px - 5) & (ell[:, 1] > 5) & (ell[:, 1] < cam.height_px - 5)
@@ -280,7 +288,8 @@ def test_point_spread_function_keeps_the_light(renderer_cls):
     sharp = Renderer(d, RenderSettings(spp=16, crop=False)).render_image(cam, st.R, st.X0, 1)
     blurred = Renderer(d, RenderSettings(spp=16, crop=False, psf_sigma_px=1.5)).render_image(cam, st.R, st.X0, 1)
     assert blurred.sum() == pytest.approx(sharp.sum(), rel=0.01)
-    assert (blurred > 0.99).sum() < 0.2 * (sharp > 0.99).sum()  # spread: few fully bright pixels left
+    top = 0.9 * sharp.max()
+    assert (blurred > top).sum() < 0.2 * (sharp > top).sum()  # spread: few bright pixels left
 
 
 def test_jpeg_compression_changes_the_image(rng):

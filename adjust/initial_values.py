@@ -90,42 +90,50 @@ def resect_linear(xyz: np.ndarray, xn: np.ndarray):
     return R, X0
 
 
-def refine_resection(net: Network, io, R, X0, xyz, j: int, known: np.ndarray, iterations: int = 15):
-    """Gauss-Newton on the six exterior parameters of image j (points and IO held), with
-    step halving: a step that does not lower the residuals is not taken, so a poor
-    linear start cannot run away."""
+def refine_resection(net: Network, io, R, X0, xyz, j: int, known: np.ndarray, iterations: int = 15,
+                     free_io=()):
+    """Gauss-Newton on the six exterior parameters of image j (points held), with step
+    halving: a step that does not lower the residuals is not taken, so a poor linear
+    start cannot run away. ``free_io``: indices of interior parameters (``IO_NAMES``)
+    estimated with them (e.g. K1 for an unknown lens); the interior orientation of the
+    image's block is then returned as a third value."""
     sel = (net.obs_image == j) & known[net.obs_point]
     xy, cov = net.observations_mm()
     xy, cov = xy[sel], cov[sel]
     blocks = net.image_block[[j] * sel.sum()]
     zeros = np.zeros(sel.sum(), int)
+    free = list(free_io)
+    b = int(net.image_block[j])
 
-    def equations(Rj, X0j, jac=True):
-        return image_equations(io, Rj[None], X0j[None], xyz, blocks, zeros, net.obs_point[sel], xy, cov, jac)
+    def equations(Rj, X0j, io_, jac=True):
+        return image_equations(io_, Rj[None], X0j[None], xyz, blocks, zeros, net.obs_point[sel], xy, cov, jac)
 
-    def cost(Rj, X0j):
-        e = equations(Rj, X0j, False)["e"]
+    def cost(Rj, X0j, io_):
+        e = equations(Rj, X0j, io_, False)["e"]
         return float((e**2).sum()) if np.all(np.isfinite(e)) else np.inf
 
-    Rj, X0j = R.copy(), X0.copy()
-    c0 = cost(Rj, X0j)
+    Rj, X0j, ioj = R.copy(), X0.copy(), np.array(io, float, copy=True)
+    c0 = cost(Rj, X0j, ioj)
     for _ in range(iterations):
-        out = equations(Rj, X0j)
-        J = out["J_eo"].reshape(-1, 6)
-        dx = np.linalg.lstsq(J, -out["e"].ravel(), rcond=None)[0]
+        out = equations(Rj, X0j, ioj)
+        J = np.concatenate([out["J_eo"], out["J_io"][:, :, free]], axis=2).reshape(-1, 6 + len(free))
+        scale = np.maximum(np.linalg.norm(J, axis=0), 1e-300)  # columns of very different size
+        dx = np.linalg.lstsq(J / scale, -out["e"].ravel(), rcond=None)[0] / scale
         t = 1.0
         while t > 1e-4:  # backtracking
-            Rt, X0t = rotation_from_vector(t * dx[:3]) @ Rj, X0j + t * dx[3:]
-            ct = cost(Rt, X0t)
+            Rt, X0t = rotation_from_vector(t * dx[:3]) @ Rj, X0j + t * dx[3:6]
+            iot = ioj.copy()
+            iot[b, free] += t * dx[6:]
+            ct = cost(Rt, X0t, iot)
             if ct < c0:
                 break
             t *= 0.5
         if t <= 1e-4:
             break
-        Rj, X0j, c0 = Rt, X0t, ct
-        if np.abs(t * dx).max() < 1e-12 * max(1.0, np.abs(X0j).max()):
+        Rj, X0j, ioj, c0 = Rt, X0t, iot, ct
+        if np.abs(t * dx[:6]).max() < 1e-12 * max(1.0, np.abs(X0j).max()):
             break
-    return Rj, X0j
+    return (Rj, X0j, ioj) if free else (Rj, X0j)
 
 
 def intersect(net: Network, R, X0, io, oriented: np.ndarray, rays: np.ndarray):

@@ -2,20 +2,21 @@
 
 Windows are cut around every candidate and stacked (k, S, S); every estimator is
 vectorised over the stack. Pixel (i, j) has its centre at (i + 0.5, j + 0.5)
-(docs/conventions.md). Estimators:
+(docs/conventions.md). The target's signal w in each window is its brightness above
+the background (``median``), or, for dark targets on a lit surface, its contrast
+against the surface's white level (``flat_field``; ``measure.background``). Estimators:
 
-* ``centroid``: intensity-weighted centroid with local background removal (background =
-  median of the window border; weights I − b over the target's mask, dilated by two
-  pixels so that partly covered edge pixels count);
-* ``squared``: the same with squared weights;
-* ``ellipse``: an ellipse fitted to sub-pixel edge points (the half-level crossing along
-  64 rays from the centroid, linear interpolation), not to integer contour pixels;
+* ``centroid``: w-weighted centroid over the target's mask (pixels above 5 σ or a tenth
+  of the peak, dilated by two pixels so that partly covered edge pixels count);
+* ``squared``: the same with w² weights;
+* ``ellipse``: an ellipse through sub-pixel edge points (``measure.ellipse_fit``);
 * ``lsm``: least-squares template matching of a blurred-edge ellipse model
   (``measure.lsm``), weighted by the pixel variances.
 
-Each centre carries a sigma from propagated pixel noise (centroids:
-σ_u² = Σ (∂u/∂I_i)² σ_i², σ_i² = σ_b² + K·(I_i − b) with σ_b the background noise and K
-the gain in DN per electron when known) or from the edge residuals (ellipse).
+Each centre carries its covariance, propagated to first order from the pixel variances
+of ``measure.background.NoiseModel`` and from the background's fitted parameters:
+for the centroid u_c = Σ w_i u_i / Σ w_i, ∂u_c/∂w_i = (u_i − u_c)/Σw, so
+σ²(u_c) = Σ (u_i − u_c)² σ²(w_i)/(Σw)² + gᵀ Σ_q g with g = Σ (u_i − u_c)/Σw · ∂w_i/∂q.
 """
 
 from __future__ import annotations
@@ -23,7 +24,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import map_coordinates, maximum_filter
+from scipy.ndimage import maximum_filter
+
+from .background import BACKGROUNDS, NoiseModel, median_background, plane_background
+from .ellipse_fit import fit_ellipse
 
 ESTIMATORS = ("centroid", "squared", "ellipse", "lsm")
 
@@ -50,102 +54,79 @@ def windows(img: np.ndarray, centres: np.ndarray, half: int):
     return img[vv[:, :, None], uu[:, None, :]].astype(np.float64), u0, v0
 
 
-def _background(stack):
-    border = np.concatenate([stack[:, 0, :], stack[:, -1, :], stack[:, 1:-1, 0], stack[:, 1:-1, -1]], axis=1)
-    b = np.median(border, axis=1)
-    noise = 1.4826 * np.median(np.abs(border - b[:, None]), axis=1)
-    return b, noise
+def signal(stack, polarity: str, background: str, noise: NoiseModel):
+    """The target signal w (k, S, S), its pixel variances, its derivative with respect
+    to the background parameters (k, S, S, p), and the background (``Background``)."""
+    dark = polarity == "dark"
+    sign = -1.0 if dark else 1.0
+    if background == "flat_field":
+        bg = plane_background(stack, noise, dark)
+        D = np.maximum(bg.level - noise.black, 1e-12)        # the surface's white level above black
+        w = sign * (stack - bg.level) / D
+        dw_dlevel = -sign * (stack - noise.black) / D**2     # ∂w/∂W
+        scale = 1.0 / D
+    else:
+        bg = median_background(stack)
+        w = sign * (stack - bg.level)
+        dw_dlevel = np.full(stack.shape, -sign)
+        scale = np.ones_like(stack)
+    S = stack.shape[1]
+    var = noise.variance(stack, bg.sigma_b, bg.level[:, S // 2, S // 2]) * scale**2
+    return w, var, dw_dlevel[..., None] * bg.design[None], bg
+
+
+def _centroid(w, var, dw_dq, q_cov, U, V, power: int):
+    """Weighted centroid (weights w or w²) and its covariance (module docstring)."""
+    wp = w if power == 1 else w * w
+    s = wp.sum(axis=(1, 2))
+    cu = (wp * U).sum(axis=(1, 2)) / s
+    cv = (wp * V).sum(axis=(1, 2)) / s
+    du, dv = U - cu[:, None, None], V - cv[:, None, None]
+    d = 1.0 if power == 1 else 2 * w
+    ju, jv = np.broadcast_arrays(d * du / s[:, None, None], d * dv / s[:, None, None], w)[:2]  # ∂(u_c, v_c)/∂w_i
+    J = np.stack([ju, jv], 1).reshape(len(w), 2, -1)
+    cov = np.einsum("kap,kbp,kp->kab", J, J, var.reshape(len(w), -1))
+    g = np.einsum("kap,kpq->kaq", J, dw_dq.reshape(len(w), J.shape[2], -1))
+    return cu, cv, cov + g @ q_cov @ np.swapaxes(g, 1, 2)
 
 
 def measure_centres(img: np.ndarray, rough: np.ndarray, half: int, estimator: str = "centroid",
-                    polarity: str = "bright", gain_dn_per_e: float | None = None) -> Centres:
+                    polarity: str = "bright", noise: NoiseModel | None = None,
+                    background: str = "median") -> Centres:
     """Centres of the targets near ``rough`` (k, 2) with windows of 2·half pixels."""
-    stack, u0, v0 = windows(img, rough, half)
-    if polarity == "dark":
-        stack = -stack
-    b, noise = _background(stack)
-    w = stack - b[:, None, None]
-    peak = w.reshape(len(w), -1).max(axis=1)
-    mask = w > np.maximum(5 * noise, 0.1 * peak)[:, None, None]
-    mask = maximum_filter(mask, size=(1, 5, 5))
-    w = np.where(mask, w, 0.0)
-    var_i = noise[:, None, None] ** 2 + (np.maximum(w, 0) * gain_dn_per_e if gain_dn_per_e else 0.0)
-    grid = np.arange(2 * half) + 0.5
-    U, V = grid[None, None, :], grid[None, :, None]
-    if estimator in ("centroid", "ellipse", "lsm"):
-        s = w.sum(axis=(1, 2))
-        cu = (w * U).sum(axis=(1, 2)) / s
-        cv = (w * V).sum(axis=(1, 2)) / s
-        vu = (mask * (U - cu[:, None, None]) ** 2 * var_i).sum(axis=(1, 2)) / s**2
-        vv = (mask * (V - cv[:, None, None]) ** 2 * var_i).sum(axis=(1, 2)) / s**2
-        cuv = (mask * (U - cu[:, None, None]) * (V - cv[:, None, None]) * var_i).sum(axis=(1, 2)) / s**2
-    elif estimator == "squared":
-        w2 = w * w
-        s = w2.sum(axis=(1, 2))
-        cu = (w2 * U).sum(axis=(1, 2)) / s
-        cv = (w2 * V).sum(axis=(1, 2)) / s
-        vu = (4 * w2 * (U - cu[:, None, None]) ** 2 * var_i).sum(axis=(1, 2)) / s**2
-        vv = (4 * w2 * (V - cv[:, None, None]) ** 2 * var_i).sum(axis=(1, 2)) / s**2
-        cuv = (4 * w2 * (U - cu[:, None, None]) * (V - cv[:, None, None]) * var_i).sum(axis=(1, 2)) / s**2
-    else:
+    if estimator not in ESTIMATORS:
         raise ValueError(f"unknown estimator {estimator!r} (one of {', '.join(ESTIMATORS)})")
-    sigma = np.sqrt(0.5 * (vu + vv))
-    # the centroid's error is anisotropic for an elongated image (σ along an axis ∝ its
-    # length): its full covariance, first-order propagation of the pixel variances
-    cov = np.stack([np.stack([vu, cuv], -1), np.stack([cuv, vv], -1)], -2)
+    noise = noise or NoiseModel()
+    stack, u0, v0 = windows(img, rough, half)
+    w, var, dw_dq, bg = signal(stack, polarity, background, noise)
+    S = 2 * half
+    # DN per unit of signal at the window's centre (the white level above black, flat field)
+    scale_c = (np.maximum(bg.level[:, half, half] - noise.black, 1e-12) if background == "flat_field"
+               else np.ones(len(w)))
+    peak = w.reshape(len(w), -1).max(axis=1)
+    sigma_w = bg.sigma_b / scale_c
+    mask = w > np.maximum(5 * sigma_w, 0.1 * peak)[:, None, None]
+    mask = maximum_filter(mask, size=(1, 5, 5))
+    wm = np.where(mask, w, 0.0)
+    grid = np.arange(S) + 0.5
+    U, V = grid[None, None, :], grid[None, :, None]
+    # the mask's pixels only: outside it the signal is set to zero, not estimated
+    cu, cv, cov = _centroid(wm, var * mask, dw_dq * mask[..., None], bg.param_cov, U, V,
+                            2 if estimator == "squared" else 1)
     if estimator == "ellipse":
-        cu, cv, sigma = _ellipse_fit(w, cu, cv, peak, half)
-        cov = None
+        uv, cov = fit_ellipse(wm, cu, cv, peak, var * mask, dw_dq * mask[..., None], bg.param_cov)
+        cu, cv = uv[:, 0], uv[:, 1]
     elif estimator == "lsm":
         from .lsm import fit
-        raw = stack - b[:, None, None]
-        radius = np.sqrt(np.maximum(mask.sum(axis=(1, 2)) - 0.0, 1.0) / np.pi) - 1.0
-        var_all = noise[:, None, None] ** 2 + (np.maximum(raw, 0) * gain_dn_per_e if gain_dn_per_e else 0.0)
+        radius = np.sqrt(np.maximum(mask.sum(axis=(1, 2)), 1.0) / np.pi) - 1.0
         # noiseless windows: any common variance gives the same fit
-        var_all = np.maximum(var_all, 1e-12 * np.maximum(peak, 1e-300)[:, None, None] ** 2)
-        uv, sigma, _ = fit(raw, np.stack([cu, cv], 1), np.maximum(radius, 1.0), var_all)
+        v_all = np.maximum(var, 1e-12 * np.maximum(peak, 1e-300)[:, None, None] ** 2)
+        uv, sig, _ = fit(w, np.stack([cu, cv], 1), np.maximum(radius, 1.0), v_all)
         cu, cv = uv[:, 0], uv[:, 1]
-        cov = None
-    if cov is None:
-        cov = sigma[:, None, None] ** 2 * np.eye(2)
-    return Centres(np.stack([cu + u0, cv + v0], axis=1), sigma, peak, b, noise, cov)
+        cov = sig[:, None, None] ** 2 * np.eye(2)
+    sigma = np.sqrt(0.5 * (cov[:, 0, 0] + cov[:, 1, 1]))
+    level = bg.level[:, half, half]
+    peak_dn = peak * scale_c
+    return Centres(np.stack([cu + u0, cv + v0], axis=1), sigma, peak_dn, level, bg.sigma_b, cov)
 
 
-def _ellipse_fit(w, cu, cv, peak, half, n_rays: int = 64, step: float = 0.1):
-    """Ellipse through the half-level crossings along rays from the centroid; returns
-    its centre (window coordinates) and a sigma from the geometric residuals."""
-    k = len(w)
-    th = np.linspace(0, 2 * np.pi, n_rays, endpoint=False)
-    t = np.arange(0.0, half - 1.0, step)
-    pu = cu[:, None, None] + np.cos(th)[None, :, None] * t[None, None, :]  # (k, rays, steps)
-    pv = cv[:, None, None] + np.sin(th)[None, :, None] * t[None, None, :]
-    kk = np.broadcast_to(np.arange(k)[:, None, None], pu.shape)
-    prof = map_coordinates(w, [kk.ravel(), (pv - 0.5).ravel(), (pu - 0.5).ravel()], order=1,
-                           mode="nearest").reshape(pu.shape)
-    level = 0.5 * peak[:, None, None]
-    below = prof < level
-    first = np.argmax(below, axis=2)  # first sample below the half level
-    i1 = np.clip(first, 1, len(t) - 1)
-    i0 = i1 - 1
-    p0 = np.take_along_axis(prof, i0[..., None], 2)[..., 0]
-    p1 = np.take_along_axis(prof, i1[..., None], 2)[..., 0]
-    frac = np.clip((p0 - level[..., 0]) / np.where(p0 - p1 == 0, 1, p0 - p1), 0, 1)
-    r = t[i0] + frac * step
-    x = np.cos(th)[None, :] * r
-    y = np.sin(th)[None, :] * r
-    A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=2)  # (k, rays, 6)
-    bad = ~np.isfinite(A).all(axis=(1, 2))
-    A[bad] = np.eye(6)[None, :1, :]  # any finite stand-in; those windows get NaN below
-    _, _, Vt = np.linalg.svd(A)
-    a, bq, c, d, e, _ = np.moveaxis(Vt[:, -1, :], 1, 0)
-    det = 4 * a * c - bq * bq
-    x0 = (bq * e - 2 * c * d) / det
-    y0 = (bq * d - 2 * a * e) / det
-    # geometric residuals: distance of edge points from the ellipse, by the gradient
-    F = (A * Vt[:, -1, None, :]).sum(axis=2)
-    gx = 2 * a[:, None] * x + bq[:, None] * y + d[:, None]
-    gy = bq[:, None] * x + 2 * c[:, None] * y + e[:, None]
-    dist = F / np.sqrt(gx * gx + gy * gy)
-    sig = np.sqrt((dist**2).sum(axis=1) / max(n_rays - 5, 1)) * np.sqrt(2.0 / n_rays)
-    x0[bad] = y0[bad] = sig[bad] = np.nan
-    return cu + x0, cv + y0, sig

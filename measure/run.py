@@ -11,7 +11,7 @@ and targets), ``truth`` (a ``kembla render`` output folder: true orientations) o
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +20,7 @@ from adjust.errors import InputError
 from adjust.tables import atomic_write_json, atomic_write_text, format_csv, read_table
 from adjust.toml_fields import TomlFields, load_toml
 
+from .background import BACKGROUNDS, NoiseModel
 from .centre import ESTIMATORS, measure_centres
 from .detect import detect
 from .identify import Approximation, eccentricity, identify
@@ -49,7 +50,7 @@ def _approximations(f: TomlFields, ident: dict) -> dict:
             cams = json.loads((folder / "truth" / "cameras.json").read_text())
         except (OSError, ValueError) as exc:
             f.fail("[identification] field 'truth'", f"cannot read {folder}/truth/cameras.json: {exc}")
-        xyz = t.xyz + cams.get("disc_offset", 0.0) * t.normal
+        xyz = t.xyz
         from dataclasses import replace
         for im in cams["images"]:
             base = design.cameras[im["camera"]].camera
@@ -141,7 +142,7 @@ class MeasureOptions:
     (docs/measure.md)."""
     polarity: str = "bright"
     estimator: str = "centroid"
-    gain_dn_per_e: float | None = None
+    noise: NoiseModel = field(default_factory=NoiseModel)
     correct_eccentricity: bool = False
     gate_px: float = 8.0
     sigma_floor_px: float = 0.01   # an estimated sigma below this is not credible (model errors)
@@ -153,6 +154,22 @@ class MeasureOptions:
     min_contrast: float | None = None
     saturation: float | None = None
     margin_px: int = 4
+    background: str | None = None  # median | flat_field; default flat_field for dark targets
+    search_px: float | None = None  # identification: the image shift searched before the first match
+
+    def background_for(self, polarity: str) -> str:
+        return self.background or ("flat_field" if polarity == "dark" else "median")
+
+
+def _noise_model(f: TomlFields, cen: dict) -> NoiseModel:
+    vals = {}
+    for k in ("gain_dn_per_e", "black_level_dn", "read_noise_dn", "prnu"):
+        if k in cen:
+            vals[k] = f.number(cen, k, "[centre]")
+            if vals[k] < 0 or (k == "gain_dn_per_e" and vals[k] == 0):
+                f.fail(f"[centre] field '{k}'", f"must be {'positive' if k == 'gain_dn_per_e' else 'non-negative'}, "
+                                                f"got {cen[k]!r}")
+    return NoiseModel(**vals)
 
 
 def measure_options(f: TomlFields, doc: dict) -> MeasureOptions:
@@ -163,12 +180,19 @@ def measure_options(f: TomlFields, doc: dict) -> MeasureOptions:
     estimator = cen.get("estimator", "centroid")
     if estimator not in ESTIMATORS:
         f.fail("[centre] field 'estimator'", f"must be one of {', '.join(ESTIMATORS)}")
-    return MeasureOptions(polarity, estimator, cen.get("gain_dn_per_e"), bool(cen.get("correct_eccentricity", False)),
+    background = cen.get("background")
+    if background is not None and background not in BACKGROUNDS:
+        f.fail("[centre] field 'background'", f"must be one of {', '.join(BACKGROUNDS)}, got {background!r}")
+    if background == "flat_field" and polarity == "bright":
+        f.fail("[centre] field 'background'", "'flat_field' is for dark targets on a lit surface (polarity 'dark')")
+    search = ident.get("search_px")
+    return MeasureOptions(polarity, estimator, _noise_model(f, cen), bool(cen.get("correct_eccentricity", False)),
                           f.number(ident, "gate_px", "[identification]", 8.0, positive=True),
                           f.number(cen, "sigma_floor_px", "[centre]", 0.01, positive=True),
                           int(det.get("block", 51)), det.get("offset"), int(det.get("min_area", 6)),
                           int(det.get("max_area", 20000)), float(det.get("min_fill", 0.6)), det.get("min_contrast"),
-                          det.get("saturation"), int(cen.get("margin_px", 4)))
+                          det.get("saturation"), int(cen.get("margin_px", 4)), background,
+                          None if search is None else f.number(ident, "search_px", "[identification]", positive=True))
 
 
 def measure_image(img: np.ndarray, ap: Approximation, image_id: str, o: MeasureOptions, where: str = ""):
@@ -194,23 +218,28 @@ def measure_image(img: np.ndarray, ap: Approximation, image_id: str, o: MeasureO
         for q in np.unique(cls):  # a loop over window-size classes
             sel = np.flatnonzero(cls == q)
             with np.errstate(invalid="ignore", divide="ignore"):
-                cq = measure_centres(img, blobs.centre[sel], int(classes[q]), o.estimator, pol, o.gain_dn_per_e)
+                cq = measure_centres(img, blobs.centre[sel], int(classes[q]), o.estimator, pol, o.noise,
+                                     o.background_for(pol))
             uv[sel], sig[sel], peak[sel], bg[sel], nz[sel] = cq.uv, cq.sigma, cq.peak, cq.background, cq.noise
             cov[sel] = cq.cov
         from .centre import Centres
         c = Centres(uv, sig, peak, bg, nz, cov)
         valid = np.flatnonzero(np.isfinite(c.uv).all(axis=1) & np.isfinite(c.sigma))
         blobs.rejected["no centre"] = int(len(blobs.centre) - len(valid))
-        di, ti, dist, flagged, ap_refined = identify(c.uv[valid], ap, o.gate_px)
+        ident = identify(c.uv[valid], ap, o.gate_px, o.search_px)
+        di, ti, dist, flagged, ap_refined = ident
+        passes = ident.passes
         di = valid[di]
-        if o.correct_eccentricity:  # measured centre of the ellipse -> projected centre of the disc
+        ecc = np.zeros((len(di), 2))
+        if o.correct_eccentricity:  # the measured centre -> the projected centre of the disc
             if ap.normals is None or ap.diameter is None:
                 raise InputError(f"{where}: [centre] field 'correct_eccentricity': needs target normals and "
                                  f"diameter (identification source 'design' or 'truth')")
-            c.uv[di] -= eccentricity(ap_refined)[ti]
+            ecc = eccentricity(ap_refined, o.estimator)[ti]
+            c.uv[di] -= ecc
     else:
         di = ti = np.zeros(0, int)
-        dist, flagged = np.zeros(0), np.zeros(0, bool)
+        dist, flagged, ecc, passes = np.zeros(0), np.zeros(0, bool), np.zeros((0, 2)), []
     keep = ~flagged
     rows = None
     if len(di):
@@ -226,15 +255,16 @@ def measure_image(img: np.ndarray, ap: Approximation, image_id: str, o: MeasureO
                 "sigma_px": np.maximum(c.sigma[di[keep]], o.sigma_floor_px),
                 "peak": c.peak[di[keep]], "background": c.background[di[keep]],
                 "noise": c.noise[di[keep]], "area_px": blobs.area[di[keep]], "match_px": dist[keep],
-                "sigma_x_px": np.maximum(sx, fl), "sigma_y_px": np.maximum(sy, fl), "rho_xy": rho}
+                "sigma_x_px": np.maximum(sx, fl), "sigma_y_px": np.maximum(sy, fl), "rho_xy": rho,
+                "ecc_u_px": ecc[keep, 0], "ecc_v_px": ecc[keep, 1]}
     summary = {"polarity": pol, "found": int(len(blobs.centre)), "matched": int(keep.sum()),
                "flagged": int(flagged.sum()), "unmatched": int(len(blobs.centre) - len(di)),
-               "rejected": blobs.rejected}
+               "identified_per_pass": passes, "rejected": blobs.rejected}
     return rows, summary
 
 
 COLUMNS = ["image", "point", "x_px", "y_px", "sigma_px", "peak", "background", "noise", "area_px", "match_px",
-           "sigma_x_px", "sigma_y_px", "rho_xy"]
+           "sigma_x_px", "sigma_y_px", "rho_xy", "ecc_u_px", "ecc_v_px"]
 
 
 def observations_csv(rows: list) -> str:

@@ -24,8 +24,8 @@ def plate_render(tmp_path_factory):
     sys.path.insert(0, str(ROOT / "tests"))
     from test_render import PLATE
     from adjust.design.visibility import visibility
-    from render.scene import disc_centres
-    from render.truth import target_truth
+    from render.retro_sheeting import RetroSheeting
+    from render.truth import intensity_centroid, retro_radiance, rim_ellipse, target_truth
     tmp = tmp_path_factory.mktemp("plate")
     p = tmp / "plate.toml"
     p.write_text(PLATE.replace("diameter = 0.07", "diameter = 0.03"))
@@ -34,13 +34,19 @@ def plate_render(tmp_path_factory):
     s = RenderSettings(spp=256, crop=False, dark_reflectance=0.05)
     r = Renderer(d, s, tmp / "scene")
     t = d.targets
-    centres = disc_centres(t, s.offset)
+    centres = t.xyz
     out = []
     for st in d.stations:
         img = r.render_image(cam, st.R, st.X0, 3)
         vis = visibility([cam], st.R[None], st.X0[None], centres, t.normal, t.diameter, d.triangles, 8.0, 80.0)
         proj, ell, axes = target_truth(cam, st.R, st.X0, centres, t.normal, 0.5 * t.diameter)
-        out.append((st, img, vis.visible[0], ell, axes))
+        # what each estimator measures: the intensity-weighted centroid of the rendered
+        # retro targets (their shading included) and the ellipse through the exact rim
+        truth = {"centroid": intensity_centroid(cam, st.R, st.X0, centres, t.normal, 0.5 * t.diameter,
+                                                retro_radiance(RetroSheeting(), st.X0, st.X0)),
+                 "ellipse": rim_ellipse(cam, st.R, st.X0, centres, t.normal, 0.5 * t.diameter)}
+        truth["squared"] = truth["centroid"]
+        out.append((st, img, vis.visible[0], ell, axes, truth))
     return d, cam, centres, out
 
 
@@ -51,7 +57,7 @@ def test_estimators_on_noiseless_renders(plate_render, estimator, limit):
     from measure.identify import Approximation, identify
     d, cam, centres, renders = plate_render
     errs = []
-    for st, img, visible, ell, axes in renders:
+    for st, img, visible, ell, axes, truth in renders:
         blobs = detect(img, "bright")
         half = int(np.ceil(axes[visible].max())) + 4
         c = measure_centres(img, blobs.centre, half, estimator)
@@ -62,10 +68,10 @@ def test_estimators_on_noiseless_renders(plate_render, estimator, limit):
         inside = np.flatnonzero((ell[:, 0] > 0) & (ell[:, 0] < cam.width_px) & (ell[:, 1] > 0) & (ell[:, 1] < cam.height_px))
         assert set(j) <= set(inside)  # only targets that are in the image (some near the edge too)
         v = visible[j]
-        errs.append(c.uv[i[v]] - ell[j[v]])
+        errs.append(c.uv[i[v]] - truth[estimator][j[v]])
     err = np.concatenate(errs)
     rms = np.sqrt(np.mean(err**2))
-    print(f"{estimator}: {rms:.4f} px RMS against the truth ellipse centres ({len(err)} targets)")
+    print(f"{estimator}: {rms:.4f} px RMS against what it measures ({len(err)} targets)")
     assert rms < limit
 
 
@@ -75,7 +81,7 @@ def test_identification_survives_perturbed_approximations(plate_render):
     from measure.detect import detect
     from measure.identify import Approximation, identify
     d, cam, centres, renders = plate_render
-    st, img, visible, ell, axes = renders[0]
+    st, img, visible, ell, axes, _ = renders[0]
     blobs = detect(img, "bright")
     c = measure_centres(img, blobs.centre, int(np.ceil(axes[visible].max())) + 4)
     rng = np.random.default_rng(4)
@@ -201,15 +207,17 @@ def cramer_rao(mean_dn, var_dn, rims, centres, half):
     return np.sqrt(0.5 * np.trace(np.linalg.inv(F), axis1=1, axis2=2))
 
 
-@pytest.mark.parametrize("level", [0.05, 0.2, 0.6])
+@pytest.mark.parametrize("level", [0.05, 0.2, 0.6, 2.0])
 def test_noisy_renders_against_the_cramer_rao_bound(plate_render, level):
     """EMVA sensor noise on one noiseless render, 30 draws: the noise-induced error of the
     template matching is within 1.5x the Cramér–Rao bound, and the reported sigmas of
     both estimators agree with the actual scatter within 20 %."""
+    from measure.background import NoiseModel
     from measure.centre import measure_centres
     from render.sensor_model import SensorModel
     d, cam, centres, renders = plate_render
-    st, img, visible, ell, axes = renders[0]
+    st, img, visible, ell, axes, _ = renders[0]
+    img = img / img.max()  # the brightest target at 1: the levels are fractions of 40000 photons
     m = SensorModel(photons_per_radiance=40000 * level, gain_dn_per_e=0.5, read_noise_e=10, full_well_e=1e9,
                     prnu=0.0, dsnu_e=0.0, dark_current_e_s=0.0, offset_dn=100)
     mean_dn = m.gain_dn_per_e * m.quantum_efficiency * m.photons_per_radiance * img + m.offset_dn
@@ -220,13 +228,13 @@ def test_noisy_renders_against_the_cramer_rao_bound(plate_render, level):
     pts = ell[inside]
     rims = disc_rims(cam, st.R, st.X0, centres[inside], d.targets.normal[inside], 0.5 * d.targets.diameter)
     crb = cramer_rao(mean_dn, var_dn, rims, pts, half)
-    checks = (("lsm", 1.5, 0.2), ("centroid", None, 0.2))
+    checks = (("lsm", 1.5, 0.2), ("centroid", None, 0.2), ("ellipse", None, 0.2))
     for estimator, efficiency, tol in checks:
         rng = np.random.default_rng(11)
         errs, sig = [], []
         for _ in range(30):
             dn, _ = m.expose(img, rng)
-            c = measure_centres(dn.astype(float), pts, half, estimator, gain_dn_per_e=m.gain_dn_per_e)
+            c = measure_centres(dn.astype(float), pts, half, estimator, noise=NoiseModel(gain_dn_per_e=m.gain_dn_per_e))
             errs.append(c.uv - pts)
             sig.append(c.sigma)
         e = np.array(errs)
@@ -241,20 +249,21 @@ def test_noisy_renders_against_the_cramer_rao_bound(plate_render, level):
 
 def test_eccentricity_correction_moves_centres_to_the_projected_disc_centres(plate_render):
     """With the target diameter, its normal and the orientation known, the measured
-    ellipse centre is corrected to the projected disc centre (what the collinearity
-    equations model)."""
-    from adjust.target_image import target_images
+    centre (the area centroid of the image, for a centroid) is corrected to the
+    projected disc centre (what the collinearity equations model)."""
+    from adjust.target_image import measured_centres, target_images
     from measure.centre import measure_centres
     from measure.detect import detect
     from measure.identify import Approximation, eccentricity, identify
     d, cam, centres, renders = plate_render
-    st, img, visible, ell, axes = renders[1]  # the tilted view: real eccentricities
+    st, img, visible, ell, axes, _ = renders[1]  # the tilted view: real eccentricities
     blobs = detect(img, "bright")
     c = measure_centres(img, blobs.centre, int(np.ceil(axes[visible].max())) + 4)
     ap = Approximation(cam, st.R, st.X0, list(d.targets.ids), centres, d.targets.normal, d.targets.diameter)
     i, j, _, flagged, ap2 = identify(c.uv, ap, gate=3.0)
-    proj, ell_t, _ = target_images(cam, st.R, st.X0, centres, d.targets.normal, 0.5 * d.targets.diameter)
-    true_ecc = (ell_t - proj)[j]
+    proj, _, _ = target_images(cam, st.R, st.X0, centres, d.targets.normal, 0.5 * d.targets.diameter)
+    area = measured_centres(cam, st.R, st.X0, centres, d.targets.normal, 0.5 * d.targets.diameter, "area")
+    true_ecc = (area - proj)[j]
     predicted = eccentricity(ap2)[j]  # from the orientation resected out of the measurements
     assert np.abs(true_ecc).max() > 0.005
     assert np.abs(predicted - true_ecc).max() < 0.1 * np.abs(true_ecc).max()

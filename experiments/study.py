@@ -37,8 +37,9 @@ class RunResult:
 
 
 def measure_images(ctx: StudyContext, images: dict, options=None):
-    """Measure every image (image id -> array); returns the observations CSV text and
-    the per-image summary."""
+    """Measure every image (image id -> array); returns the observations CSV text, the
+    per-image summary, and the eccentricity correction each observation got ("image\x1fpoint"
+    -> (du, dv) px)."""
     from measure.run import measure_image, observations_csv
     o = options or ctx.measure
     rows, summary = [], {}
@@ -55,7 +56,9 @@ def measure_images(ctx: StudyContext, images: dict, options=None):
         sm["single_ray"] = int((~keep).sum())
         for k in r:
             r[k] = r[k][keep]
-    return observations_csv(rows), summary
+    corrections = {f"{i}\x1f{p}": (du, dv) for r in rows
+                   for i, p, du, dv in zip(r["image"], r["point"], r["ecc_u_px"], r["ecc_v_px"])}
+    return observations_csv(rows), summary, corrections
 
 
 def adjust_observations(ctx: StudyContext, obs_csv: str, folder: Path | None = None):
@@ -89,11 +92,14 @@ def adjust_observations(ctx: StudyContext, obs_csv: str, folder: Path | None = N
         return run(Path(d))
 
 
-def compare_with_truth(ctx: StudyContext, sol) -> RunResult:
-    """Step 4: points, interior orientation and image errors against truth, verdict."""
+def compare_with_truth(ctx: StudyContext, sol, corrections: dict | None = None) -> RunResult:
+    """Step 4: points, interior orientation and image errors against truth, verdict
+    (``corrections``: the eccentricity correction each observation got, from
+    :func:`measure_images`)."""
     from adjust.covariance import Cofactors
     from adjust.results_files import image_residuals_px
-    from .truth_comparison import JOINT_MAX_POINTS, compare_points, error_budget, io_z_scores, verdict
+    from .truth_comparison import (JOINT_MAX_POINTS, compare_points, error_budget, exterior_errors, io_z_scores,
+                                   verdict)
     net, st = sol.net, sol.state
     cf = Cofactors(sol)
     vf = sol.sigma0 ** 2  # the adjustment's prediction: a posteriori covariance
@@ -109,7 +115,8 @@ def compare_with_truth(ctx: StudyContext, sol) -> RunResult:
     if free and ctx.datum_points is not None:
         pw = {net.point_ids[i]: k for k, i in enumerate(cmp)}
         dp = np.array([pw[p] for p in ctx.datum_points if p in pw])
-    pc = compare_points(st.xyz[cmp], Q, truth, free, ctx.mm, joint, dp, sol.datum_defect or 7, sol.redundancy)
+    pc = compare_points(st.xyz[cmp], Q, truth, free, ctx.mm, joint, dp, sol.datum_defect or 7, sol.redundancy,
+                        np.random.default_rng([ctx.seed, 5]))
     # interior orientation
     Qp = cf.params() * vf
     ix = cf.ix
@@ -133,9 +140,17 @@ def compare_with_truth(ctx: StudyContext, sol) -> RunResult:
     ok = idx >= 0
     ell = np.where(ok[:, None], ctx.truth_ellipse[np.maximum(idx, 0)], np.nan)
     proj = np.where(ok[:, None], ctx.truth_proj[np.maximum(idx, 0)], np.nan)
+    centre = np.where(ok[:, None], ctx.truth_centre[np.maximum(idx, 0)], np.nan)
+    corr = np.array([(corrections or {}).get(k, (0.0, 0.0)) for k in keys], float).reshape(-1, 2)
     v_px = image_residuals_px(sol)
     sigma_px = np.sqrt(0.5 * np.einsum("kii->k", net.obs_cov_px))
-    budget = error_budget(net.obs_uv, net.obs_cov_px, ell, proj, v_px)
+    budget = error_budget(net.obs_uv, net.obs_cov_px, centre, proj, v_px, corr, net.obs_image, net.image_ids)
+    eo = exterior_errors(st.R, st.X0, np.array([ctx.truth_R[i] for i in net.image_ids]),
+                         np.array([ctx.truth_X0[i] for i in net.image_ids]), pc.similarity, ctx.mm)
+    # a posteriori sigmas of the exterior parameters (rotation vector in the camera frame, rad; X0)
+    eo_sigma = np.full((net.n_images, 6), np.nan)
+    ok_eo = ix.eo >= 0
+    eo_sigma[ok_eo] = np.sqrt(np.maximum(np.diag(Qp)[ix.eo[ok_eo]], 0.0))
     verdict_line, checks = verdict(pc.summary, sol.sigma0, sol.redundancy, io_z, budget)
     s = {"name": ctx.name, "sigma0": sol.sigma0, "sigma0_px": float(sol.sigma0 * budget["sigma_rms_px"]),
          "iterations": sol.iterations, "converged": bool(sol.converged), "redundancy": int(sol.redundancy),
@@ -145,7 +160,11 @@ def compare_with_truth(ctx: StudyContext, sol) -> RunResult:
     arrays = {"point_ids": np.array(net.point_ids, dtype=object)[cmp], "errors": pc.errors, "cov": pc.cov,
               "nees": pc.nees, "obs_image": net.obs_image, "obs_uv": net.obs_uv, "v_px": v_px,
               "ellipse": ell, "proj": proj, "sigma_px": sigma_px, "image_ids": list(net.image_ids),
-              "io_estimate": st.io.copy(), "io_cov": Qp, "io_index": ix.io.copy(), "xyz_truth": truth}
+              "io_estimate": st.io.copy(), "io_cov": Qp, "io_index": ix.io.copy(), "xyz_truth": truth,
+              "eo_position_error_mm": eo["position_error_mm"], "eo_attitude_error_mrad": eo["attitude_error_mrad"],
+              "eo_position_sigma_mm": eo_sigma[:, 3:] * pc.similarity[0] * ctx.mm,
+              "eo_attitude_sigma_mrad": 1e3 * eo_sigma[:, :3], "X0_estimate_aligned": eo["X0_aligned"],
+              "X0_truth": np.array([ctx.truth_X0[i] for i in net.image_ids])}
     return RunResult(s, arrays, sol)
 
 
@@ -175,12 +194,12 @@ def measure_and_adjust(ctx: StudyContext, images: dict, folder: Path | None = No
                        measured: tuple | None = None, rng: np.random.Generator | None = None) -> RunResult:
     """Steps 2-4 on one set of images (``measured``: step 2's result, when done; ``rng``:
     for the injected blunders of ``[study] inject_blunders``)."""
-    obs_csv, msum = measured or measure_images(ctx, images, options)
+    obs_csv, msum, corrections = measured or measure_images(ctx, images, options)
     obs_csv, injected = inject_blunders(ctx, obs_csv, rng or np.random.default_rng([ctx.seed, 77]))
     if not obs_csv.count("\n") > 1:
         raise InputError(f"{ctx.path}: no target was identified in any image")
     project, sol, rejected = adjust_observations(ctx, obs_csv, folder)
-    res = compare_with_truth(ctx, sol)
+    res = compare_with_truth(ctx, sol, corrections)
     res.rejected = rejected
     res.summary["rejected"] = [r.as_dict() for r in rejected]
     if injected:

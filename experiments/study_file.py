@@ -19,7 +19,8 @@ from adjust.results_files import MM_PER_UNIT
 from adjust.tables import format_csv, read_table
 from adjust.toml_fields import TomlFields, load_toml
 
-STUDY_FIELDS = {"initial_camera": "nominal", "approximation_sigma": None, "space": "image",
+STUDY_FIELDS = {"initial_camera": "nominal", "approximation_sigma": None, "station_sigma": None,
+                "attitude_sigma_deg": 0.5, "space": "image",
                 "compare_eccentricity_correction": False, "draws": 0, "reject_blunders": False,
                 "alpha": 0.001, "inject_blunders": 0, "blunder_px": [0.5, 2.0]}
 
@@ -46,9 +47,12 @@ class StudyContext:
     truth_keys: np.ndarray = field(default_factory=lambda: np.zeros(0, object))  # "image\x1fpoint"
     truth_proj: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     truth_ellipse: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    truth_centre: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))   # what the estimator measures
     options: dict = field(default_factory=dict)
     images_csv: str = ""
     control_csv: str = ""
+    truth_R: dict = field(default_factory=dict)    # image id -> true R_cam_world
+    truth_X0: dict = field(default_factory=dict)   # image id -> true projection centre
 
     @property
     def reliability(self) -> dict:
@@ -70,8 +74,14 @@ def study_options(path: Path, doc: dict) -> dict:
         f.fail("[study] field 'initial_camera'", "must be 'nominal' (distortion zero) or 'truth'")
     if out["space"] not in ("image", "corrected"):
         f.fail("[study] field 'space'", "must be 'image' or 'corrected'")
-    if out["approximation_sigma"] is not None:
-        out["approximation_sigma"] = f.number(s, "approximation_sigma", "[study]", positive=True)
+    for k in ("approximation_sigma", "station_sigma"):
+        if out[k] is not None:
+            out[k] = f.number(s, k, "[study]")
+            if out[k] < 0:
+                f.fail(f"[study] field '{k}'", f"must not be negative, got {out[k]!r}")
+    out["attitude_sigma_deg"] = f.number(out, "attitude_sigma_deg", "[study]")
+    if not 0 <= out["attitude_sigma_deg"] < 90:
+        f.fail("[study] field 'attitude_sigma_deg'", f"must be at least 0 and below 90, got {out['attitude_sigma_deg']!r}")
     if not isinstance(out["reject_blunders"], bool):
         f.fail("[study] field 'reject_blunders'", f"must be true or false, got {out['reject_blunders']!r}")
     out["alpha"] = f.number(out, "alpha", "[study]", 0.001, positive=True)
@@ -108,7 +118,7 @@ def project_toml(design, opts: dict, point_ids: list) -> str:
              "[project]", f"units = {_toml_value(design.units)}", ""]
     for cid, cc in design.cameras.items():
         cam = cc.camera
-        io = cam.io_vector() if opts["initial_camera"] == "truth" else np.r_[cam.io_vector()[:3], np.zeros(7)]
+        io = initial_camera(cam, opts).io_vector()
         lines += ["[[camera]]", f"id = {_toml_value(cid)}", f"width_px = {cam.width_px}",
                   f"height_px = {cam.height_px}", f"pixel_pitch_mm = {_toml_value([float(p) for p in cam.pixel_pitch_mm])}"]
         lines += [f"{n} = {float(v)!r}" for n, v in zip(IO_NAMES, io)]
@@ -135,12 +145,42 @@ def project_toml(design, opts: dict, point_ids: list) -> str:
     return "\n".join(lines)
 
 
+def initial_camera(camera, opts: dict):
+    """The camera a user starts from: the design's c, xp, yp with no distortion
+    (``initial_camera = "nominal"``), or the true one."""
+    from dataclasses import replace as with_
+    if opts["initial_camera"] == "truth":
+        return camera
+    return with_(camera, **{n: 0.0 for n in IO_NAMES[3:]})
+
+
+def identification_approximations(design, opts: dict, approx_xyz: np.ndarray) -> dict:
+    """What identification starts from, image id -> ``Approximation``: what a user has,
+    never the truth the images were rendered from: the initial camera, the stations
+    displaced by ``station_sigma`` (default 1 % of the median distance to the targets)
+    and turned by ``attitude_sigma_deg`` (seeded), and the approximate coordinates."""
+    from adjust.rotation import rotation_from_vector
+    from measure.identify import Approximation
+    t = design.targets
+    rng = np.random.default_rng([design.seed, 4243])
+    X0 = np.array([s.X0 for s in design.stations])
+    dist = np.median(np.linalg.norm(X0[:, None] - t.xyz[None], axis=2))
+    sx = opts["station_sigma"] if opts["station_sigma"] is not None else 0.01 * dist
+    sa = np.radians(opts["attitude_sigma_deg"])
+    out = {}
+    for s in design.stations:  # a loop over images
+        R = rotation_from_vector(rng.normal(0.0, sa, 3)) @ s.R
+        out[s.label] = Approximation(initial_camera(design.cameras[s.camera].camera, opts), R,
+                                     s.X0 + rng.normal(0.0, sx, 3), list(t.ids), approx_xyz, t.normal, t.diameter)
+    return out
+
+
 def build_context(study_path, render_dir) -> StudyContext:
     """Read the study and the truth its render wrote."""
     from adjust.design.design_file import load_design
     from measure.identify import Approximation
+    from measure.background import NoiseModel
     from measure.run import measure_options
-    from render.scene import disc_centres
     from render.study import load_settings
     study_path = Path(study_path)
     design = load_design(study_path)
@@ -152,24 +192,25 @@ def build_context(study_path, render_dir) -> StudyContext:
         if k not in ("detection", "centre", "identification"):
             TomlFields(study_path).fail(f"[measure] field '{k}'", "must be a table detection, centre or identification")
     mo = measure_options(TomlFields(study_path), mdoc)
-    if mo.gain_dn_per_e is None:  # the camera's gain is known (a data sheet would give it): shot noise
+    if mo.noise == NoiseModel():  # the camera's data sheet is known (EMVA 1288): the pixel noise model
         from render.sensor_model import SensorModel
-        mo = replace(mo, gain_dn_per_e=SensorModel.from_dict(settings.sensor).gain_dn_per_e)
+        sm = SensorModel.from_dict(settings.sensor)
+        mo = replace(mo, noise=NoiseModel(sm.gain_dn_per_e, sm.black_level_dn, sm.dark_noise_dn, sm.prnu))
     t = design.targets
-    import json
-    cams = json.loads((Path(render_dir) / "truth" / "cameras.json").read_text())
-    truth = disc_centres(t, float(cams["disc_offset"]))
+    truth = t.xyz.copy()  # targets are drawn on the surface
     rng = np.random.default_rng([design.seed, 4242])
     approx_xyz = truth.copy()
     if opts["approximation_sigma"]:
         approx_xyz = approx_xyz + rng.normal(0.0, opts["approximation_sigma"], truth.shape)
     points = format_csv(["id", "X", "Y", "Z"], [np.array(t.ids, dtype=object).astype(str), approx_xyz[:, 0],
                                                 approx_xyz[:, 1], approx_xyz[:, 2]])
-    apx = {s.label: Approximation(design.cameras[s.camera].camera, s.R, s.X0, list(t.ids), truth, t.normal,
-                                  t.diameter) for s in design.stations}
+    apx = identification_approximations(design, opts, approx_xyz)
     tab = read_table(Path(render_dir) / "truth" / "targets.csv",
                      [("image", "id"), ("point", "id"), ("proj_u", "float"), ("proj_v", "float"),
-                      ("ellipse_u", "float"), ("ellipse_v", "float")])
+                      ("ellipse_u", "float"), ("ellipse_v", "float"), ("centroid_u", "float"), ("centroid_v", "float"),
+                      ("rim_ellipse_u", "float"), ("rim_ellipse_v", "float")])
+    from measure.identify import CENTRE_KIND
+    what = "centroid" if CENTRE_KIND[mo.estimator] == "area" else "rim_ellipse"  # what the estimator measures
     keys = np.array([f"{a}\x1f{b}" for a, b in zip(tab["image"], tab["point"])], dtype=object)
     ctx = StudyContext(
         name=design.name, path=str(study_path), units=design.units, seed=int(settings.seed),
@@ -181,7 +222,10 @@ def build_context(study_path, render_dir) -> StudyContext:
         free_io={cid: list(design.self_calibration) for cid in design.cameras}, datum=design.datum,
         datum_points=None if design.inner_points is None else [t.ids[k] for k in design.inner_points],
         truth_keys=keys, truth_proj=np.stack([tab["proj_u"], tab["proj_v"]], 1),
-        truth_ellipse=np.stack([tab["ellipse_u"], tab["ellipse_v"]], 1), options=opts)
+        truth_ellipse=np.stack([tab["ellipse_u"], tab["ellipse_v"]], 1),
+        truth_centre=np.stack([tab[f"{what}_u"], tab[f"{what}_v"]], 1), options=opts,
+        truth_R={s.label: np.asarray(s.R) for s in design.stations},
+        truth_X0={s.label: np.asarray(s.X0, float) for s in design.stations})
     ctx.images_csv = format_csv(["id", "path", "camera"],
                                 [np.array(ctx.image_ids, dtype=object),
                                  np.array([f"../../render/images/{i}.png" for i in ctx.image_ids], dtype=object),

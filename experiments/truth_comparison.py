@@ -39,6 +39,7 @@ class PointComparison:
     nees: np.ndarray        # (n,)
     inside_95: np.ndarray   # (n,) bool
     summary: dict
+    similarity: tuple = (1.0, np.eye(3), np.zeros(3))   # (s, R, t): aligned = s R x + t
 
 
 def align_to_truth(xyz: np.ndarray, cov: np.ndarray, truth: np.ndarray, free: bool,
@@ -81,15 +82,37 @@ def mean_nees_interval(joint_cov: np.ndarray, blocks: np.ndarray, level: float =
     return float(lo), float(hi), float(nu)
 
 
+COVERAGE_DRAW_FLOPS = 2e9   # the simulated coverage interval's budget
+
+
+def coverage_interval(w: np.ndarray, V: np.ndarray, blocks: np.ndarray, redundancy: int | None,
+                      rng: np.random.Generator, level: float = 0.95) -> list:
+    """Interval of the 95 % coverage when the errors are N(0, J), J = V diag(w) Vᵀ: the
+    points' errors are correlated, so the count inside their ellipsoids is not
+    binomial. Returns the interval and the share's standard deviation. Simulated: e = V √w z, each point's NEES with its block of ``blocks``
+    (divided by an independent σ0²/σ² ~ χ²(r)/r when the covariance is a posteriori),
+    the share inside the χ²(3) 95 % point per draw, and that share's quantiles. Draws:
+    as many as ``COVERAGE_DRAW_FLOPS`` allow, at least 200 and at most 2000."""
+    n = len(blocks)
+    draws = int(np.clip(COVERAGE_DRAW_FLOPS / max(len(w), 1) ** 2, 200, 2000))
+    e = (V * np.sqrt(np.clip(w, 0, None))) @ rng.standard_normal((len(w), draws))   # (3n, draws)
+    e = e.T.reshape(draws, n, 3)
+    nees = np.einsum("dka,kab,dkb->dk", e, np.linalg.inv(blocks), e)
+    if redundancy:
+        nees = nees / (rng.chisquare(redundancy, draws) / redundancy)[:, None]
+    share = (nees <= stats.chi2.ppf(0.95, 3)).mean(axis=1)
+    return np.quantile(share, [(1 - level) / 2, 1 - (1 - level) / 2]).tolist(), float(share.std(ddof=1))
+
+
 def compare_points(xyz: np.ndarray, cov: np.ndarray, truth: np.ndarray, free: bool, mm: float,
                    joint_cov: np.ndarray | None = None, datum_points=None, defect: int = 7,
-                   redundancy: int | None = None) -> PointComparison:
+                   redundancy: int | None = None, rng: np.random.Generator | None = None) -> PointComparison:
     """Errors, NEES and coverage of the adjusted points (object units; ``mm`` converts
     to millimetres for the summary). ``joint_cov``: the (3n, 3n) covariance of all
     points in the solution's frame, for the intervals and the joint test;
     ``redundancy``: given when the covariances are a posteriori (σ0² Q), for the
-    intervals (F instead of χ²)."""
-    a, C, (s, R, _) = align_to_truth(xyz, cov, truth, free, datum_points)
+    intervals (F instead of χ²); ``rng``: for the simulated coverage interval."""
+    a, C, (s, R, t) = align_to_truth(xyz, cov, truth, free, datum_points)
     e = a - truth
     nees = np.einsum("ka,kab,kb->k", e, np.linalg.inv(C), e)
     inside = nees <= stats.chi2.ppf(0.95, 3)
@@ -117,11 +140,28 @@ def compare_points(xyz: np.ndarray, cov: np.ndarray, truth: np.ndarray, free: bo
         q = np.array([0.025, 0.975])
         ji = dof * stats.f.ppf(q, dof, redundancy) if redundancy else stats.chi2.ppf(q, dof)
         out["joint_interval"] = ji.tolist()
+        out["coverage_interval"], out["coverage_sd"] = coverage_interval(w, V, C, redundancy,
+                                                                          rng or np.random.default_rng(0))
+        out["coverage_interval_note"] = "simulated from the joint covariance"
     else:  # independent points: an approximation, stated
         out["mean_nees_interval"] = [float(stats.chi2.ppf(0.025, 3 * n) / n), float(stats.chi2.ppf(0.975, 3 * n) / n)]
         out["mean_nees_dof"] = 3 * n
         out["mean_nees_interval_note"] = "points taken as independent (too many for the joint covariance)"
-    return PointComparison(e, C, nees, inside, out)
+        out["coverage_interval_note"] = "binomial: points taken as independent"
+    return PointComparison(e, C, nees, inside, out, (s, R, t))
+
+
+def exterior_errors(R_est, X0_est, R_true, X0_true, similarity, mm: float) -> dict:
+    """Exterior orientation against the truth, after the points' alignment (s, Rs, t):
+    projection-centre error (mm, per axis) and the attitude error as the rotation vector
+    of R_true · R_alignedᵀ (mrad), with R_aligned = R_est Rsᵀ and X0_aligned = s Rs X0 + t."""
+    from adjust.rotation import vector_from_rotation
+    s, Rs, t = similarity
+    X0a = s * X0_est @ Rs.T + t
+    Ra = R_est @ Rs.T
+    att = np.array([vector_from_rotation(Rt @ Rq.T) for Rt, Rq in zip(R_true, Ra)])
+    return {"position_error_mm": (X0a - X0_true) * mm, "attitude_error_mrad": 1e3 * att,
+            "R_aligned": Ra, "X0_aligned": X0a}
 
 
 def io_z_scores(estimate: dict, sigma: dict, truth: dict) -> dict:
@@ -129,13 +169,25 @@ def io_z_scores(estimate: dict, sigma: dict, truth: dict) -> dict:
     return {k: float((estimate[k] - truth[k]) / sigma[k]) for k in sigma if sigma[k] > 0}
 
 
-def error_budget(measured: np.ndarray, cov_px: np.ndarray, ellipse: np.ndarray, projected: np.ndarray,
-                 residual: np.ndarray) -> dict:
-    """The image error budget (px RMS, per coordinate pooled): centring error (measured
-    minus the true ellipse centre), eccentricity (ellipse centre minus the projected
-    disc centre), adjustment residual (measured minus adjusted projection), against the
-    a priori sigmas of the measurements; the errors normalised by their own (2 x 2)
-    covariance as sqrt(mean εᵀC⁻¹ε / 2), which is 1 when the sigmas are right."""
+def error_budget(measured: np.ndarray, cov_px: np.ndarray, truth_centre: np.ndarray, projected: np.ndarray,
+                 residual: np.ndarray, correction: np.ndarray | None = None, obs_image: np.ndarray | None = None,
+                 image_ids=None) -> dict:
+    """The image error budget (px RMS, per coordinate pooled), like compared with like:
+
+    * centring: the raw centre (``measured`` + the ``correction`` the measurement
+      subtracted) minus ``truth_centre``, the true centre of what the estimator measures
+      (the area centroid of the distorted image for centroids, the centre of the
+      ellipse through its rim for edge and template fits);
+    * eccentricity: that true centre minus the projected disc centre;
+    * correction error: the correction applied minus the true eccentricity (the
+      eccentricity itself, negated, when none is applied);
+    * total: the measured centre minus the projected centre, i.e. centring minus the
+      correction error;
+    * the adjustment residual and the a priori sigmas of the measurements.
+
+    Errors are also normalised by each measurement's own (2 x 2) covariance, as
+    sqrt(mean εᵀC⁻¹ε / 2), which is 1 when the sigmas are right. Per image, the mean
+    centring error (its bias)."""
     def rms(x):
         x = x[np.isfinite(x).all(axis=1)]
         return float(np.sqrt((x**2).mean())) if len(x) else float("nan")
@@ -144,11 +196,22 @@ def error_budget(measured: np.ndarray, cov_px: np.ndarray, ellipse: np.ndarray, 
     def normalised(x):
         q = np.einsum("ka,kab,kb->k", x, W, x)
         return float(np.sqrt(np.nanmean(q) / 2))
-    centring = measured - ellipse
-    return {"centring_rms_px": rms(centring), "centring_bias_px": np.nanmean(centring, axis=0).tolist(),
-            "eccentricity_rms_px": rms(ellipse - projected), "total_rms_px": rms(measured - projected),
-            "residual_rms_px": rms(residual), "sigma_rms_px": float(np.sqrt(np.mean(np.einsum("kii->k", cov_px) / 2))),
-            "centring_over_sigma": normalised(centring), "total_over_sigma": normalised(measured - projected)}
+    correction = np.zeros_like(measured) if correction is None else correction
+    centring = measured + correction - truth_centre
+    ecc = truth_centre - projected
+    out = {"centring_rms_px": rms(centring), "centring_bias_px": np.nanmean(centring, axis=0).tolist(),
+           "eccentricity_rms_px": rms(ecc), "correction_error_rms_px": rms(correction - ecc),
+           "total_rms_px": rms(measured - projected), "residual_rms_px": rms(residual),
+           "sigma_rms_px": float(np.sqrt(np.mean(np.einsum("kii->k", cov_px) / 2))),
+           "centring_over_sigma": normalised(centring), "total_over_sigma": normalised(measured - projected)}
+    if obs_image is not None:
+        ok = np.isfinite(centring).all(axis=1)
+        n = np.bincount(obs_image[ok], minlength=len(image_ids)).astype(float)
+        bias = np.stack([np.bincount(obs_image[ok], centring[ok, a], len(image_ids)) for a in range(2)], 1)
+        bias /= np.maximum(n, 1)[:, None]
+        out["centring_bias_per_image_px"] = {str(i): bias[k].tolist() for k, i in enumerate(image_ids) if n[k]}
+        out["largest_image_centring_bias_px"] = float(np.abs(bias[n > 0]).max()) if (n > 0).any() else float("nan")
+    return out
 
 
 SIGMA0_TOLERANCE = 0.10

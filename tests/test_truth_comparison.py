@@ -103,3 +103,38 @@ def test_error_budget_normalises_by_the_full_covariance():
     b = error_budget(proj + e, cov, proj, proj, e)
     assert b["total_over_sigma"] == pytest.approx(1.0, abs=0.02)
     assert b["eccentricity_rms_px"] == 0.0
+
+
+@pytest.fixture(scope="module")
+def correlated_draws():
+    """One weak network (four images, 150 points: strongly correlated point errors),
+    its observation noise drawn 40 times, each adjusted and compared."""
+    from adjust.simulate import default_camera, simulate_observations
+    sim = convergent_network(np.random.default_rng([6, 0]), n_images=4, n_points=150)
+    out = []
+    for k in range(40):
+        net, _ = simulate_observations(sim.net, sim.truth, [default_camera()], 0.1, np.random.default_rng([8, k]))
+        sol = adjust(net, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-8))
+        cf, vf = Cofactors(sol), sol.sigma0 ** 2
+        J = cf.joint(np.arange(sol.net.n_points)) * vf
+        out.append(compare_points(sol.state.xyz, cf.point_blocks() * vf, sim.truth.xyz, True, 1000.0, J,
+                                  redundancy=sol.redundancy, rng=np.random.default_rng([7, k])).summary)
+    return out
+
+
+def test_coverage_interval_by_monte_carlo(correlated_draws):
+    """The points' errors are correlated, so the share of points inside their 95 %
+    ellipsoids spreads more than a binomial count: the simulated interval is wider than
+    the binomial one, matches the spread of the coverage over 40 noise draws, and holds
+    the coverage in about 95 % of them."""
+    draws = correlated_draws
+    cov = np.array([d["coverage_95"] for d in draws])
+    lo, hi = np.array([d["coverage_interval"] for d in draws]).T
+    n = draws[0]["n_points_compared"]
+    binomial = np.diff(stats.binom.ppf([0.025, 0.975], n, 0.95))[0] / n
+    sd = np.median([d["coverage_sd"] for d in draws])
+    print(f"coverage SD over the draws {cov.std(ddof=1):.4f}; simulated {sd:.4f}; binomial "
+          f"{np.sqrt(0.95 * 0.05 / n):.4f}")
+    assert np.median(hi - lo) > 1.25 * binomial
+    assert 0.75 < sd / cov.std(ddof=1) < 1.33   # 40 draws: the SD is known to about 11 %
+    assert np.mean((lo <= cov) & (cov <= hi)) >= 0.85

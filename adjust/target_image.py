@@ -66,6 +66,20 @@ def area_centroid(rim: np.ndarray) -> np.ndarray:
     return np.stack([((x + xn) * cross).sum(axis=1) / (6 * area), ((y + yn) * cross).sum(axis=1) / (6 * area)], 1)
 
 
+def rim_ellipse_shape(rim: np.ndarray):
+    """Centre (k, 2) and shape (k, 2, 2) of the least-squares ellipse through the rim
+    points: (p − c)ᵀ M (p − c) = 1 (the conic of :func:`rim_ellipse_centre`)."""
+    m = rim.mean(axis=1, keepdims=True)
+    x, y = (rim - m)[..., 0], (rim - m)[..., 1]
+    A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=2)
+    a, b, c, d, e, f = np.moveaxis(np.linalg.svd(A)[2][:, -1, :], 1, 0)
+    det = 4 * a * c - b * b
+    x0, y0 = (b * e - 2 * c * d) / det, (b * d - 2 * a * e) / det
+    F0 = a * x0 * x0 + b * x0 * y0 + c * y0 * y0 + d * x0 + e * y0 + f
+    M = np.stack([np.stack([a, 0.5 * b], -1), np.stack([0.5 * b, c], -1)], -2) / (-F0)[:, None, None]
+    return m[:, 0, :] + np.stack([x0, y0], axis=1), M
+
+
 def rim_ellipse_centre(rim: np.ndarray) -> np.ndarray:
     """Centre (k, 2) of the least-squares ellipse through the rim points: what an
     ellipse fitted to the image's edge (or a template of a uniform ellipse) measures.
@@ -79,11 +93,64 @@ def rim_ellipse_centre(rim: np.ndarray) -> np.ndarray:
     return m[:, 0, :] + np.stack([(b * e - 2 * c * d) / det, (b * d - 2 * a * e) / det], axis=1)
 
 
+def disc_mesh(centres, normals, radius, rings: int = 24, sectors: int = 96):
+    """Each disc cut into triangles: world vertices (k, v, 3) on equal-area rings and the
+    triangles' vertex indices (t, 3)."""
+    e1, e2 = plane_basis(normals)
+    r = radius * np.sqrt(np.arange(1, rings + 1) / rings)
+    th = np.linspace(0.0, 2 * np.pi, sectors, endpoint=False)
+    ring = (r[:, None, None] * np.stack([np.cos(th), np.sin(th)], -1)[None]).reshape(-1, 2)
+    local = np.concatenate([[[0.0, 0.0]], ring])
+    j = np.arange(sectors)
+    jn = (j + 1) % sectors
+    fan = np.stack([np.zeros(sectors, int), 1 + j, 1 + jn], 1)
+    i = np.arange(rings - 1)[:, None]
+    a0, b0 = 1 + i * sectors, 1 + (i + 1) * sectors
+    quads = np.concatenate([np.stack(np.broadcast_arrays(a0 + j, b0 + j, b0 + jn), -1),
+                            np.stack(np.broadcast_arrays(a0 + j, b0 + jn, a0 + jn), -1)], axis=1).reshape(-1, 3)
+    world = centres[:, None, :] + local[None, :, :1] * e1[:, None, :] + local[None, :, 1:] * e2[:, None, :]
+    return world, np.concatenate([fan, quads])
+
+
+def weighted_centroid(camera, R, X0, centres, normals, radius, weight) -> np.ndarray:
+    """Radiance-weighted image centroid (k, 2) px of each disc: its triangles
+    (:func:`disc_mesh`) projected through the lens model, each weighted by its image
+    area times ``weight(points (k, t, 3), normals (k, 3)) -> (k, t)`` at its centre;
+    with a uniform weight, the area centroid (O(h²))."""
+    world, tri = disc_mesh(centres, normals, radius)
+    uv = camera.project(((world - X0) @ R.T).reshape(-1, 3)).reshape(len(centres), -1, 2)
+    p = uv[:, tri]                                               # (k, t, 3, 2)
+    area = 0.5 * np.abs((p[:, :, 1, 0] - p[:, :, 0, 0]) * (p[:, :, 2, 1] - p[:, :, 0, 1])
+                        - (p[:, :, 2, 0] - p[:, :, 0, 0]) * (p[:, :, 1, 1] - p[:, :, 0, 1]))
+    w = area * weight(world[:, tri].mean(axis=2), normals)
+    with np.errstate(invalid="ignore", divide="ignore"):  # a disc turned away has no weight: NaN
+        return np.einsum("kt,kta->ka", w, p.mean(axis=2)) / w.sum(axis=1)[:, None]
+
+
+def flash_shading(X0, exponent: float):
+    """The relative radiance of retro-reflective targets under a flash at the projection
+    centre X0, as a weight for :func:`weighted_centroid`: R_A ∝ cos^k β with the entrance
+    angle β equal to the viewing angle, and L = R_A E⊥ / cos θ_v with E⊥ ∝ 1/d², so
+    L ∝ cos^(k−1) θ / d² (render.retro_sheeting)."""
+    def weight(points, normals):
+        v = X0 - points
+        d2 = np.einsum("kta,kta->kt", v, v)
+        cos = np.einsum("kta,ka->kt", v, normals) / np.sqrt(d2)
+        return np.maximum(cos, 0.0) ** (exponent - 1.0) / d2
+    return weight
+
+
 #: what each kind of centre estimator measures of a target's image
 ESTIMATED_CENTRE = {"area": area_centroid, "ellipse": rim_ellipse_centre}
 
 
-def measured_centres(camera, R, X0, centres, normals, radius, kind: str = "area") -> np.ndarray:
+def measured_centres(camera, R, X0, centres, normals, radius, kind: str = "area",
+                     flash_shading_exponent: float | None = None) -> np.ndarray:
     """The image point a perfect estimator of ``kind`` (``area``: centroids; ``ellipse``:
-    edge and template fits) measures for each disc (k, 2) pixels."""
+    edge and template fits) measures for each disc (k, 2) pixels. With
+    ``flash_shading_exponent`` k, a centroid measures the radiance-weighted centroid of
+    retro targets lit by a flash at the camera (:func:`flash_shading`): brighter on
+    their nearer, more head-on side."""
+    if kind == "area" and flash_shading_exponent is not None:
+        return weighted_centroid(camera, R, X0, centres, normals, radius, flash_shading(X0, flash_shading_exponent))
     return ESTIMATED_CENTRE[kind](rim_points(camera, R, X0, centres, normals, radius))

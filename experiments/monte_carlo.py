@@ -1,21 +1,30 @@
-"""Monte Carlo over sensor noise (``kembla study --draws N``, docs/study.md).
+"""Monte Carlo over the noise of the photographs (``kembla study --draws N``,
+docs/study.md).
 
-The study is rendered once; each draw exposes the same noiseless radiance with its own
-seeded sensor noise (``render.study.noise_seed``), measures, adjusts and compares with
-truth, exactly as the main run does (``experiments.study.measure_and_adjust``). What a
-draw keeps (its aligned point errors, predicted covariances and NEES) is written to
-``DIR/draws/draw-NNNN.npz`` as soon as it arrives, atomically, so an interrupted run
-resumes with the draws still missing.
+Each draw renders the study's images again with its own sampler seed
+(``render.study.render_seed``), so that the renderer's sampling noise is a random error
+like any other and not the same in every draw (frozen, it showed as a significant mean
+error at most points), and exposes them with its own seeded sensor noise and its own
+fixed-pattern maps (PRNU, DSNU: fixed for one camera, random over cameras); then
+measures, adjusts and compares with truth, exactly as the main run does
+(``experiments.study.measure_and_adjust``). ``[study] redraw_render = false`` keeps the
+study's one render for every draw (faster; the sampling noise is then frozen, and the
+summary says so). What a draw keeps (its aligned point errors, predicted covariances and
+NEES) is written to ``DIR/draws/draw-NNNN.npz`` as soon as it arrives, atomically, so an
+interrupted run resumes with the draws still missing.
 
 Draws run on Dask distributed: on an embedded ``LocalCluster`` (one single-threaded
 worker process per core) by default, or on the cluster at ``--scheduler ADDRESS``. The
-study context and the radiance are scattered to the workers, so they need the kembla
-package but no shared file system.
+study context, the render plan and the radiance are scattered to the workers, so they
+need the kembla package but no shared file system.
 
-Summary: per coordinate, the ratio of the empirical variance of the aligned errors over
-the draws to the mean predicted variance (pooled over the points seen in every draw,
-Σᵢ s²ᵢ / Σᵢ σ²ᵢ; expected 1), the mean NEES per draw and its distribution against
-χ²(3).
+Summary, per coordinate and pooled over the points seen in every draw (Σᵢ / Σᵢ σ²ᵢ,
+expected 1): the empirical variance of the aligned errors over the draws against the
+mean predicted variance, the mean squared error against it, and the bias part (the
+squared mean error less its sampling variance); the share of points whose mean error is significant at 5 % (N ēᵀ C̄⁻¹ ē
+against χ²(3), C̄ the mean predicted covariance; expected 5 %); the verdict's false
+alarms against its nominal rate; the NEES over all draws against χ²(3); and the
+renderer's sampling noise as a share of the sensor's noise variance.
 """
 
 from __future__ import annotations
@@ -26,29 +35,71 @@ from pathlib import Path
 import numpy as np
 
 
-def one_draw(ctx, radiance: dict, sensor, draw: int) -> dict:
-    """Expose, measure, adjust and compare draw ``draw`` (runs on a worker)."""
+_WORKER_RENDERERS: dict = {}
+
+
+def _renderer(plan):
+    """One Mitsuba scene per worker process and study (the scene set-up is slow)."""
+    from render.renderer import Renderer
+    key = id(plan.design)
+    if key not in _WORKER_RENDERERS:
+        _WORKER_RENDERERS.clear()
+        _WORKER_RENDERERS[key] = Renderer(plan.design, plan.settings)
+    return _WORKER_RENDERERS[key]
+
+
+def draw_radiance(plan, radiance: dict, ctx, draw: int):
+    """The images of draw ``draw`` rendered anew with its own sampler seed, and the
+    sampling noise's variance as a share of the sensor's noise variance, over the
+    rendered pixels (half the mean squared difference to the study's own render)."""
+    from render.sensor_model import SensorModel
+    from render.study import render_seed
+    sensor = SensorModel.from_dict(plan.settings.sensor)
+    to_e = sensor.quantum_efficiency * sensor.photons_per_radiance
+    r = _renderer(plan)
+    out, num, den = {}, 0.0, 0.0
+    for j, image_id in enumerate(ctx.image_ids):  # a loop over images
+        new = plan.render(r, j, render_seed(plan.settings.seed, j, draw))
+        old = np.asarray(radiance[image_id])
+        lit = (old > 0) | (new > 0)
+        num += 0.5 * float((((new - old)[lit] * to_e) ** 2).sum())
+        den += float((np.maximum(old[lit], 0) * to_e + sensor.read_noise_e ** 2).sum())
+        out[image_id] = new
+    return out, num / max(den, 1e-300)
+
+
+def one_draw(ctx, radiance: dict, sensor, draw: int, plan, redraw: bool = True) -> dict:
+    """Render (with ``redraw``), expose, measure, adjust and compare draw ``draw`` (runs
+    on a worker)."""
+    from dataclasses import replace
     from render.study import noise_seed
     from .study import measure_and_adjust
+    render_noise = np.nan
+    if redraw:
+        radiance, render_noise = draw_radiance(plan, radiance, ctx, draw)
+    camera = replace(sensor, pattern_seed=int(sensor.pattern_seed) * 7919 + 1 + int(draw))  # another camera's patterns
     images = {}
     for j, image_id in enumerate(ctx.image_ids):  # a loop over images
         rng = np.random.default_rng(noise_seed(ctx.seed, j, draw))
-        images[image_id], _ = sensor.expose(np.asarray(radiance[image_id], dtype=np.float64), rng)
+        images[image_id], _ = camera.expose(plan.on_sensor(j, radiance[image_id]), rng)
     res = measure_and_adjust(ctx, images, rng=np.random.default_rng([ctx.seed, 77, draw]))
     a, s = res.arrays, res.summary
     return {"draw": draw, "point_ids": a["point_ids"].astype(str), "errors": a["errors"], "cov": a["cov"],
             "nees": a["nees"], "sigma0": s["sigma0"], "mean_nees": s["mean_nees"], "coverage_95": s["coverage_95"],
             "io_z": np.array([s["io_z_scores"][k] for k in sorted(s["io_z_scores"])]),
-            "io_names": np.array(sorted(s["io_z_scores"])), "verdict": s["verdict"]}
+            "io_names": np.array(sorted(s["io_z_scores"])), "verdict": s["verdict"],
+            "nominal_false_alarm": s["verdict_nominal_false_alarm"], "render_noise_share": render_noise}
 
 
-def study_key(ctx, radiance_files: dict) -> str:
-    """What a kept draw must match: the study file's bytes and the renders (their cache
-    names are hashes of everything that made their pixels)."""
+def study_key(ctx, radiance_files: dict, redraw: bool = True) -> str:
+    """What a kept draw must match: the study file's bytes, the renders (their cache
+    names are hashes of everything that made their pixels) and whether draws render
+    anew."""
     import hashlib
     h = hashlib.sha256(Path(ctx.path).read_bytes())
     for i in ctx.image_ids:
         h.update(Path(radiance_files[i]).name.encode())
+    h.update(b"redraw" if redraw else b"frozen")
     return h.hexdigest()[:24]
 
 
@@ -81,29 +132,45 @@ def summarise(results: list) -> dict:
     for r in results[1:]:
         common &= set(r["point_ids"].tolist())
     ids = sorted(common)
-    E, V = [], []
+    E, C = [], []
     for r in results:  # a loop over draws
         where = {p: k for k, p in enumerate(r["point_ids"].tolist())}
         k = np.array([where[p] for p in ids])
         E.append(r["errors"][k])
-        V.append(np.einsum("kii->ki", r["cov"][k]))
-    E, V = np.array(E), np.array(V)                  # (draws, points, 3)
-    emp = E.var(axis=0, ddof=1)                      # per point and coordinate
-    pred = V.mean(axis=0)
-    ratio = emp.sum(axis=0) / pred.sum(axis=0)
+        C.append(r["cov"][k])
+    E, C = np.array(E), np.array(C)                  # (draws, points, 3), (draws, points, 3, 3)
     n = len(results)
-    # the ratio's sampling spread: each point's variance has (n - 1) degrees of freedom
+    pred = np.einsum("dkii->ki", C) / n              # mean predicted variance per point and coordinate
+    emp = E.var(axis=0, ddof=1)
+    mse = (E ** 2).mean(axis=0)
+    mean = E.mean(axis=0)
+    ratio = emp.sum(axis=0) / pred.sum(axis=0)
+    # a point's mean error against its mean predicted covariance / n: χ²(3) without bias
+    Cm = C.mean(axis=0)
+    t2 = n * np.einsum("ka,kab,kb->k", mean, np.linalg.inv(Cm), mean)
+    significant = t2 > stats.chi2.ppf(0.95, 3)
     nees_all = np.concatenate([r["nees"] for r in results])
     mean_nees = np.array([float(r["mean_nees"]) for r in results])
     ks = stats.kstest(nees_all, stats.chi2(3).cdf)
+    consistent = sum(str(r["verdict"]).startswith("predicted") for r in results)
+    nominal = float(np.mean([float(r["nominal_false_alarm"]) for r in results])) \
+        if "nominal_false_alarm" in results[0] else None
+    share = np.array([float(r.get("render_noise_share", np.nan)) for r in results])
     return {"draws": n, "points_in_every_draw": len(ids),
             "variance_ratio": dict(zip("xyz", ratio.tolist())),
+            "mse_ratio": dict(zip("xyz", (mse.sum(axis=0) / pred.sum(axis=0)).tolist())),
+            # the squared mean error less its own sampling variance (emp / n): the bias's share
+            "bias_part": dict(zip("xyz", ((mean ** 2 - emp / n).sum(axis=0) / pred.sum(axis=0)).tolist())),
+            "significant_mean_errors": {"points": int(significant.sum()), "of": len(ids),
+                                        "share": float(significant.mean()), "expected_share": 0.05},
             "mean_nees_per_draw": mean_nees.tolist(),
             "mean_nees": float(mean_nees.mean()),
             "nees_fraction_in_95": float((nees_all <= stats.chi2.ppf(0.95, 3)).mean()),
             "nees_ks_statistic": float(ks.statistic),
             "sigma0_per_draw": [float(r["sigma0"]) for r in results],
-            "consistent_draws": int(sum(str(r["verdict"]).startswith("predicted") for r in results)),
+            "consistent_draws": int(consistent),
+            "false_alarm_rate": float(1 - consistent / n), "nominal_false_alarm_rate": nominal,
+            "render_noise_share": None if np.isnan(share).all() else float(np.nanmedian(share)),
             "ratio_within_0.8_1.25": bool(np.all((ratio > 0.8) & (ratio < 1.25)))}
 
 
@@ -111,11 +178,12 @@ def run_draws(ctx, radiance_files: dict, folder: Path, n: int, scheduler: str | 
               workers: int | None = None, progress=lambda *a: None, say=lambda *a: None) -> dict:
     """Run the draws still missing in ``folder``; returns the summary and the results."""
     from render.sensor_model import SensorModel
-    from render.study import load_settings
+    from render.study import RenderPlan, load_settings
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path_of = {k: folder / f"draw-{k:04d}.npz" for k in range(n)}
-    key = study_key(ctx, radiance_files)
+    redraw = bool(ctx.options.get("redraw_render", True))
+    key = study_key(ctx, radiance_files, redraw)
     todo = [k for k in range(n) if not _kept(path_of[k], key)]
     if len(todo) < n:
         say(f"  Monte Carlo: {n - len(todo)} of {n} draws kept from an earlier run")
@@ -137,8 +205,9 @@ def run_draws(ctx, radiance_files: dict, folder: Path, n: int, scheduler: str | 
             radiance = {i: np.load(radiance_files[i]) for i in ctx.image_ids}
             ctx_f = client.scatter(ctx, broadcast=True)
             rad_f = client.scatter(radiance, broadcast=True)
-            futures = [client.submit(one_draw, ctx_f, rad_f, sensor, k, pure=False, key=f"kembla-draw-{k}")
-                       for k in todo]
+            plan_f = client.scatter(RenderPlan.from_study(ctx.path), broadcast=True)
+            futures = [client.submit(one_draw, ctx_f, rad_f, sensor, k, plan_f, redraw, pure=False,
+                                     key=f"kembla-draw-{k}") for k in todo]
             done = 0
             for fut in as_completed(futures):
                 r = fut.result()
@@ -152,6 +221,10 @@ def run_draws(ctx, radiance_files: dict, folder: Path, n: int, scheduler: str | 
                 cluster.close()
     results = [_load(path_of[k]) for k in range(n)]
     s = summarise(results)
+    s["render_redrawn"] = redraw
     say("  Monte Carlo: empirical / predicted variance x/y/z = "
-        + "/".join(f"{s['variance_ratio'][a]:.3f}" for a in "xyz") + f", mean NEES {s['mean_nees']:.2f}")
+        + "/".join(f"{s['variance_ratio'][a]:.3f}" for a in "xyz") + f", mean NEES {s['mean_nees']:.2f}, "
+        f"{s['significant_mean_errors']['points']} of {s['significant_mean_errors']['of']} points with a significant "
+        f"mean error (5 % expected), false alarms {100 * s['false_alarm_rate']:.0f} % (nominal "
+        f"{100 * (s['nominal_false_alarm_rate'] or 0):.0f} %)")
     return {"summary": s, "results": results}

@@ -4,9 +4,10 @@ labelled with its unit.
 
 * :func:`coverage` — targets found, identified and expected per image;
 * :func:`residuals_in_format` — the adjustment's image residuals per image, exaggerated,
-  at their position in the format;
+  at their position in the format, with a scale bar in pixels;
 * :func:`errors_against_ellipses` — true point errors (after the alignment) against the
-  predicted 95 % error ellipses, plan and elevation, one common exaggeration;
+  predicted 95 % error ellipses, plan and elevation, one common exaggeration, with a
+  scale bar in mm;
 * :func:`sigma_against_error` — predicted sigma against achieved error per coordinate,
   with the 1:1 and 1.96:1 lines;
 * :func:`distortion_curves` — true and estimated radial and decentring distortion along
@@ -20,16 +21,25 @@ from __future__ import annotations
 
 import numpy as np
 from matplotlib.collections import EllipseCollection, LineCollection
+from matplotlib.ticker import MaxNLocator
+from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 from scipy import stats
 
 from adjust.camera import IO_NAMES, correction
 
-from .design_plots import _new_figure
+from .design_plots import _new_figure, exaggeration
 
 CHI2_95_2D = float(stats.chi2.ppf(0.95, 2))
+#: Figure width in inches: at the report's 110 dpi it is shown at its natural size, so
+#: font sizes in points are what the reader sees.
+FIGURE_WIDTH = 10.0
+#: The smallest font, in points.
+FONT = 9
 
 
 def coverage(image_ids, measurement: dict, expected: dict | None = None):
+    """Bars per image: blobs found and targets identified, with the design's count of
+    visible targets as a tick."""
     fig = _new_figure((7.5, 3.2))
     ax = fig.add_subplot()
     x = np.arange(len(image_ids))
@@ -39,25 +49,58 @@ def coverage(image_ids, measurement: dict, expected: dict | None = None):
     ax.bar(x + 0.2, matched, 0.4, label="identified", color="tab:blue")
     if expected:
         ax.plot(x, [expected.get(i, 0) for i in image_ids], "k_", markersize=18, mew=2, label="visible (design)")
-    ax.set_xticks(x, image_ids, rotation=45, fontsize=8)
+    ax.set_xticks(x, image_ids, rotation=45, fontsize=FONT)
     ax.set_xlabel("image")
     ax.set_ylabel("targets [count]")
-    ax.set_title("coverage per image", fontsize=10)
+    ax.set_title("coverage per image", fontsize=FONT + 1)
     ax.set_ylim(0, 1.25 * max(max(found, default=1), 1))
-    ax.legend(fontsize=8, ncol=3, loc="upper center")
+    ax.legend(fontsize=FONT, ncol=3, loc="upper center")
     return fig
 
 
+def nice_length(x: float) -> float:
+    """The largest 1, 2 or 5 × 10ⁿ not above ``x`` (a scale bar's length)."""
+    if not (x > 0 and np.isfinite(x)):
+        return 1.0
+    p = 10.0 ** np.floor(np.log10(x))
+    return float(max(m for m in (1.0, 2.0, 5.0) if m * p <= x * (1 + 1e-9)) * p)
+
+
+def scale_bar(ax, drawn: float, label: str, loc: str = "lower left"):
+    """A labelled bar ``drawn`` data units long (the exaggerated length of a real one),
+    the label above it."""
+    bar = AnchoredSizeBar(ax.transData, drawn, label, loc, pad=0.3, borderpad=0.4, sep=2, color="k",
+                          frameon=True, label_top=True, fontproperties={"size": FONT})
+    bar.size_bar.get_children()[0].set_linewidth(2.0)
+    bar.patch.set_alpha(0.8)
+    ax.add_artist(bar)
+    return bar
+
+
+def residual_scale(v_px: np.ndarray, width: int, height: int) -> tuple[float, float]:
+    """(exaggeration, scale-bar length in px) of :func:`residuals_in_format`: three RMS
+    residuals drawn as about 4 % of the format, the bar about twice that."""
+    rms = float(np.sqrt(np.nanmean(v_px**2))) if np.size(v_px) else 0.0
+    k = exaggeration(3 * rms, max(width, height), 0.04)
+    return k, nice_length(6 * rms) if rms > 0 else 1.0
+
+
+def grid_height(rows: int, cols: int, aspect: float) -> float:
+    """Figure height in inches of ``rows`` × ``cols`` equal-aspect panels (height / width
+    ``aspect``) across :data:`FIGURE_WIDTH`, room for titles, ticks and labels."""
+    return rows * ((FIGURE_WIDTH / cols - 0.6) * aspect + 0.55) + 0.6
+
+
 def residuals_in_format(image_ids, obs_image, obs_uv, v_px, width, height):
-    """One panel per image (up to 12): residual vectors at the measured positions."""
+    """The adjustment's image residuals as vectors at their measured positions in the
+    format (u right, v down), one panel per image (up to 12), all exaggerated by one
+    factor, with a scale bar of a real length in pixels in every panel."""
     n = min(len(image_ids), 12)
     cols = min(4, n)
     rows = int(np.ceil(n / cols))
-    scale_px = max(width, height) * 0.04
-    rms = float(np.sqrt(np.nanmean(v_px**2)))
-    k = scale_px / max(3 * rms, 1e-12)  # 3 rms drawn as 4 % of the format
-    fig = _new_figure((3.0 * cols, 2.4 * rows + 0.6))
-    for j in range(n):
+    k, bar_px = residual_scale(v_px, width, height)
+    fig = _new_figure((FIGURE_WIDTH, grid_height(rows, cols, height / width)))
+    for j in range(n):  # a loop over the panels
         ax = fig.add_subplot(rows, cols, j + 1)
         sel = obs_image == j
         uv, v = obs_uv[sel], v_px[sel]
@@ -67,14 +110,17 @@ def residuals_in_format(image_ids, obs_image, obs_uv, v_px, width, height):
         ax.set_xlim(0, width)
         ax.set_ylim(height, 0)
         ax.set_aspect("equal")
-        ax.set_title(f"{image_ids[j]}: rms {np.sqrt(np.mean(v**2)) if len(v) else np.nan:.3f} px", fontsize=8)
-        ax.tick_params(labelsize=6)
+        ax.xaxis.set_major_locator(MaxNLocator(3))
+        ax.yaxis.set_major_locator(MaxNLocator(3))
+        rms = np.sqrt(np.mean(v**2)) if len(v) else np.nan
+        ax.set_title(f"{image_ids[j]}: RMS {rms:.3f} px", fontsize=FONT)
+        ax.tick_params(labelsize=FONT)
+        scale_bar(ax, k * bar_px, f"{bar_px:g} px")
         if j % cols == 0:
-            ax.set_ylabel("v [px]", fontsize=7)
+            ax.set_ylabel("v [px]", fontsize=FONT)
         if j >= n - cols:
-            ax.set_xlabel("u [px]", fontsize=7)
-    fig.suptitle(f"image residuals, exaggerated {k:.0f}x (a bar of 4 % of the format = {3 * rms:.3f} px)",
-                 fontsize=10)
+            ax.set_xlabel("u [px]", fontsize=FONT)
+    fig.suptitle(f"image residuals, exaggerated {k:g}x (the bar is {bar_px:g} px)", fontsize=FONT + 1)
     return fig
 
 
@@ -84,13 +130,22 @@ def _ellipse_params(C2):
     return np.sqrt(np.maximum(w[:, 1], 0)), np.sqrt(np.maximum(w[:, 0], 0)), ang
 
 
+def error_scale(truth_xyz, errors, cov, mm: float) -> tuple[float, float]:
+    """(exaggeration, scale-bar length in mm) of :func:`errors_against_ellipses`: the
+    largest error or 95 % semi-axis drawn as about 6 % of the points' extent, the bar
+    about twice that (an ellipse's full axis)."""
+    extent = float(np.ptp(truth_xyz, axis=0).max()) if len(truth_xyz) else 1.0
+    big = max(float(np.sqrt(np.max(np.linalg.eigvalsh(cov), initial=0.0))) * np.sqrt(CHI2_95_2D),
+              float(np.abs(errors).max(initial=0.0)), 1e-15)
+    return exaggeration(big, extent, 0.06), nice_length(2 * big * mm)
+
+
 def errors_against_ellipses(truth_xyz, errors, cov, units: str, mm: float):
-    """Plan (X, Y) and elevation (X, Z): error vectors and 95 % ellipses, one factor."""
-    fig = _new_figure((11, 5))
-    extent = float(np.ptp(truth_xyz, axis=0).max())
-    big = max(float(np.sqrt(np.max(np.linalg.eigvalsh(cov)))) * np.sqrt(CHI2_95_2D),
-              float(np.abs(errors).max()), 1e-15)
-    k = 0.06 * extent / big
+    """Plan (X, Y) and elevation (X, Z) of the compared points: the true error vectors
+    (after the alignment) and the predicted 95 % error ellipses, exaggerated by one
+    factor, with a scale bar of a real length in mm."""
+    fig = _new_figure((FIGURE_WIDTH, 4.8))
+    k, bar_mm = error_scale(truth_xyz, errors, cov, mm)
     for p, (a, b) in enumerate(((0, 1), (0, 2))):
         ax = fig.add_subplot(1, 2, p + 1)
         C2 = cov[:, [a, b]][:, :, [a, b]]
@@ -104,17 +159,21 @@ def errors_against_ellipses(truth_xyz, errors, cov, units: str, mm: float):
         ax.add_collection(LineCollection(seg, colors="tab:red", linewidths=0.9))
         ax.plot(truth_xyz[:, a], truth_xyz[:, b], ".", ms=2, color="k")
         ax.autoscale_view()
+        ax.margins(0.08)
         ax.set_aspect("equal")
         ax.set_xlabel(f"{'XYZ'[a]} [{units}]")
         ax.set_ylabel(f"{'XYZ'[b]} [{units}]")
-        ax.set_title(f"{'plan' if b == 1 else 'elevation'}: true errors (red) and predicted 95 % ellipses (blue)",
-                     fontsize=9)
-    fig.suptitle(f"exaggerated {k:.0f}x; largest drawn {big * mm:.3g} mm", fontsize=10)
+        ax.set_title(f"{'plan' if b == 1 else 'elevation'}: true errors (red), predicted 95 % ellipses (blue)",
+                     fontsize=FONT)
+        scale_bar(ax, k * bar_mm / mm, f"{bar_mm:g} mm")
+    fig.suptitle(f"exaggerated {k:g}x (the bar is {bar_mm:g} mm)", fontsize=FONT + 1)
     return fig
 
 
 def sigma_against_error(errors, cov, mm: float):
-    fig = _new_figure((11, 3.8))
+    """One panel per coordinate: the predicted sigma of every point against its absolute
+    achieved error (mm), with the 1:1 and 1.96:1 lines."""
+    fig = _new_figure((FIGURE_WIDTH, 3.6))
     sig = np.sqrt(np.einsum("kii->ki", cov)) * mm
     e = np.abs(errors) * mm
     top = float(max(sig.max(), e.max())) * 1.1
@@ -128,8 +187,8 @@ def sigma_against_error(errors, cov, mm: float):
         ax.set_ylim(0, top)
         ax.set_xlabel(f"predicted sigma {'XYZ'[a]} [mm]")
         ax.set_ylabel(f"|achieved error {'XYZ'[a]}| [mm]")
-        ax.set_title(f"{'XYZ'[a]}: {100 * inside:.1f} % within 1.96 sigma", fontsize=9)
-        ax.legend(fontsize=7, loc="upper left")
+        ax.set_title(f"{'XYZ'[a]}: {100 * inside:.1f} % within 1.96 sigma", fontsize=FONT)
+        ax.legend(fontsize=FONT, loc="upper left")
     return fig
 
 
@@ -162,7 +221,7 @@ def distortion_curves(truth_io: dict, io_estimate: np.ndarray, io_cov: np.ndarra
     C = io_cov[np.ix_(io_index[free], io_index[free])]
     s_rad = np.sqrt(np.maximum(np.einsum("ip,pq,iq->i", J_rad, C, J_rad), 0))
     s_dec = np.sqrt(np.maximum(np.einsum("ip,pq,iq->i", J_dec, C, J_dec), 0))
-    fig = _new_figure((11, 3.8))
+    fig = _new_figure((FIGURE_WIDTH, 3.6))
     for p, (name, t, e, s) in enumerate((("radial (K1 K2 K3)", t_rad, e_rad, s_rad),
                                           ("decentring (P1 P2), x component", t_dec, e_dec, s_dec))):
         ax = fig.add_subplot(1, 2, p + 1)
@@ -171,14 +230,16 @@ def distortion_curves(truth_io: dict, io_estimate: np.ndarray, io_cov: np.ndarra
         ax.plot(r, t, "k--", label="truth")
         ax.set_xlabel("radial distance along the diagonal [mm]")
         ax.set_ylabel("distortion [µm]")
-        ax.set_title(name, fontsize=9)
-        ax.legend(fontsize=7)
+        ax.set_title(name, fontsize=FONT)
+        ax.legend(fontsize=FONT)
     return fig
 
 
 def nees_histogram(nees, mc: dict | None = None):
+    """The per-point NEES against the χ²(3) density and its 95 % point; with Monte Carlo
+    draws also the mean NEES per draw and the empirical / predicted variance ratio."""
     cols = 3 if mc else 1
-    fig = _new_figure((4.2 * cols, 3.6))
+    fig = _new_figure((min(4.2 * cols, FIGURE_WIDTH), 3.6))
     ax = fig.add_subplot(1, cols, 1)
     top = max(float(np.percentile(nees, 99.5)), stats.chi2.ppf(0.995, 3))
     bins = np.linspace(0, top, 30)
@@ -188,8 +249,8 @@ def nees_histogram(nees, mc: dict | None = None):
     ax.axvline(stats.chi2.ppf(0.95, 3), color="tab:red", ls="--", lw=0.8, label="95 % point")
     ax.set_xlabel("NEES eᵀΣ⁻¹e [-]")
     ax.set_ylabel("density [-]")
-    ax.set_title(f"this run: mean {np.mean(nees):.2f} (expected 3)", fontsize=9)
-    ax.legend(fontsize=7)
+    ax.set_title(f"this run: mean {np.mean(nees):.2f} (expected 3)", fontsize=FONT)
+    ax.legend(fontsize=FONT)
     if mc:
         s = mc["summary"]
         ax = fig.add_subplot(1, cols, 2)
@@ -198,8 +259,8 @@ def nees_histogram(nees, mc: dict | None = None):
         ax.axvline(3.0, color="k", lw=0.8, label="expected 3")
         ax.set_xlabel("mean NEES of a draw [-]")
         ax.set_ylabel("draws [count]")
-        ax.set_title(f"{s['draws']} draws: mean {s['mean_nees']:.2f}", fontsize=9)
-        ax.legend(fontsize=7)
+        ax.set_title(f"{s['draws']} draws: mean {s['mean_nees']:.2f}", fontsize=FONT)
+        ax.legend(fontsize=FONT)
         ax = fig.add_subplot(1, cols, 3)
         ratio = [s["variance_ratio"][a] for a in "xyz"]
         ax.bar(["X", "Y", "Z"], ratio, color="tab:green")
@@ -207,6 +268,6 @@ def nees_histogram(nees, mc: dict | None = None):
         ax.axhline(1.0, color="k", lw=0.8)
         ax.set_xlabel("coordinate")
         ax.set_ylabel("empirical / predicted variance [-]")
-        ax.set_title("Monte Carlo variance ratio", fontsize=9)
-        ax.legend(fontsize=7)
+        ax.set_title("Monte Carlo variance ratio", fontsize=FONT)
+        ax.legend(fontsize=FONT)
     return fig

@@ -23,7 +23,7 @@ from adjust.errors import InputError
 from adjust.tables import atomic_write_json, atomic_write_text
 from adjust.toml_fields import load_toml
 
-from .study_file import StudyContext, build_context, study_options
+from .study_file import StudyContext, build_context, study_measure_options, study_options
 
 @dataclass
 class RunResult:
@@ -99,7 +99,7 @@ def compare_with_truth(ctx: StudyContext, sol, corrections: dict | None = None) 
     from adjust.covariance import Cofactors
     from adjust.results_files import image_residuals_px
     from .truth_comparison import (JOINT_MAX_POINTS, compare_points, error_budget, exterior_errors, io_z_scores,
-                                   verdict)
+                                   nominal_false_alarm_rate, verdict)
     net, st = sol.net, sol.state
     cf = Cofactors(sol)
     vf = sol.sigma0 ** 2  # the adjustment's prediction: a posteriori covariance
@@ -152,11 +152,12 @@ def compare_with_truth(ctx: StudyContext, sol, corrections: dict | None = None) 
     ok_eo = ix.eo >= 0
     eo_sigma[ok_eo] = np.sqrt(np.maximum(np.diag(Qp)[ix.eo[ok_eo]], 0.0))
     verdict_line, checks = verdict(pc.summary, sol.sigma0, sol.redundancy, io_z, budget)
+    nominal = nominal_false_alarm_rate(checks)
     s = {"name": ctx.name, "sigma0": sol.sigma0, "sigma0_px": float(sol.sigma0 * budget["sigma_rms_px"]),
          "iterations": sol.iterations, "converged": bool(sol.converged), "redundancy": int(sol.redundancy),
          "n_observations": int(len(net.obs_point)), "n_points": int(net.n_points), "n_images": int(net.n_images),
          "datum": sol.datum.kind, **pc.summary, "io_z_scores": io_z, "interior": io_rows, "error_budget": budget,
-         "checks": checks, "verdict": verdict_line}
+         "checks": checks, "verdict": verdict_line, "verdict_nominal_false_alarm": nominal}
     arrays = {"point_ids": np.array(net.point_ids, dtype=object)[cmp], "errors": pc.errors, "cov": pc.cov,
               "nees": pc.nees, "obs_image": net.obs_image, "obs_uv": net.obs_uv, "v_px": v_px,
               "ellipse": ell, "proj": proj, "sigma_px": sigma_px, "image_ids": list(net.image_ids),
@@ -233,7 +234,9 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
     t0 = time.perf_counter()
     out = Path(out)
     study_path = Path(study_path)
-    opts = study_options(study_path, load_toml(study_path))
+    doc = load_toml(study_path)
+    opts = study_options(study_path, doc)
+    study_measure_options(study_path, doc)  # a bad [measure] field fails before anything is rendered
     draws = opts["draws"] if draws is None else draws
     say(f"kembla study: {study_path.name}")
     info = render_study(study_path, out / "render", progress=progress)

@@ -21,7 +21,7 @@ from adjust.toml_fields import TomlFields, load_toml
 
 STUDY_FIELDS = {"initial_camera": "nominal", "approximation_sigma": None, "station_sigma": None,
                 "attitude_sigma_deg": 0.5, "space": "image",
-                "compare_eccentricity_correction": False, "draws": 0, "reject_blunders": False,
+                "compare_eccentricity_correction": False, "draws": 0, "redraw_render": True, "reject_blunders": False,
                 "alpha": 0.001, "inject_blunders": 0, "blunder_px": [0.5, 2.0]}
 
 
@@ -82,6 +82,8 @@ def study_options(path: Path, doc: dict) -> dict:
     out["attitude_sigma_deg"] = f.number(out, "attitude_sigma_deg", "[study]")
     if not 0 <= out["attitude_sigma_deg"] < 90:
         f.fail("[study] field 'attitude_sigma_deg'", f"must be at least 0 and below 90, got {out['attitude_sigma_deg']!r}")
+    if not isinstance(out["redraw_render"], bool):
+        f.fail("[study] field 'redraw_render'", f"must be true or false, got {out['redraw_render']!r}")
     if not isinstance(out["reject_blunders"], bool):
         f.fail("[study] field 'reject_blunders'", f"must be true or false, got {out['reject_blunders']!r}")
     out["alpha"] = f.number(out, "alpha", "[study]", 0.001, positive=True)
@@ -175,26 +177,44 @@ def identification_approximations(design, opts: dict, approx_xyz: np.ndarray) ->
     return out
 
 
+def study_measure_options(path: Path, doc: dict):
+    """The study's ``[measure]`` section as ``measure.run.MeasureOptions`` (checked)."""
+    from measure.run import measure_options
+    mdoc = doc.get("measure", {})
+    for k in mdoc:
+        if k not in ("detection", "centre", "identification"):
+            TomlFields(path).fail(f"[measure] field '{k}'", "must be a table detection, centre or identification")
+    return measure_options(TomlFields(path), mdoc)
+
+
+def measured_truth(options) -> str:
+    """Which truth column a measurement estimates: the centre of the ellipse through the
+    rim (edge and template fits), the area centroid (centroids of the contrast of a flat
+    field, uniform over a printed dot), or the radiance-weighted centroid of the target's
+    signal (centroids of a subtracted background: shading included)."""
+    from measure.identify import CENTRE_KIND
+    if CENTRE_KIND[options.estimator] == "ellipse":
+        return "rim_ellipse"
+    return "centroid" if options.background_for(options.polarity) == "flat_field" else "intensity"
+
+
 def build_context(study_path, render_dir) -> StudyContext:
     """Read the study and the truth its render wrote."""
     from adjust.design.design_file import load_design
     from measure.identify import Approximation
     from measure.background import NoiseModel
-    from measure.run import measure_options
     from render.study import load_settings
     study_path = Path(study_path)
     design = load_design(study_path)
     settings = load_settings(study_path)
     doc = load_toml(study_path)
     opts = study_options(study_path, doc)
-    mdoc = doc.get("measure", {})
-    for k in mdoc:
-        if k not in ("detection", "centre", "identification"):
-            TomlFields(study_path).fail(f"[measure] field '{k}'", "must be a table detection, centre or identification")
-    mo = measure_options(TomlFields(study_path), mdoc)
-    if mo.noise == NoiseModel():  # the camera's data sheet is known (EMVA 1288): the pixel noise model
-        from render.sensor_model import SensorModel
-        sm = SensorModel.from_dict(settings.sensor)
+    mo = study_measure_options(study_path, doc)
+    from render.sensor_model import SensorModel
+    sm = SensorModel.from_dict(settings.sensor)
+    if mo.noise == NoiseModel() and sm.linear:
+        # the camera's data sheet is known (EMVA 1288) and its photographs are linear:
+        # the pixel noise model (after a mosaic, a tone curve or JPEG it no longer holds)
         mo = replace(mo, noise=NoiseModel(sm.gain_dn_per_e, sm.black_level_dn, sm.dark_noise_dn, sm.prnu))
     t = design.targets
     truth = t.xyz.copy()  # targets are drawn on the surface
@@ -208,9 +228,9 @@ def build_context(study_path, render_dir) -> StudyContext:
     tab = read_table(Path(render_dir) / "truth" / "targets.csv",
                      [("image", "id"), ("point", "id"), ("proj_u", "float"), ("proj_v", "float"),
                       ("ellipse_u", "float"), ("ellipse_v", "float"), ("centroid_u", "float"), ("centroid_v", "float"),
-                      ("rim_ellipse_u", "float"), ("rim_ellipse_v", "float")])
-    from measure.identify import CENTRE_KIND
-    what = "centroid" if CENTRE_KIND[mo.estimator] == "area" else "rim_ellipse"  # what the estimator measures
+                      ("rim_ellipse_u", "float"), ("rim_ellipse_v", "float"), ("intensity_u", "float"),
+                      ("intensity_v", "float")])
+    what = measured_truth(mo)
     keys = np.array([f"{a}\x1f{b}" for a, b in zip(tab["image"], tab["point"])], dtype=object)
     ctx = StudyContext(
         name=design.name, path=str(study_path), units=design.units, seed=int(settings.seed),

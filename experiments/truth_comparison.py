@@ -214,6 +214,13 @@ def error_budget(measured: np.ndarray, cov_px: np.ndarray, truth_centre: np.ndar
     return out
 
 
+def nominal_false_alarm_rate(checks: list) -> float:
+    """The chance that the verdict calls a correct prediction inconsistent, were its
+    deciding checks independent (the mean NEES and the coverage are not, so this is an
+    upper bound); σ0 / achieved is a tolerance, not a test, and counts nothing."""
+    return float(1 - np.prod([1 - c["level"] for c in checks if c["decides"] and c.get("level")]))
+
+
 SIGMA0_TOLERANCE = 0.10
 
 
@@ -234,27 +241,29 @@ def verdict(points: dict, sigma0: float, redundancy: int, io_z: dict, budget: di
     lo, hi = points["mean_nees_interval"]
     m = points["mean_nees"]
     checks.append({"name": "mean NEES", "value": m, "expected": [lo, hi], "ok": lo <= m <= hi, "decides": True,
+                   "level": 0.05,
                    "text": f"mean NEES {m:.2f} outside [{lo:.2f}, {hi:.2f}]: achieved point errors are "
                            f"{np.sqrt(m / 3):.2f}x the predicted sigmas"})
     c = points["coverage_95"]
     c_lo, c_hi = points["coverage_interval"]
     checks.append({"name": "coverage", "value": c, "expected": [c_lo, c_hi], "ok": c_lo <= c <= c_hi,
-                   "decides": True,
+                   "decides": True, "level": 0.05,
                    "text": f"95 % ellipsoids hold {100 * c:.1f} % of the points (expected {100 * c_lo:.1f}-"
                            f"{100 * c_hi:.1f} %)"})
     ach = budget["total_over_sigma"]
     ratio = sigma0 / ach
     checks.append({"name": "sigma0 / achieved", "value": ratio, "expected": [1 - SIGMA0_TOLERANCE, 1 + SIGMA0_TOLERANCE],
-                   "ok": abs(ratio - 1) <= SIGMA0_TOLERANCE, "decides": True,
+                   "ok": abs(ratio - 1) <= SIGMA0_TOLERANCE, "decides": True, "level": None,
                    "text": f"sigma0 {sigma0:.3f} against achieved image errors of {ach:.3f} sigma: the residuals are "
                            f"{ratio:.2f}x what the measurement errors explain"
                            + (" (an unmodelled systematic error)" if ratio > 1 else "")})
     for k, z in io_z.items():
         checks.append({"name": f"IO {k}", "value": z, "expected": [-3.0, 3.0], "ok": abs(z) < 3.0, "decides": True,
+                       "level": float(2 * stats.norm.sf(3.0)),
                        "text": f"{k} is {z:+.1f} sigma from its true value"})
     q = np.sqrt(stats.chi2.ppf([0.025, 0.975], redundancy) / redundancy)
-    checks.append({"name": "a priori variance factor", "value": sigma0, "expected": q.tolist(),
-                   "ok": bool(q[0] <= sigma0 <= q[1]), "decides": False,
+    checks.append({"name": "a priori measurement sigmas (sigma0² against χ²(r)/r)", "value": sigma0,
+                   "expected": q.tolist(), "ok": bool(q[0] <= sigma0 <= q[1]), "decides": False, "level": 0.05,
                    "text": f"sigma0 {sigma0:.3f}: the measurement sigmas are {sigma0:.2f}x too "
                            + ("small" if sigma0 > 1 else "large")})
     for c in checks:

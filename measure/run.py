@@ -23,7 +23,8 @@ from adjust.toml_fields import TomlFields, load_toml
 from .background import BACKGROUNDS, NoiseModel
 from .centre import ESTIMATORS, measure_centres
 from .detect import detect
-from .identify import Approximation, eccentricity, identify
+from .identify import Approximation, eccentricity, identify, image_shapes
+from .pixel_locking import pixel_locking
 
 
 def _approximations(f: TomlFields, ident: dict) -> dict:
@@ -120,6 +121,14 @@ def _image_list(f: TomlFields, it: dict) -> list[tuple[str, Path]]:
     f.fail("[images]", "give 'file' (id, path) or 'folder'")
 
 
+def grey(img: np.ndarray) -> np.ndarray:
+    """A single channel: the image itself, or the luma of a colour (BGR or BGRA) image."""
+    import cv2
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = img[..., :3]
+    return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+
+
 def read_image(path: Path, camera) -> np.ndarray:
     """One image as a single channel in its native type, checked against the camera's size."""
     import cv2
@@ -128,8 +137,7 @@ def read_image(path: Path, camera) -> np.ndarray:
         raise InputError(f"{path}: cannot read the image")
     if img.size == 0:
         raise InputError(f"{path}: the image is empty")
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    img = grey(img)
     if img.shape != (camera.height_px, camera.width_px):
         raise InputError(f"{path}: image is {img.shape[1]} x {img.shape[0]} px, the camera "
                          f"{camera.width_px} x {camera.height_px}")
@@ -156,6 +164,7 @@ class MeasureOptions:
     margin_px: int = 4
     background: str | None = None  # median | flat_field; default flat_field for dark targets
     search_px: float | None = None  # identification: the image shift searched before the first match
+    flash_shading: float | None = None  # retro targets under a flash at the camera: the sheeting's k
 
     def background_for(self, polarity: str) -> str:
         return self.background or ("flat_field" if polarity == "dark" else "median")
@@ -186,18 +195,23 @@ def measure_options(f: TomlFields, doc: dict) -> MeasureOptions:
     if background == "flat_field" and polarity == "bright":
         f.fail("[centre] field 'background'", "'flat_field' is for dark targets on a lit surface (polarity 'dark')")
     search = ident.get("search_px")
+    shading = cen.get("flash_shading")
+    if shading is not None:
+        shading = f.number(cen, "flash_shading", "[centre]", positive=True)
     return MeasureOptions(polarity, estimator, _noise_model(f, cen), bool(cen.get("correct_eccentricity", False)),
                           f.number(ident, "gate_px", "[identification]", 8.0, positive=True),
                           f.number(cen, "sigma_floor_px", "[centre]", 0.01, positive=True),
                           int(det.get("block", 51)), det.get("offset"), int(det.get("min_area", 6)),
                           int(det.get("max_area", 20000)), float(det.get("min_fill", 0.6)), det.get("min_contrast"),
                           det.get("saturation"), int(cen.get("margin_px", 4)), background,
-                          None if search is None else f.number(ident, "search_px", "[identification]", positive=True))
+                          None if search is None else f.number(ident, "search_px", "[identification]", positive=True),
+                          shading)
 
 
 def measure_image(img: np.ndarray, ap: Approximation, image_id: str, o: MeasureOptions, where: str = ""):
     """Detect, centre and identify the targets of one image. Returns the observation
     rows (dict of arrays, or None when nothing was identified) and the image's summary."""
+    img = grey(img)
     args = (o.block, o.offset, o.min_area, o.max_area, o.min_fill, o.min_contrast, o.saturation)
     pol = o.polarity
     if pol == "auto":  # the polarity that gives more target-like blobs
@@ -235,7 +249,11 @@ def measure_image(img: np.ndarray, ap: Approximation, image_id: str, o: MeasureO
             if ap.normals is None or ap.diameter is None:
                 raise InputError(f"{where}: [centre] field 'correct_eccentricity': needs target normals and "
                                  f"diameter (identification source 'design' or 'truth')")
-            ecc = eccentricity(ap_refined, o.estimator)[ti]
+            ecc = eccentricity(ap_refined, o.estimator, o.flash_shading)[ti]
+            if o.estimator == "centroid":  # a centroid also locks to the pixel grid (measure.pixel_locking)
+                shape = image_shapes(ap_refined)[ti]
+                lock = pixel_locking(c.uv[di], shape)
+                ecc = ecc + pixel_locking(c.uv[di] - lock, shape)
             c.uv[di] -= ecc
     else:
         di = ti = np.zeros(0, int)

@@ -28,6 +28,8 @@ class RenderSettings:
     crop: bool = True                  # render windows around the targets only
     window_margin_px: int = 4
     psf_sigma_px: float = 0.0          # Gaussian point-spread function, linear radiance
+    vignetting: tuple = ()             # V(r) = 1 + v1 r² + v2 r⁴ + v3 r⁶, r in mm (render.imaging)
+    natural_vignetting: bool = False   # and the cos⁴ law
     f_number: float = 0.0              # thin-lens defocus (0: pinhole)
     focus_distance: float = 0.0        # object units
     exr: bool = False

@@ -3,7 +3,9 @@
 Per pixel: mean photons μ_p = exposure · L (``photons_per_radiance`` · radiance);
 electrons = Poisson(η μ_p (1 + PRNU)) + Poisson(dark current · exposure time) + DSNU;
 saturation at the full-well capacity; read noise N(0, σ_d²) in electrons; digital
-numbers DN = round(K · e + offset) clipped to [0, 2^bits − 1]; optional JPEG. PRNU and
+numbers DN = round(K · e + offset) clipped to [0, 2^bits − 1]; then, optionally, the
+camera's processing (``render.imaging``): a Bayer mosaic (each pixel's quantum
+efficiency scaled by its filter's response) demosaiced to colour, a tone curve, JPEG. PRNU and
 DSNU are fixed-pattern maps drawn once from ``pattern_seed``; the temporal noise from
 the seed of each exposure, separately from the render, so many noise draws can reuse
 one render.
@@ -18,6 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from .imaging import bayer_channels, demosaic, jpeg, tone
 
 
 @dataclass
@@ -35,21 +39,43 @@ class SensorModel:
     dsnu_e: float = 1.0                     # electrons, 1 sigma
     pattern_seed: int = 7
     jpeg_quality: int | None = None
+    bayer: str | None = None                # colour filter mosaic, e.g. "RGGB" (render.imaging)
+    colour_response: tuple = (0.55, 1.0, 0.75)   # R, G, B relative to a grey scene
+    demosaicing: str = "bilinear"           # bilinear | vng | ea
+    tone: str = "linear"                    # linear | srgb
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "[render.sensor]") -> "SensorModel":
         from adjust.errors import InputError
+        from .imaging import BAYER_PATTERNS, DEMOSAICING, TONES
         known = cls.__dataclass_fields__
+        choices = {"bayer": BAYER_PATTERNS, "demosaicing": DEMOSAICING, "tone": TONES}
         for k, v in d.items():
             if k not in known:
                 raise InputError(f"{where}: unknown field '{k}' (known: {', '.join(known)})")
-            if k not in ("jpeg_quality", "bits", "pattern_seed") and (
+            if k in choices:
+                if v not in choices[k]:
+                    raise InputError(f"{where} field '{k}': must be one of {', '.join(choices[k])}, got {v!r}")
+            elif k == "colour_response":
+                if not (isinstance(v, list) and len(v) == 3 and all(
+                        isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 for x in v)):
+                    raise InputError(f"{where} field '{k}': must be three positive numbers (R, G, B), got {v!r}")
+            elif k not in ("jpeg_quality", "bits", "pattern_seed") and (
                     isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0):
                 raise InputError(f"{where} field '{k}': must be a non-negative number, got {v!r}")
-        m = cls(**d)
+        m = cls(**{k: tuple(v) if k == "colour_response" else v for k, v in d.items()})
         if not 8 <= int(m.bits) <= 16:
             raise InputError(f"{where} field 'bits': must be 8 to 16, got {m.bits!r}")
+        if m.jpeg_quality is not None and not (isinstance(m.jpeg_quality, int) and 1 <= m.jpeg_quality <= 100):
+            raise InputError(f"{where} field 'jpeg_quality': must be a whole number from 1 to 100, got "
+                             f"{m.jpeg_quality!r}")
         return m
+
+    @property
+    def linear(self) -> bool:
+        """Whether the photograph is the sensor's linear DN (no mosaic, tone curve or JPEG):
+        then its noise follows the EMVA model, and a measurement may use it."""
+        return self.bayer is None and self.tone == "linear" and not self.jpeg_quality
 
     @property
     def black_level_dn(self) -> float:
@@ -72,9 +98,12 @@ class SensorModel:
         return 1.0 + self.prnu * rng.standard_normal(shape), self.dsnu_e * rng.standard_normal(shape)
 
     def expose(self, radiance: np.ndarray, rng: np.random.Generator, noiseless: bool = False):
-        """Digital numbers (uint16) and the saturation mask of one exposure."""
+        """The photograph (uint16 grey, or BGR with a Bayer mosaic; 8-bit values after
+        JPEG) and the saturation mask of one exposure."""
         prnu, dsnu = self.patterns(radiance.shape)
         mean_e = self.quantum_efficiency * self.photons_per_radiance * np.maximum(radiance, 0.0)
+        if self.bayer:
+            mean_e = mean_e * np.asarray(self.colour_response, float)[bayer_channels(radiance.shape, self.bayer)]
         dark = self.dark_current_e_s * self.exposure_s
         if noiseless:
             e = mean_e + dark
@@ -86,10 +115,12 @@ class SensorModel:
             e = e + rng.normal(0.0, self.read_noise_e, radiance.shape)
         dn = np.clip(np.round(self.gain_dn_per_e * e + self.offset_dn), 0, self.max_dn)
         saturated |= dn >= self.max_dn
-        dn = dn.astype(np.uint16)
+        if self.linear:
+            return dn.astype(np.uint16), saturated
+        image = dn
+        if self.bayer:
+            image = demosaic(dn, self.bayer, self.demosaicing, self.colour_response, self.black_level_dn, self.max_dn)
+        image = tone(image, self.black_level_dn, self.max_dn, self.tone)
         if self.jpeg_quality:
-            import cv2
-            img8 = np.clip(dn / 256 if self.bits > 8 else dn, 0, 255).astype(np.uint8)
-            ok, buf = cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, int(self.jpeg_quality)])
-            dn = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE).astype(np.uint16)
-        return dn, saturated
+            return jpeg(image, int(self.bits), int(self.jpeg_quality)).astype(np.uint16), saturated
+        return np.round(image).astype(np.uint16), saturated

@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,7 @@ from adjust.toml_fields import TomlFields, load_toml
 
 from .renderer import RenderSettings
 from .sensor_model import SensorModel
-from .truth import image_centroid, rim_ellipse, target_truth, truth_rows
+from .truth import image_centroid, intensity_centroid, rim_ellipse, target_signal, target_truth, truth_rows
 
 CACHE_VERSION = "kembla-render-4"  # bump whenever the rendering of pixels changes
 
@@ -51,6 +52,14 @@ def load_settings(path: Path) -> RenderSettings:
                 f.fail(f"[render] field '{k}'", f"must not be negative, got {r[k]!r}")
     if "flash_offset" in r:
         r["flash_offset"] = tuple(f.vector(r, "flash_offset", "[render]", n=2))
+    if "vignetting" in r:
+        v = r["vignetting"]
+        if not (isinstance(v, list) and len(v) <= 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                            and np.isfinite(x) for x in v)):
+            f.fail("[render] field 'vignetting'", f"must be up to three numbers v1, v2, v3 (mm^-2, ^-4, ^-6), got {v!r}")
+        r["vignetting"] = tuple(float(x) for x in v)
+    if not isinstance(r.get("natural_vignetting", False), bool):
+        f.fail("[render] field 'natural_vignetting'", f"must be true or false, got {r['natural_vignetting']!r}")
     s = RenderSettings(**r)
     SensorModel.from_dict(s.sensor, f"{path}: [render.sensor]")
     return s
@@ -83,35 +92,93 @@ def _write_png(path: Path, dn: np.ndarray):
     os.replace(tmp, path)
 
 
+@dataclass
+class RenderPlan:
+    """What every image of a study renders: the design and its ``[render]`` settings,
+    cameras and stations, visibility, the truth of every target image and the size of
+    the crop windows. Picklable: Monte Carlo workers render from it."""
+
+    design: object
+    settings: RenderSettings
+    cams: list
+    R: np.ndarray
+    X0: np.ndarray
+    vis: object
+    truths: list
+    size: int
+
+    @classmethod
+    def from_study(cls, study_path) -> "RenderPlan":
+        from adjust.design.design_file import load_design
+        study_path = Path(study_path)
+        design = load_design(study_path)
+        settings = load_settings(study_path)
+        t = design.targets
+        stations = design.stations
+        cams = [design.cameras[s.camera].camera for s in stations]
+        R = np.array([s.R for s in stations])
+        X0 = np.array([s.X0 for s in stations])
+        vis = visibility(cams, R, X0, t.xyz, t.normal, t.diameter, design.triangles, design.margin_px,
+                         design.max_incidence_deg, design.min_diameter_px, design.all_visible)
+        if not vis.visible.any():
+            counts = ", ".join(f"{k} {int((vis.reason == i).sum())}" for i, k in enumerate(REASONS)
+                               if (vis.reason == i).any())
+            raise InputError(f"{study_path}: no target is visible in any image ({counts}): check the stations, the "
+                             f"camera and [visibility]")
+        truths = [target_truth(cams[j], R[j], X0[j], t.xyz, t.normal, 0.5 * t.diameter) for j in range(len(stations))]
+        big = max((float(np.nanmax(np.where(vis.visible[j], tr[2][:, 0], np.nan))) for j, tr in enumerate(truths)
+                   if vis.visible[j].any()), default=4.0)
+        size = int(8 * np.ceil((2 * (big + settings.window_margin_px + 3 * settings.psf_sigma_px) + 2) / 8))
+        return cls(design, settings, cams, R, X0, vis, truths, size)
+
+    @property
+    def crop(self) -> bool:
+        """Crop windows, unless the study has coded markers (they lie outside them)."""
+        return bool(self.settings.crop and not self.design.markers)
+
+    def windows(self, j: int):
+        """The crop windows of image j, or None for the full frame."""
+        if not self.crop:
+            return None
+        _, ell, axes = self.truths[j]
+        cam = self.cams[j]
+        return windows_for(ell, axes, self.vis.visible[j], self.size, cam.width_px, cam.height_px)
+
+    def render(self, renderer, j: int, seed: int) -> np.ndarray:
+        """Noiseless linear radiance of image j (float32)."""
+        return renderer.render_image(self.cams[j], self.R[j], self.X0[j], seed, self.windows(j)).astype(np.float32)
+
+    def on_sensor(self, j: int, radiance: np.ndarray) -> np.ndarray:
+        """The radiance of image j as the lens delivers it to the sensor: vignetted."""
+        from .imaging import vignetting_map
+        v = vignetting_map(self.cams[j], self.settings.vignetting, self.settings.natural_vignetting)
+        r = np.asarray(radiance, dtype=np.float64)
+        return r if v is None else r * v
+
+
+def render_seed(seed: int, image: int, draw: int | None = None) -> int:
+    """Mitsuba's sampler seed for image ``image``: the study's own render, or Monte Carlo
+    draw ``draw`` (0, 1, ...), whose sampling noise is then drawn anew."""
+    base = int(seed) * 7919 + int(image)
+    return base if draw is None else (base + 1000003 * (int(draw) + 1)) % (2 ** 31 - 1)
+
+
 def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: None) -> dict:
-    from adjust.design.design_file import load_design
     from .renderer import Renderer
     study_path = Path(study_path)
-    design = load_design(study_path)
-    settings = load_settings(study_path)
+    plan = RenderPlan.from_study(study_path)
+    design, settings = plan.design, plan.settings
     sensor = SensorModel.from_dict(settings.sensor)
     out = Path(out)
     t = design.targets
     centres = t.xyz  # targets are drawn on the surface (render.target_surface)
     stations = design.stations
-    cams = [design.cameras[s.camera].camera for s in stations]
-    R = np.array([s.R for s in stations])
-    X0 = np.array([s.X0 for s in stations])
-    vis = visibility(cams, R, X0, centres, t.normal, t.diameter, design.triangles, design.margin_px,
-                     design.max_incidence_deg, design.min_diameter_px, design.all_visible)
-    if not vis.visible.any():
-        counts = ", ".join(f"{k} {int((vis.reason == i).sum())}" for i, k in enumerate(REASONS) if (vis.reason == i).any())
-        raise InputError(f"{study_path}: no target is visible in any image ({counts}): check the stations, the "
-                         f"camera and [visibility]")
+    cams, R, X0, vis, truths, size = plan.cams, plan.R, plan.X0, plan.vis, plan.truths, plan.size
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "truth").mkdir(parents=True, exist_ok=True)
     (out / "cache").mkdir(parents=True, exist_ok=True)
     renderer = Renderer(design, settings, out / "cache" / "scene")
     rows, cam_json, radiance_files = [], [], {}
-    truths = [target_truth(cams[j], R[j], X0[j], centres, t.normal, 0.5 * t.diameter) for j in range(len(stations))]
-    big = max((float(np.nanmax(np.where(vis.visible[j], tr[2][:, 0], np.nan))) for j, tr in enumerate(truths)
-               if vis.visible[j].any()), default=4.0)
-    size = int(8 * np.ceil((2 * (big + settings.window_margin_px + 3 * settings.psf_sigma_px) + 2) / 8))
     scene_key = _digest(CACHE_VERSION, renderer.variant, design.object_mesh.vertices, design.object_mesh.faces,
                         [m.vertices.tolist() for m in design.obstructions], centres, t.normal, t.diameter,
                         {k: v for k, v in settings.__dict__.items() if k not in ("sensor", "exr")})
@@ -126,17 +193,15 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
             radiance = np.load(cache)
             how = "cached"
         else:
-            # coded markers lie outside the target windows: studies with markers render full frames
-            crop = settings.crop and not design.markers
-            wins = windows_for(ell, axes, visible, size, cam.width_px, cam.height_px) if crop else None
-            radiance = renderer.render_image(cam, R[j], X0[j], settings.seed * 7919 + j, wins).astype(np.float32)
+            wins = plan.windows(j)
+            radiance = plan.render(renderer, j, render_seed(settings.seed, j))
             tmp = cache.with_name(f".{cache.stem}.tmp.npy")
             np.save(tmp, radiance)
             os.replace(tmp, cache)
             how = f"rendered ({'full frame' if wins is None else f'{len(wins)} windows of {size} px'})"
         radiance_files[st.label] = str(cache)
         rng = np.random.default_rng(noise_seed(settings.seed, j))
-        dn, sat = sensor.expose(radiance.astype(np.float64), rng, noiseless)
+        dn, sat = sensor.expose(plan.on_sensor(j, radiance), rng, noiseless)
         _write_png(out / "images" / f"{st.label}.png", dn)
         if settings.exr:  # the noiseless linear radiance, float32 (Mitsuba's EXR writer)
             import mitsuba as mi
@@ -158,8 +223,11 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
         with np.errstate(all="ignore"):
             cen = image_centroid(cam, R[j], X0[j], centres, t.normal, 0.5 * t.diameter)
             rim = rim_ellipse(cam, R[j], X0[j], centres, t.normal, 0.5 * t.diameter)
+            flash = X0[j] + R[j].T @ np.array([*map(float, settings.flash_offset), 0.0])
+            lit = intensity_centroid(cam, R[j], X0[j], centres, t.normal, 0.5 * t.diameter,
+                                     target_signal(settings, X0[j], flash))
         rows.append(truth_rows(st.label, t.ids, proj, ell, axes, vis.reason[j], vis.incidence_deg[j], sat_t, cen,
-                               rim))
+                               rim, lit))
         omega, phi, kappa = opk_from_rotation(R[j])
         cam_json.append({"id": st.label, "camera": cam.id,
                          "interior": {n: float(v) for n, v in zip(("c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2"),
@@ -171,7 +239,7 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
         progress(j + 1, len(stations), st.label, how)
     cols = ["image", "point", "proj_u", "proj_v", "ellipse_u", "ellipse_v", "ecc_u", "ecc_v", "visible", "reason",
             "radius_px", "incidence_deg", "semi_major_px", "semi_minor_px", "saturated", "centroid_u", "centroid_v",
-            "rim_ellipse_u", "rim_ellipse_v"]
+            "rim_ellipse_u", "rim_ellipse_v", "intensity_u", "intensity_v"]
     table = {c: np.concatenate([r[c] for r in rows]) for c in cols}
     atomic_write_text(out / "truth" / "targets.csv",
                       format_csv(cols, [table[c].astype(str) if table[c].dtype == object else table[c] for c in cols]))

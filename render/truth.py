@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from adjust.design.visibility import REASONS
-from adjust.target_image import area_centroid, plane_basis, rim_ellipse_centre, rim_points, target_images
+from adjust.target_image import area_centroid, rim_ellipse_centre, rim_points, target_images, weighted_centroid
 
 
 def target_truth(camera, R, X0, centres, normals, radius):
@@ -28,32 +28,12 @@ def rim_ellipse(camera, R, X0, centres, normals, radius, n: int = 512):
     return rim_ellipse_centre(rim_points(camera, R, X0, centres, normals, radius, n))
 
 
-def intensity_centroid(camera, R, X0, centres, normals, radius, radiance, rings: int = 24, sectors: int = 96):
+def intensity_centroid(camera, R, X0, centres, normals, radius, radiance):
     """Radiance-weighted image centroid (pixels) of each disc: what a perfect
-    intensity-weighted centroid of the rendered image measures, shading included.
-
-    The disc is cut into a polar mesh of triangles; each is projected through the lens
-    model and weighted by its image area times ``radiance`` at its centre
-    (``radiance(points (k, m, 3), normals (k, 3)) -> (k, m)``, world points). With a
-    uniform radiance this is the area centroid (O(h²))."""
-    e1, e2 = plane_basis(normals)
-    r = radius * np.sqrt(np.arange(1, rings + 1) / rings)  # equal-area rings
-    th = np.linspace(0.0, 2 * np.pi, sectors, endpoint=False)
-    local = np.concatenate([[[0.0, 0.0]], (r[:, None, None] * np.stack([np.cos(th), np.sin(th)], -1)[None]).reshape(-1, 2)])
-    tri = [(0, 1 + j, 1 + (j + 1) % sectors) for j in range(sectors)]  # the inner fan
-    for i in range(rings - 1):  # a loop over rings (mesh set-up, not pixels)
-        a0, b0 = 1 + i * sectors, 1 + (i + 1) * sectors
-        for j in range(sectors):
-            jn = (j + 1) % sectors
-            tri += [(a0 + j, b0 + j, b0 + jn), (a0 + j, b0 + jn, a0 + jn)]
-    tri = np.array(tri)
-    world = centres[:, None, :] + local[None, :, :1] * e1[:, None, :] + local[None, :, 1:] * e2[:, None, :]
-    uv = camera.project(((world - X0) @ R.T).reshape(-1, 3)).reshape(len(centres), -1, 2)
-    p = uv[:, tri]                                               # (k, t, 3, 2)
-    area = 0.5 * np.abs((p[:, :, 1, 0] - p[:, :, 0, 0]) * (p[:, :, 2, 1] - p[:, :, 0, 1])
-                        - (p[:, :, 2, 0] - p[:, :, 0, 0]) * (p[:, :, 1, 1] - p[:, :, 0, 1]))
-    w = area * radiance(world[:, tri].mean(axis=2), normals)
-    return np.einsum("kt,kta->ka", w, p.mean(axis=2)) / w.sum(axis=1)[:, None]
+    intensity-weighted centroid of the rendered image measures, shading included
+    (``adjust.target_image.weighted_centroid``; ``radiance(points (k, m, 3), normals
+    (k, 3)) -> (k, m)``, world points)."""
+    return weighted_centroid(camera, R, X0, centres, normals, radius, radiance)
 
 
 def retro_radiance(sheeting, camera_position, flash_position, intensity: float = 1.0):
@@ -73,7 +53,29 @@ def retro_radiance(sheeting, camera_position, flash_position, intensity: float =
     return radiance
 
 
-def truth_rows(image_id, point_ids, proj, ell, axes_px, vis_reason, incidence, saturated, centroid, rim):
+def printed_signal(settings, flash_position):
+    """The dark signal of a printed dot, (ρ_paper − ρ_dot)/π · E: what a centroid with a
+    subtracted (not divided) background weights, E the irradiance of the flash and the
+    ambient light (an unoccluded surface). A function for :func:`intensity_centroid`."""
+    def signal(points, normals):
+        ell = flash_position - points
+        dl = np.linalg.norm(ell, axis=-1)
+        cos_b = np.maximum(np.einsum("kma,ka->km", ell, normals) / dl, 0.0)
+        E = settings.flash_intensity * cos_b / dl**2 + np.pi * settings.ambient
+        return (settings.object_reflectance - settings.dot_reflectance) / np.pi * E
+    return signal
+
+
+def target_signal(settings, camera_position, flash_position):
+    """The signal of a target the renderer draws, as a weight over its surface."""
+    from .scene import surface_materials
+    if settings.material == "retro":
+        return retro_radiance(surface_materials(settings).retro, camera_position, flash_position,
+                              settings.flash_intensity)
+    return printed_signal(settings, flash_position)
+
+
+def truth_rows(image_id, point_ids, proj, ell, axes_px, vis_reason, incidence, saturated, centroid, rim, intensity):
     """Rows of truth/targets.csv for one image (columns of ../shared/DESIGN.md plus
     semi-axes and saturation)."""
     return {
@@ -84,5 +86,5 @@ def truth_rows(image_id, point_ids, proj, ell, axes_px, vis_reason, incidence, s
         "radius_px": np.sqrt(axes_px[:, 0] * axes_px[:, 1]), "incidence_deg": incidence,
         "semi_major_px": axes_px[:, 0], "semi_minor_px": axes_px[:, 1], "saturated": saturated.astype(int),
         "centroid_u": centroid[:, 0], "centroid_v": centroid[:, 1], "rim_ellipse_u": rim[:, 0],
-        "rim_ellipse_v": rim[:, 1],
+        "rim_ellipse_v": rim[:, 1], "intensity_u": intensity[:, 0], "intensity_v": intensity[:, 1],
     }

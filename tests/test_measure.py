@@ -294,3 +294,33 @@ def test_coded_markers_identify_without_approximations(tmp_path):
         ids = list(truth[img])
         P = np.array([truth[img][i][:2] for i in ids])
         assert ids[int(np.nanargmin(np.hypot(P[:, 0] - float(u), P[:, 1] - float(v))))] == pid
+
+
+def test_pixel_locking_of_the_centroid():
+    """Uniform ellipses 4-6 px across at random sub-pixel places, rasterised independently
+    (64 x 64 samples a pixel): their pixel centroid is off the true centre by up to
+    0.01 px (the S-curve), and measure.pixel_locking predicts that bias from the
+    measured centroid to 15 % of it."""
+    from measure.pixel_locking import pixel_locking
+    rng = np.random.default_rng(2)
+    k, half, ss = 40, 6, 64
+    c = 20 + rng.uniform(0, 1, (k, 2))
+    a, b, th = rng.uniform(2.0, 3.0, k), rng.uniform(1.0, 2.0, k), rng.uniform(0, np.pi, k)
+    Rm = np.stack([np.stack([np.cos(th), -np.sin(th)], -1), np.stack([np.sin(th), np.cos(th)], -1)], -2)
+    M = Rm @ (np.eye(2)[None] / np.stack([a, b], 1)[:, :, None] ** 2) @ np.swapaxes(Rm, 1, 2)
+    g = (np.arange(2 * half * ss) + 0.5) / ss                           # sample positions in the window
+    corner = np.floor(c) - half
+    du = corner[:, 0, None, None] + g[None, None, :] - c[:, 0, None, None]
+    dv = corner[:, 1, None, None] + g[None, :, None] - c[:, 1, None, None]
+    inside = (M[:, 0, 0, None, None] * du * du + 2 * M[:, 0, 1, None, None] * du * dv
+              + M[:, 1, 1, None, None] * dv * dv) <= 1
+    img = inside.reshape(k, 2 * half, ss, 2 * half, ss).mean(axis=(2, 4))   # pixel integration
+    p = np.arange(2 * half) + 0.5
+    cen = np.stack([(img * p[None, None, :]).sum((1, 2)), (img * p[None, :, None]).sum((1, 2))], 1) / img.sum((1, 2))[:, None]
+    bias = cen + corner - c
+    lock = pixel_locking(cen + corner, M)
+    predicted = pixel_locking(cen + corner - lock, M)
+    print(f"pixel locking: RMS {np.sqrt((bias ** 2).mean()):.4f} px, max {np.abs(bias).max():.4f}; left after the "
+          f"correction {np.sqrt(((bias - predicted) ** 2).mean()):.5f} px")
+    assert np.abs(bias).max() > 0.003
+    assert np.sqrt(((bias - predicted) ** 2).mean()) < 0.15 * np.sqrt((bias ** 2).mean())

@@ -248,6 +248,12 @@ def test_thin_lens_defocus_blurs_what_is_out_of_focus(renderer_cls):
     ("spp = 0", "field 'spp': must be a positive whole number"),
     ('spp = 16\nmaterial = "velvet"', "field 'material': must be 'retro' or 'printed'"),
     ("colour = 3", "unknown field 'colour'"),
+    ("spp = 16\nflash_offset = [0.1]", "field 'flash_offset': must be a list of 2 numbers"),
+    ("spp = 16\nring_diameter = -0.1", "field 'ring_diameter': must not be negative"),
+    ("spp = 16\nretro_coefficient = 0", "field 'retro_coefficient'"),
+    ('spp = 16\nvignetting = ["a"]', "field 'vignetting': must be up to three numbers"),
+    ("spp = 16\nnatural_vignetting = 1", "field 'natural_vignetting': must be true or false"),
+    ("spp = 16\noffset = 1e-4", "unknown field 'offset'"),
 ])
 def test_bad_render_sections(tmp_path, line, message):
     text = STUDY.read_text().replace('material = "retro"\n', "").replace("spp = 16", line)
@@ -292,6 +298,49 @@ def test_point_spread_function_keeps_the_light(renderer_cls):
     assert (blurred > top).sum() < 0.2 * (sharp > top).sum()  # spread: few bright pixels left
 
 
+@pytest.mark.parametrize("line, message", [
+    ('bayer = "RGBG"', "field 'bayer': must be one of RGGB"),
+    ("colour_response = [1, 1]", "field 'colour_response': must be three positive numbers"),
+    ('demosaicing = "fancy"', "field 'demosaicing': must be one of bilinear"),
+    ('tone = "gamma"', "field 'tone': must be one of linear, srgb"),
+    ("jpeg_quality = 101", "field 'jpeg_quality': must be a whole number from 1 to 100"),
+])
+def test_bad_camera_processing_fields(tmp_path, line, message):
+    text = STUDY.read_text().replace("bits = 16", f"bits = 16\n{line}")
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    r = subprocess.run([sys.executable, "-m", "experiments.cli", "render", str(p), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
+    assert message in r.stderr
+
+
+def test_camera_processing_of_a_grey_scene(rng):
+    """A Bayer mosaic of a grey scene, demosaiced and white-balanced, is grey again; its
+    luma is the linear image's within the noise; vignetting darkens the corners by the
+    polynomial and the cos⁴ law; the sRGB curve lifts the mid-tones."""
+    from adjust.camera import Camera
+    from render.imaging import luma, vignetting_map
+    from render.sensor_model import SensorModel
+    flat = np.full((64, 80), 0.5)
+    plain, _ = SensorModel(gain_dn_per_e=1.0, full_well_e=40000, photons_per_radiance=20000).expose(flat, rng)
+    colour, _ = SensorModel(gain_dn_per_e=1.0, full_well_e=40000, photons_per_radiance=20000,
+                            bayer="RGGB").expose(flat, rng)
+    assert colour.shape == (64, 80, 3)
+    inner = (slice(2, -2), slice(2, -2))
+    assert np.abs(colour[inner].astype(float).mean(axis=(0, 1)) / plain.mean() - 1).max() < 0.01  # grey
+    assert abs(luma(colour.astype(float))[inner].mean() / plain.mean() - 1) < 0.01
+    cam = Camera(c=10.0, width_px=80, height_px=64, pixel_pitch_mm=(0.1, 0.1))
+    v = vignetting_map(cam, [-0.01], natural=True)
+    x, y = cam.pixel_to_image(0.5, 0.5)  # the corner pixel's centre, mm
+    r2 = x * x + y * y
+    assert v[0, 0] == pytest.approx((1 - 0.01 * r2) * (100 / (100 + r2)) ** 2, rel=1e-9)
+    srgb, _ = SensorModel(gain_dn_per_e=1.0, full_well_e=40000, photons_per_radiance=20000, offset_dn=0,
+                          bits=16, tone="srgb").expose(np.full((4, 4), 0.5), rng, noiseless=True)
+    linear = 0.6 * 20000 * 0.5 / 65535
+    assert srgb.mean() / 65535 == pytest.approx(1.055 * linear ** (1 / 2.4) - 0.055, abs=1e-4)
+
+
 def test_jpeg_compression_changes_the_image(rng):
     from render.sensor_model import SensorModel
     flat = np.zeros((64, 64))
@@ -312,3 +361,127 @@ def test_exr_output(tmp_path):
     assert r.returncode == 0, r.stderr
     exr = sorted((tmp_path / "o" / "images").glob("*.exr"))
     assert len(exr) == 2 and exr[0].read_bytes()[:4] == b"\x76\x2f\x31\x01"  # OpenEXR magic number
+
+
+FACE = """
+[design]
+units = "m"
+[camera]
+id = "face"
+c = 4.0
+width_px = 320
+height_px = 240
+pixel_pitch_mm = 0.01
+[object]
+shape = "{shape}"
+{object}
+[targets]
+layout = "file"
+file = "targets.csv"
+diameter = 0.08
+[[station]]
+label = "front"
+position = {position}
+look_at = [0.0, 0.0, 0.0]
+[visibility]
+margin_px = 4
+max_incidence_deg = 85
+[analysis]
+datum = "free"
+"""
+
+
+def _surface_scene(tmp_path, shape, obj, position, targets):
+    (tmp_path / "targets.csv").write_text("id, X, Y, Z, nx, ny, nz\n" + "\n".join(targets) + "\n")
+    p = tmp_path / "face.toml"
+    p.write_text(FACE.format(shape=shape, object=obj, position=position))
+    return load_design(p)
+
+
+def _radiance_at(img, cam, st, points):
+    uv = cam.project((np.asarray(points) - st.X0) @ st.R.T)
+    return img[np.floor(uv[:, 1]).astype(int), np.floor(uv[:, 0]).astype(int)]
+
+
+def test_flat_faces_render_flat_and_curved_meshes_smooth(tmp_path, renderer_cls):
+    """An 8-vertex box, lit by the flash at the camera, follows Lambert's law with its
+    face normal everywhere on the face (once its vertex normals were averaged over
+    the corners: 5-8 % of a sheet rendered black); a 96-sided cylinder follows it with the
+    smooth normal of the cylinder, not the facets' (up to 1.9° off)."""
+    Renderer, RenderSettings = renderer_cls
+    s = RenderSettings(spp=64, crop=False, material="printed", object_reflectance=0.8, flash_intensity=10.0)
+    d = _surface_scene(tmp_path, "box", "extents = [2.0, 2.0, 0.2]\ncentre = [0.0, 0.0, -0.1]", "[0.3, -1.2, 2.5]",
+                       ["1, 0.9, 0.9, 0.0, 0, 0, 1"])
+    st, cam = d.stations[0], d.cameras["face"].camera
+    img = Renderer(d, s).render_image(cam, st.R, st.X0, 1)
+    g = np.linspace(-0.5, 0.5, 9)
+    pts = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    pts = np.c_[pts, np.zeros(len(pts))]
+    v = st.X0 - pts
+    dist = np.linalg.norm(v, axis=1)
+    lambert = 0.8 / np.pi * 10.0 * v[:, 2] / dist / dist**2
+    got = _radiance_at(img, cam, st, pts)
+    assert np.abs(got / lambert - 1).max() < 0.03, np.abs(got / lambert - 1).max()
+    # a 24-sided cylinder (axis Z), seen from the side: points on its facets, where the
+    # facet normal is up to 7.5° from the normal interpolated between the vertices
+    d = _surface_scene(tmp_path, "cylinder", "radius = 0.5\nheight = 1.5\ncentre = [0.0, 0.0, 0.0]",
+                       "[0.0, -3.0, 0.0]", ["1, 0.0, -0.5, 0.6, 0, -1, 0"])
+    from adjust.design.objects import cylinder
+    d.object_mesh = cylinder(0.5, 1.5, sections=24)
+    st, cam = d.stations[0], d.cameras["face"].camera
+    img = Renderer(d, s).render_image(cam, st.R, st.X0, 1)
+    rim = np.unique(np.round(d.object_mesh.vertices[d.object_mesh.vertices[:, 2] > 0.7, :2], 9), axis=0)
+    rim = rim[np.argsort(np.arctan2(rim[:, 1], rim[:, 0]))]
+    rim = rim[np.abs(np.arctan2(rim[:, 1], rim[:, 0]) + np.pi / 2) < np.radians(50)]   # facing the camera
+    t = np.array([0.2, 0.5, 0.8])[None, :, None]
+    pts = ((1 - t) * rim[:-1, None] + t * rim[1:, None]).reshape(-1, 2)
+    n_vertex = rim / np.linalg.norm(rim, axis=1, keepdims=True)
+    n_smooth = ((1 - t) * n_vertex[:-1, None] + t * n_vertex[1:, None]).reshape(-1, 2)
+    n_smooth /= np.linalg.norm(n_smooth, axis=1, keepdims=True)
+    n_flat = np.repeat(n_vertex[:-1] + n_vertex[1:], 3, axis=0)
+    n_flat /= np.linalg.norm(n_flat, axis=1, keepdims=True)
+    pts = np.c_[pts, np.zeros(len(pts))]
+    v = st.X0 - pts
+    dist = np.linalg.norm(v, axis=1)
+    got = _radiance_at(img, cam, st, pts)
+
+    def lambert_with(normals):
+        return 0.8 / np.pi * 10.0 * np.einsum("ka,ka->k", np.c_[normals, np.zeros(len(normals))], v) / dist**3
+    assert np.abs(got / lambert_with(n_smooth) - 1).max() < 0.02
+    assert np.abs(got / lambert_with(n_flat) - 1).max() > 0.05   # the test can tell flat shading
+
+
+def test_retro_targets_follow_the_sheeting_model(tmp_path, renderer_cls):
+    """The radiance of a rendered retro target, head-on and at 45° incidence, with the
+    flash at the projection centre and offset by 5 cm (an observation angle of 1°), is
+    R_A(α, β) · I / d² / cos θ_v of render.retro_sheeting within 2 %; a dark ring
+    (``ring_diameter``) shows around each target on a white object."""
+    Renderer, RenderSettings = renderer_cls
+    from render.retro_sheeting import RetroSheeting
+    sheet = RetroSheeting()
+    c45 = np.sqrt(0.5)
+    d = _surface_scene(tmp_path, "box", "extents = [2.0, 2.0, 0.2]\ncentre = [0.0, 0.0, -0.1]", "[0.0, 0.0, 3.0]",
+                       ["1, 0.0, 0.0, 0.0, 0, 0, 1"])
+    st, cam = d.stations[0], d.cameras["face"].camera
+    for offset in (0.0, 0.05):
+        s = RenderSettings(spp=16, crop=False, flash_offset=(offset, 0.0))
+        img = Renderer(d, s).render_image(cam, st.R, st.X0, 1)
+        F = st.X0 + st.R.T @ np.array([offset, 0.0, 0.0])
+        alpha = np.degrees(np.arccos(np.dot(st.X0, F) / np.linalg.norm(st.X0) / np.linalg.norm(F)))
+        expected = sheet.radiance(alpha, np.degrees(np.arccos(F[2] / np.linalg.norm(F))), 0.0, 1.0 / 9.0)
+        got = _radiance_at(img, cam, st, [[0.0, 0.0, 0.0]])[0]
+        assert got == pytest.approx(expected, rel=0.02), (offset, got, expected)
+    d = _surface_scene(tmp_path, "box", "extents = [2.0, 2.0, 0.2]\ncentre = [0.0, 0.0, -0.1]",
+                       f"[{3 * c45}, 0.0, {3 * c45}]", ["1, 0.0, 0.0, 0.0, 0, 0, 1"])
+    st, cam = d.stations[0], d.cameras["face"].camera
+    img = Renderer(d, RenderSettings(spp=16, crop=False)).render_image(cam, st.R, st.X0, 1)
+    expected = sheet.radiance(0.0, 45.0, 45.0, 1.0 / 9.0)
+    assert _radiance_at(img, cam, st, [[0.0, 0.0, 0.0]])[0] == pytest.approx(expected, rel=0.02)
+    # the dark ring: a white object, targets in a ring twice their diameter
+    d = _surface_scene(tmp_path, "box", "extents = [2.0, 2.0, 0.2]\ncentre = [0.0, 0.0, -0.1]", "[0.0, 0.0, 3.0]",
+                       ["1, 0.0, 0.0, 0.0, 0, 0, 1"])
+    st, cam = d.stations[0], d.cameras["face"].camera
+    s = RenderSettings(spp=16, crop=False, dark_reflectance=0.8, ring_diameter=0.16, ring_reflectance=0.02)
+    img = Renderer(d, s).render_image(cam, st.R, st.X0, 1)
+    core, ring, outside = _radiance_at(img, cam, st, [[0.0, 0.0, 0.0], [0.06, 0.0, 0.0], [0.12, 0.0, 0.0]])
+    assert ring < 0.05 * outside < 0.05 * core

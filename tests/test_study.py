@@ -1,7 +1,7 @@
 """The verification study (issue 6): ``kembla demo`` and ``kembla study`` end to end on
 rendered images, checked against the truth the renderer used: the demo's prediction is
 consistent with its achieved accuracy, a truth camera with an unmodelled term is found
-inconsistent, and 50 Monte Carlo draws reproduce the predicted covariance."""
+inconsistent, and Monte Carlo draws reproduce the predicted covariance."""
 
 import json
 import re
@@ -71,21 +71,26 @@ def test_demo_rerun_uses_the_cached_renders(demo):
 
 
 def test_monte_carlo_of_the_demo_reproduces_the_predicted_covariance(demo):
-    """50 sensor-noise draws of the demo on Dask's local cluster: the empirical variance
-    of the aligned errors over the predicted variance is within 0.8-1.25 per coordinate;
-    a rerun keeps the finished draws."""
-    r = kembla("demo", "--out", demo, "--draws", 50)
+    """24 draws of the demo on Dask's local cluster, each rendered anew: the empirical
+    variance of the aligned errors over the predicted variance is within 0.75-1.33 per
+    coordinate, the bias part is small, few points have a significant mean error (the
+    renderer's sampling noise, frozen, once gave 105 of 193), and a rerun keeps the
+    finished draws. (60 draws: docs/study.md.)"""
+    r = kembla("demo", "--out", demo, "--draws", 24)
     assert r.returncode == 0, r.stderr
     s = json.loads((demo / "summary.json").read_text())
     mc = s["monte_carlo"]
-    assert mc["draws"] == 50
+    assert mc["draws"] == 24 and mc["render_redrawn"]
     for a in "xyz":
-        assert 0.8 < mc["variance_ratio"][a] < 1.25, mc["variance_ratio"]
+        assert 0.75 < mc["variance_ratio"][a] < 1.33, mc["variance_ratio"]
+        assert abs(mc["bias_part"][a]) < 0.1, mc["bias_part"]
     assert abs(mc["mean_nees"] - 3.0) < 0.3
-    assert len(list((demo / "draws").glob("draw-*.npz"))) == 50
-    r = kembla("demo", "--out", demo, "--draws", 52)
+    assert mc["significant_mean_errors"]["share"] < 0.15, mc["significant_mean_errors"]
+    assert 0 < mc["render_noise_share"] < 0.1
+    assert len(list((demo / "draws").glob("draw-*.npz"))) == 24
+    r = kembla("demo", "--out", demo, "--draws", 26)
     assert r.returncode == 0, r.stderr
-    assert "50 of 52 draws kept" in r.stderr
+    assert "24 of 26 draws kept" in r.stderr
     assert "Monte Carlo" in (demo / "report.html").read_text()
 
 
@@ -152,3 +157,31 @@ def test_the_blunder_study_finds_its_injected_blunders(demo, tmp_path):
     assert s["verdict"] == "predicted precision is consistent with achieved accuracy"
     assert "Blunders: data snooping" in (tmp_path / "report.html").read_text()
     assert "reject = true" in (tmp_path / "adjust" / "project.toml").read_text()
+
+
+@pytest.mark.parametrize("line, message", [
+    ("station_sigma = -1", "[study] field 'station_sigma': must not be negative"),
+    ("attitude_sigma_deg = 95", "[study] field 'attitude_sigma_deg': must be at least 0 and below 90"),
+    ("redraw_render = 1", "[study] field 'redraw_render': must be true or false"),
+])
+def test_bad_identification_and_draw_fields(tmp_path, line, message):
+    text = (STUDIES / "cube-ring.toml").read_text().replace("[study]\n", f"[study]\n{line}\n")
+    bad = tmp_path / "s.toml"
+    bad.write_text(text)
+    r = kembla("study", bad, "--out", tmp_path / "o")
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and message in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("line, message", [
+    ('background = "plane"', "[centre] field 'background': must be one of median, flat_field"),
+    ("gain_dn_per_e = 0", "[centre] field 'gain_dn_per_e': must be positive"),
+    ("read_noise_dn = -1", "[centre] field 'read_noise_dn': must be non-negative"),
+    ("flash_shading = 0", "[centre] field 'flash_shading': must be positive"),
+])
+def test_bad_measurement_model_fields(tmp_path, line, message):
+    text = (STUDIES / "cube-ring.toml").read_text().replace("flash_shading = 3.6", "")
+    text = text.replace("[measure.centre]\n", f"[measure.centre]\n{line}\n")
+    bad = tmp_path / "s.toml"
+    bad.write_text(text)
+    r = kembla("study", bad, "--out", tmp_path / "o")
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and message in r.stderr, r.stderr

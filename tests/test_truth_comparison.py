@@ -138,3 +138,29 @@ def test_coverage_interval_by_monte_carlo(correlated_draws):
     assert np.median(hi - lo) > 1.25 * binomial
     assert 0.75 < sd / cov.std(ddof=1) < 1.33   # 40 draws: the SD is known to about 11 %
     assert np.mean((lo <= cov) & (cov <= hi)) >= 0.85
+
+
+def test_error_budget_compares_like_with_like(rng):
+    """A constructed case with known parts: true eccentricities e, centring errors c of
+    the estimator, a correction that predicts e but for d. The raw centre is proj + e + c,
+    the corrected one that minus (e + d): the budget gives back c as the centring error
+    (its bias included, per image), e as the eccentricity, d as the correction's error,
+    and c − d as the total. Comparing the corrected centre with the ellipse centre, as
+    before, would have reported c − e − d as "centring"."""
+    m = 4000
+    proj = rng.uniform(0, 1000, (m, 2))
+    e = rng.normal(0, 0.2, (m, 2))
+    c = rng.normal(0, 0.03, (m, 2)) + np.where(np.arange(m)[:, None] < m // 2, [0.01, -0.02], [0.0, 0.0])
+    d = rng.normal(0, 0.005, (m, 2))
+    correction = e + d
+    measured = proj + e + c - correction
+    cov = np.broadcast_to(0.03 ** 2 * np.eye(2), (m, 2, 2)).copy()
+    image = (np.arange(m) >= m // 2).astype(int)
+    b = error_budget(measured, cov, proj + e, proj, np.zeros((m, 2)), correction, image, ["a", "b"])
+    assert b["centring_rms_px"] == pytest.approx(np.sqrt((c ** 2).mean()), rel=1e-9)
+    assert b["eccentricity_rms_px"] == pytest.approx(np.sqrt((e ** 2).mean()), rel=1e-9)
+    assert b["correction_error_rms_px"] == pytest.approx(np.sqrt((d ** 2).mean()), rel=1e-9)
+    assert b["total_rms_px"] == pytest.approx(np.sqrt(((c - d) ** 2).mean()), rel=1e-9)
+    bias = b["centring_bias_per_image_px"]
+    assert np.allclose(bias["a"], c[: m // 2].mean(axis=0)) and np.allclose(bias["b"], c[m // 2:].mean(axis=0))
+    assert abs(bias["a"][0] - 0.01) < 0.003 and abs(bias["b"][0]) < 0.003

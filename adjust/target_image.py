@@ -66,13 +66,19 @@ def area_centroid(rim: np.ndarray) -> np.ndarray:
     return np.stack([((x + xn) * cross).sum(axis=1) / (6 * area), ((y + yn) * cross).sum(axis=1) / (6 * area)], 1)
 
 
+def _smallest_singular_vector(A: np.ndarray) -> np.ndarray:
+    """The right singular vector of each (n, 6) design matrix's smallest singular value
+    (the thin SVD: the left vectors of a 512-point rim are not needed)."""
+    return np.linalg.svd(A, full_matrices=False)[2][:, -1, :]
+
+
 def rim_ellipse_shape(rim: np.ndarray):
     """Centre (k, 2) and shape (k, 2, 2) of the least-squares ellipse through the rim
     points: (p − c)ᵀ M (p − c) = 1 (the conic of :func:`rim_ellipse_centre`)."""
     m = rim.mean(axis=1, keepdims=True)
     x, y = (rim - m)[..., 0], (rim - m)[..., 1]
     A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=2)
-    a, b, c, d, e, f = np.moveaxis(np.linalg.svd(A)[2][:, -1, :], 1, 0)
+    a, b, c, d, e, f = np.moveaxis(_smallest_singular_vector(A), 1, 0)
     det = 4 * a * c - b * b
     x0, y0 = (b * e - 2 * c * d) / det, (b * d - 2 * a * e) / det
     F0 = a * x0 * x0 + b * x0 * y0 + c * y0 * y0 + d * x0 + e * y0 + f
@@ -88,12 +94,12 @@ def rim_ellipse_centre(rim: np.ndarray) -> np.ndarray:
     m = rim.mean(axis=1, keepdims=True)
     x, y = (rim - m)[..., 0], (rim - m)[..., 1]
     A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=2)
-    a, b, c, d, e, _ = np.moveaxis(np.linalg.svd(A)[2][:, -1, :], 1, 0)
+    a, b, c, d, e, _ = np.moveaxis(_smallest_singular_vector(A), 1, 0)
     det = 4 * a * c - b * b
     return m[:, 0, :] + np.stack([(b * e - 2 * c * d) / det, (b * d - 2 * a * e) / det], axis=1)
 
 
-def disc_mesh(centres, normals, radius, rings: int = 24, sectors: int = 96):
+def disc_mesh(centres, normals, radius, rings: int = 16, sectors: int = 64):
     """Each disc cut into triangles: world vertices (k, v, 3) on equal-area rings and the
     triangles' vertex indices (t, 3)."""
     e1, e2 = plane_basis(normals)

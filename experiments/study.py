@@ -56,9 +56,46 @@ def measure_images(ctx: StudyContext, images: dict, options=None):
         sm["single_ray"] = int((~keep).sum())
         for k in r:
             r[k] = r[k][keep]
-    corrections = {f"{i}\x1f{p}": (du, dv) for r in rows
-                   for i, p, du, dv in zip(r["image"], r["point"], r["ecc_u_px"], r["ecc_v_px"])}
-    return observations_csv(rows), summary, corrections
+    return observations_csv(rows), summary, _corrections(rows), rows
+
+
+def _corrections(rows) -> dict:
+    """The eccentricity correction of every observation, "image\x1fpoint" -> (du, dv)."""
+    return {f"{i}\x1f{p}": (du, dv) for r in rows
+            for i, p, du, dv in zip(r["image"], r["point"], r["ecc_u_px"], r["ecc_v_px"])}
+
+
+def reapply_eccentricity(ctx: StudyContext, rows: list, sol, options) -> list:
+    """The eccentricity correction again, from the adjusted network (its cameras with the
+    self-calibrated interior orientation, its orientations and points) instead of
+    identification's resection from a nominal camera and approximate coordinates: for
+    the eccentricity study's large targets (0.35 px of eccentricity and shading) that
+    was 6 % off. Returns new rows (raw centre minus the new correction)."""
+    from measure.identify import Approximation, eccentricity, image_shapes
+    from measure.pixel_locking import pixel_locking
+    net, st = sol.net, sol.state
+    out = []
+    for r in rows:  # a loop over images
+        image_id = r["image"][0]
+        j = list(net.image_ids).index(image_id)
+        ap = ctx.approximations[image_id]
+        where = {p: k for k, p in enumerate(ap.point_ids)}
+        xyz = ap.xyz.copy()
+        adjusted = np.array([where[p] for p in net.point_ids if p in where])
+        xyz[adjusted] = st.xyz[[k for k, p in enumerate(net.point_ids) if p in where]]
+        cam = net.cameras[net.image_camera[j]].camera.with_io(st.io[net.image_block[j]])
+        ap2 = Approximation(cam, st.R[j], st.X0[j], ap.point_ids, xyz, ap.normals, ap.diameter)
+        idx = np.array([where[p] for p in r["point"]])
+        raw = np.stack([r["x_px"] + r["ecc_u_px"], r["y_px"] + r["ecc_v_px"]], 1)
+        ecc = eccentricity(ap2, options.estimator, options.flash_shading)[idx]
+        if options.estimator == "centroid":
+            shape = image_shapes(ap2)[idx]
+            ecc = ecc + pixel_locking(raw - ecc - pixel_locking(raw - ecc, shape), shape)
+        new = dict(r)
+        new["x_px"], new["y_px"] = raw[:, 0] - ecc[:, 0], raw[:, 1] - ecc[:, 1]
+        new["ecc_u_px"], new["ecc_v_px"] = ecc[:, 0], ecc[:, 1]
+        out.append(new)
+    return out
 
 
 def adjust_observations(ctx: StudyContext, obs_csv: str, folder: Path | None = None):
@@ -191,15 +228,33 @@ def inject_blunders(ctx: StudyContext, obs_csv: str, rng: np.random.Generator):
     return "\n".join(lines) + "\n", keys
 
 
+def _blunder_rng(ctx: StudyContext, rng, state):
+    """The generator of the injected blunders, the same each time it is asked for."""
+    if state is None:
+        return np.random.default_rng([ctx.seed, 77])
+    g = np.random.Generator(type(rng.bit_generator)())
+    g.bit_generator.state = state
+    return g
+
+
 def measure_and_adjust(ctx: StudyContext, images: dict, folder: Path | None = None, options=None,
                        measured: tuple | None = None, rng: np.random.Generator | None = None) -> RunResult:
     """Steps 2-4 on one set of images (``measured``: step 2's result, when done; ``rng``:
     for the injected blunders of ``[study] inject_blunders``)."""
-    obs_csv, msum, corrections = measured or measure_images(ctx, images, options)
-    obs_csv, injected = inject_blunders(ctx, obs_csv, rng or np.random.default_rng([ctx.seed, 77]))
+    obs_csv, msum, corrections, rows = measured or measure_images(ctx, images, options)
+    o = options or ctx.measure
+    blunder_seed = rng.bit_generator.state if rng is not None else None
+    obs_with_blunders, injected = inject_blunders(ctx, obs_csv, _blunder_rng(ctx, rng, blunder_seed))
     if not obs_csv.count("\n") > 1:
         raise InputError(f"{ctx.path}: no target was identified in any image")
-    project, sol, rejected = adjust_observations(ctx, obs_csv, folder)
+    project, sol, rejected = adjust_observations(ctx, obs_with_blunders, folder)
+    if o.correct_eccentricity:  # once more, from the adjusted network
+        from measure.run import observations_csv
+        rows = reapply_eccentricity(ctx, rows, sol, o)
+        obs_csv, corrections = observations_csv(rows), _corrections(rows)
+        obs_with_blunders, injected = inject_blunders(ctx, obs_csv, _blunder_rng(ctx, rng, blunder_seed))
+        project, sol, rejected = adjust_observations(ctx, obs_with_blunders, folder)
+    obs_csv = obs_with_blunders
     res = compare_with_truth(ctx, sol, corrections)
     res.rejected = rejected
     res.summary["rejected"] = [r.as_dict() for r in rejected]

@@ -97,7 +97,7 @@ def fit_ellipse(w, cu, cv, peak, var_w, dw_dq=None, q_cov=None, n_rays: int = 64
     A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=2)   # (k, n, 6)
     bad = ~np.isfinite(A).all(axis=(1, 2)) | start_bad
     A[bad] = np.eye(6)[None, :1, :]                                      # any finite stand-in
-    _, sv, Vt = np.linalg.svd(A)
+    _, sv, Vt = np.linalg.svd(A, full_matrices=False)
     a = Vt[:, -1, :]                                                     # (k, 6)
     centre = _centre(a)
     # first-order propagation (module docstring)

@@ -324,3 +324,31 @@ def test_pixel_locking_of_the_centroid():
           f"correction {np.sqrt(((bias - predicted) ** 2).mean()):.5f} px")
     assert np.abs(bias).max() > 0.003
     assert np.sqrt(((bias - predicted) ** 2).mean()) < 0.15 * np.sqrt((bias ** 2).mean())
+
+
+def test_identification_from_what_a_user_has(plate_render):
+    """Identification from a nominal camera (no distortion: the test camera's is over
+    20 px at the corners), stations displaced by 3 cm and turned by 0.5°: nearly every
+    detected target is identified, none wrongly, and the passes show the resection
+    taking the matches outwards."""
+    from dataclasses import replace
+    from adjust.rotation import rotation_from_vector
+    from measure.centre import measure_centres
+    from measure.detect import detect
+    from measure.identify import Approximation, identify
+    d, cam, centres, renders = plate_render
+    nominal = replace(cam, K1=0.0, K2=0.0, P1=0.0, P2=0.0, B1=0.0)
+    rng = np.random.default_rng(12)
+    for st, img, visible, ell, axes, _ in renders:
+        blobs = detect(img, "bright")
+        c = measure_centres(img, blobs.centre, int(np.ceil(axes[visible].max())) + 4)
+        ap = Approximation(nominal, rotation_from_vector(rng.normal(0, np.radians(0.5), 3)) @ st.R,
+                           st.X0 + rng.normal(0, 0.03, 3), list(d.targets.ids), centres, d.targets.normal,
+                           d.targets.diameter)
+        ident = identify(c.uv, ap, gate=4.0)
+        kept = ~ident.flagged
+        nearest = np.argmin(np.linalg.norm(c.uv[ident.detection][:, None] - ell[None], axis=2), axis=1)
+        print(f"{st.label}: {len(c.uv)} detected, identified per pass {ident.passes}, kept {kept.sum()}")
+        assert np.all(ident.target[kept] == nearest[kept])          # no wrong identification
+        assert kept.sum() >= 0.95 * len(c.uv)
+        assert len(ident.passes) >= 2

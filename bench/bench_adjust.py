@@ -3,7 +3,7 @@
 Times the adjustment (from perturbed approximations to convergence) and the full
 covariance output (every point's 3x3 by total and limiting error propagation, the
 interior/exterior covariance, Marshall's global measures with lambda_max, all tables),
-and prints the figures. Target (issue 2): under 1 s of wall time on a 2-core machine.
+and prints the figures. Target: under 1 s of wall time on a 2-core machine.
 
     .venv/bin/python bench/bench_adjust.py [--images 50] [--points 2000] [--repeat 3]
 """

@@ -1,4 +1,4 @@
-"""Blunder injection on the real DBAT marks (issue 7): repeated random injections of 20
+"""Blunder injection on the real DBAT marks: repeated random injections of 20
 blunders of 1-5 px into PhotoModeler's marks, snooped with the stochastic model of
 examples/dbat-camcal/snooping.toml (weighted control, variance components by point and
 image, Pope's test). Prints, per injection, the blunders found and the real marks

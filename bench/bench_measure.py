@@ -3,7 +3,7 @@
 A synthetic 6000 x 4000 image (16-bit: 200 bright elliptical targets of 6-12 px radius
 on a dark, unevenly lit background with Gaussian noise) is measured with each
 estimator on one core (OpenBLAS and OpenCV limited to one thread). Prints megapixels per
-second; target (issue 5): at least 100 Mpx/s for detection + centring on one core.
+second; target: at least 100 Mpx/s for detection + centring on one core.
 
     .venv/bin/python bench/bench_measure.py
 """

@@ -3,7 +3,7 @@
 Full frame with kembla's sensor (the camera model traced per sample, here with
 distortion), full frame with Mitsuba's built-in perspective sensor (no distortion), and
 kembla's crop windows around the 100 targets. Prints samples per second and the ratios;
-targets (issue 4): our sensor at most 1.1x the built-in one, crop windows at least 20x
+targets: our sensor at most 1.1x the built-in one, crop windows at least 20x
 faster than the full frame.
 
     .venv/bin/python bench/bench_render.py [--spp 16] [--width 6000 --height 4000]

@@ -1,4 +1,4 @@
-"""``kembla study STUDY.toml --out DIR``: the verification loop of issue 6 (docs/study.md).
+"""``kembla study STUDY.toml --out DIR``: the verification loop (docs/study.md).
 
 1. render the images (``render.study``, cached), 2. measure them (``measure.run``),
 3. adjust them with the study's datum and self-calibration (``kembla adjust``'s own
@@ -87,9 +87,9 @@ def reapply_eccentricity(ctx: StudyContext, rows: list, sol, options) -> list:
         ap2 = Approximation(cam, st.R[j], st.X0[j], ap.point_ids, xyz, ap.normals, ap.diameter)
         idx = np.array([where[p] for p in r["point"]])
         raw = np.stack([r["x_px"] + r["ecc_u_px"], r["y_px"] + r["ecc_v_px"]], 1)
-        ecc = eccentricity(ap2, options.estimator, options.flash_shading)[idx]
+        ecc = eccentricity(ap2, options.estimator, options.flash_shading, idx)
         if options.estimator == "centroid":
-            shape = image_shapes(ap2)[idx]
+            shape = image_shapes(ap2, idx)
             ecc = ecc + pixel_locking(raw - ecc - pixel_locking(raw - ecc, shape), shape)
         new = dict(r)
         new["x_px"], new["y_px"] = raw[:, 0] - ecc[:, 0], raw[:, 1] - ecc[:, 1]

@@ -1,5 +1,5 @@
 """Predicted precision against achieved accuracy: the adjusted network compared with the
-truth it was rendered from (issue 6, docs/study.md).
+truth it was rendered from (docs/study.md).
 
 Object points. A free network is aligned to the truth by the least-squares similarity
 transformation over its datum points (Umeyama 1991, ``adjust.datum.helmert_fit``). The

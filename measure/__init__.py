@@ -1,1 +1,1 @@
-"""Measuring target image coordinates with OpenCV (issue 5)."""
+"""Measuring target image coordinates with OpenCV."""

@@ -166,23 +166,27 @@ def image_similarity(detected: np.ndarray, predicted: np.ndarray, gate: float, s
 CENTRE_KIND = {"centroid": "area", "squared": "area", "ellipse": "ellipse", "lsm": "ellipse"}
 
 
-def eccentricity(ap: Approximation, estimator: str = "centroid", flash_shading: float | None = None) -> np.ndarray:
-    """Predicted eccentricity (px) of every target of the approximation: the centre the
-    estimator measures (the area centroid of the distorted image, the radiance-weighted
-    one of retro targets under a flash at the camera with ``flash_shading``, or the
-    centre of the ellipse through its rim) minus the projected disc centre."""
+def eccentricity(ap: Approximation, estimator: str = "centroid", flash_shading: float | None = None,
+                 targets=None) -> np.ndarray:
+    """Predicted eccentricity (px) of the approximation's targets (all, or the indices
+    ``targets``): the centre the estimator measures (the area centroid of the distorted
+    image, the radiance-weighted one of retro targets under a flash at the camera with
+    ``flash_shading``, or the centre of the ellipse through its rim) minus the projected
+    disc centre."""
     from adjust.target_image import measured_centres
-    Xc = (ap.xyz - ap.X0) @ ap.R.T
-    proj = ap.camera.project(Xc)
-    return measured_centres(ap.camera, ap.R, ap.X0, ap.xyz, ap.normals, 0.5 * ap.diameter,
+    k = np.arange(len(ap.xyz)) if targets is None else np.asarray(targets, int)
+    proj = ap.camera.project((ap.xyz[k] - ap.X0) @ ap.R.T)
+    return measured_centres(ap.camera, ap.R, ap.X0, ap.xyz[k], ap.normals[k], 0.5 * ap.diameter,
                             CENTRE_KIND[estimator], flash_shading) - proj
 
 
-def image_shapes(ap: Approximation) -> np.ndarray:
-    """Shape M (n, 2, 2) of every target's predicted image, (p − c)ᵀ M (p − c) = 1 px:
-    the ellipse through its rim projected through the lens model."""
+def image_shapes(ap: Approximation, targets=None) -> np.ndarray:
+    """Shape M (n, 2, 2) of the predicted image of the approximation's targets (all, or
+    the indices ``targets``), (p − c)ᵀ M (p − c) = 1 px: the ellipse through its rim
+    projected through the lens model."""
     from adjust.target_image import rim_ellipse_shape, rim_points
-    rim = rim_points(ap.camera, ap.R, ap.X0, ap.xyz, ap.normals, 0.5 * ap.diameter, 64)
+    k = np.arange(len(ap.xyz)) if targets is None else np.asarray(targets, int)
+    rim = rim_points(ap.camera, ap.R, ap.X0, ap.xyz[k], ap.normals[k], 0.5 * ap.diameter, 64)
     with np.errstate(invalid="ignore", divide="ignore"):
         return rim_ellipse_shape(rim)[1]
 

@@ -5,47 +5,42 @@ centroid by a sub-pixel amount that depends on where the image falls on the grid
 "S-curve" of centroiding): 0.003 px RMS, up to 0.013 px, for the demo's 5 px targets.
 
 The bias of each measured target is that of its predicted image at the measured place:
-the pixel coverage of a uniform ellipse of the predicted shape, sampled 16 x 16 times a
-pixel, its centroid, minus the ellipse's centre. (The template model's straight-edge
-coverage, ``measure.lsm``, puts 2-4 % too much area into ellipses this small, which its
-fit absorbs but a bias prediction cannot.)
+a uniform ellipse (p − c)ᵀ M (p − c) ≤ 1 of the predicted shape. Per axis the centroid of
+its pixel-integrated image is ∫ (⌊u⌋ + ½) h(u) du / ∫ h(u) du, h(u) the ellipse's chord at
+abscissa u, so the bias is the chord-weighted mean of the sawtooth ⌊u⌋ + ½ − u: a
+one-dimensional integral, sampled 256 times a pixel.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+SAMPLES = 256   # per pixel, along each axis
 
-SAMPLES = 32        # per pixel and axis
-LARGEST_PX = 8.0    # images with a larger semi-axis are left alone: their bias is below 0.001 px
+
+def _axis_bias(c, m_aa, m_ab, m_bb):
+    """Bias along axis a of the centroid of pixel-integrated ellipses: centres c (k,)
+    on that axis, shape entries M_aa, M_ab, M_bb (k,)."""
+    half = np.sqrt(m_bb / np.maximum(m_aa * m_bb - m_ab * m_ab, 1e-300))   # the ellipse's half extent in a
+    n = int(np.ceil(2 * np.nanmax(half) * SAMPLES)) + 1
+    t = np.linspace(-1.0, 1.0, n)[None, :]
+    x = half[:, None] * t                                                 # offsets from the centre
+    disc = (m_ab[:, None] * x) ** 2 - m_bb[:, None] * (m_aa[:, None] * x * x - 1.0)
+    chord = 2.0 * np.sqrt(np.maximum(disc, 0.0)) / m_bb[:, None]
+    u = c[:, None] + x
+    saw = np.floor(u) + 0.5 - u
+    return (saw * chord).sum(axis=1) / chord.sum(axis=1)
 
 
 def pixel_locking(uv: np.ndarray, shape: np.ndarray) -> np.ndarray:
     """Bias (k, 2) px of the centroid of pixel-integrated uniform ellipses of shape M
-    (k, 2, 2), (p − c)ᵀ M (p − c) ≤ 1, centred at ``uv`` (k, 2)."""
+    (k, 2, 2), (p − c)ᵀ M (p − c) ≤ 1, centred at ``uv`` (k, 2); zero where either is
+    undefined."""
     out = np.zeros((len(uv), 2))
-    semi_major = 1.0 / np.sqrt(np.linalg.eigvalsh(np.nan_to_num(shape)).clip(1e-12)[:, 0])
-    small = np.flatnonzero(np.isfinite(uv).all(axis=1) & (semi_major <= LARGEST_PX))
-    if len(small):
-        out[small] = _bias(uv[small], shape[small], int(np.ceil(semi_major[small].max())) + 2)
+    ok = np.flatnonzero(np.isfinite(uv).all(axis=1) & np.isfinite(shape).all(axis=(1, 2))
+                        & (shape[:, 0, 0] > 0) & (shape[:, 1, 1] > 0))
+    if len(ok):
+        M, c = shape[ok], uv[ok]
+        out[ok, 0] = _axis_bias(c[:, 0], M[:, 0, 0], M[:, 0, 1], M[:, 1, 1])
+        out[ok, 1] = _axis_bias(c[:, 1], M[:, 1, 1], M[:, 0, 1], M[:, 0, 0])
     return out
-
-
-def _bias(uv, shape, half):
-    corner = np.floor(uv) - half
-    g = (np.arange(2 * half * SAMPLES) + 0.5) / SAMPLES                  # sample positions in a window
-    p = np.arange(2 * half) + 0.5                                        # pixel centres
-    out = np.empty((len(uv), 2))
-    for start in range(0, len(uv), 16):  # a loop over chunks of targets (memory)
-        sl = slice(start, start + 16)
-        du = corner[sl, 0, None, None] + g[None, None, :] - uv[sl, 0, None, None]
-        dv = corner[sl, 1, None, None] + g[None, :, None] - uv[sl, 1, None, None]
-        M = shape[sl]
-        inside = (M[:, 0, 0, None, None] * du * du + 2 * M[:, 0, 1, None, None] * du * dv
-                  + M[:, 1, 1, None, None] * dv * dv) <= 1
-        n = len(M)
-        img = inside.reshape(n, 2 * half, SAMPLES, 2 * half, SAMPLES).mean(axis=(2, 4))
-        s = img.sum(axis=(1, 2))
-        out[sl] = np.stack([(img * p[None, None, :]).sum(axis=(1, 2)), (img * p[None, :, None]).sum(axis=(1, 2))],
-                           1) / s[:, None]
-    return out + corner - uv

@@ -249,9 +249,9 @@ def measure_image(img: np.ndarray, ap: Approximation, image_id: str, o: MeasureO
             if ap.normals is None or ap.diameter is None:
                 raise InputError(f"{where}: [centre] field 'correct_eccentricity': needs target normals and "
                                  f"diameter (identification source 'design' or 'truth')")
-            ecc = eccentricity(ap_refined, o.estimator, o.flash_shading)[ti]
+            ecc = eccentricity(ap_refined, o.estimator, o.flash_shading, ti)
             if o.estimator == "centroid":  # a centroid also locks to the pixel grid (measure.pixel_locking)
-                shape = image_shapes(ap_refined)[ti]
+                shape = image_shapes(ap_refined, ti)
                 lock = pixel_locking(c.uv[di], shape)
                 ecc = ecc + pixel_locking(c.uv[di] - lock, shape)
             c.uv[di] -= ecc

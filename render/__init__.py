@@ -1,1 +1,1 @@
-"""Rendering the photographs with Mitsuba 3 through the kembla camera model (issue 4)."""
+"""Rendering the photographs with Mitsuba 3 through the kembla camera model."""

@@ -1,4 +1,4 @@
-"""Bad input and degenerate networks across the pipeline (issue 7; the table is in
+"""Bad input and degenerate networks across the pipeline (the table is in
 docs/bad-input.md): each gives one clear line and exit status 2, writes nothing, and a
 property-based test feeds random malformed project files to ``kembla adjust``, which
 must never raise anything but its own errors."""

@@ -1,4 +1,4 @@
-"""Gross errors (issue 7): blunders injected where the truth is known, found by data
+"""Gross errors: blunders injected where the truth is known, found by data
 snooping with automatic rejection (adjust.snooping); the rate of detection against the
 blunder's size in minimal detectable biases, the false rejections on clean data, and
 the solution after rejection against the clean one."""

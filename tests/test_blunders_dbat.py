@@ -1,4 +1,4 @@
-"""Gross errors in real data (issue 7): 20 blunders of 1-5 px injected into PhotoModeler's
+"""Gross errors in real data: 20 blunders of 1-5 px injected into PhotoModeler's
 marks of the DBAT camcal photographs. With the stochastic model the real photographs
 need (examples/dbat-camcal/snooping.toml: weighted control, variance components by
 point and image; docs/variance-components.md), Pope's test with automatic rejection

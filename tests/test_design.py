@@ -1,4 +1,4 @@
-"""Network design and pre-analysis (issue 3): the design factors Marshall (1989) ch. 9
+"""Network design and pre-analysis: the design factors Marshall (1989) ch. 9
 establishes, checked on kembla's simulation, and visibility."""
 
 import subprocess

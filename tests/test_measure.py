@@ -1,4 +1,4 @@
-"""Measurement (issue 5, first part): detection and centring of rendered targets against
+"""Measurement (first part): detection and centring of rendered targets against
 the renderer's truth, identification by driveback, and the command line."""
 
 import json
@@ -300,7 +300,7 @@ def test_pixel_locking_of_the_centroid():
     """Uniform ellipses 4-6 px across at random sub-pixel places, rasterised independently
     (64 x 64 samples a pixel): their pixel centroid is off the true centre by up to
     0.01 px (the S-curve), and measure.pixel_locking predicts that bias from the
-    measured centroid to 15 % of it."""
+    measured centroid to a tenth of it."""
     from measure.pixel_locking import pixel_locking
     rng = np.random.default_rng(2)
     k, half, ss = 40, 6, 64
@@ -323,7 +323,7 @@ def test_pixel_locking_of_the_centroid():
     print(f"pixel locking: RMS {np.sqrt((bias ** 2).mean()):.4f} px, max {np.abs(bias).max():.4f}; left after the "
           f"correction {np.sqrt(((bias - predicted) ** 2).mean()):.5f} px")
     assert np.abs(bias).max() > 0.003
-    assert np.sqrt(((bias - predicted) ** 2).mean()) < 0.15 * np.sqrt((bias ** 2).mean())
+    assert np.sqrt(((bias - predicted) ** 2).mean()) < 0.1 * np.sqrt((bias ** 2).mean())
 
 
 def test_identification_from_what_a_user_has(plate_render):

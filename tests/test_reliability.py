@@ -1,4 +1,4 @@
-"""Reliability (issue 7): redundancy numbers and residual cofactors against a dense
+"""Reliability: redundancy numbers and residual cofactors against a dense
 reference (the full design matrix assembled loop by loop), the w-test's distribution
 on clean data, and injected blunders found by data snooping."""
 

@@ -102,7 +102,7 @@ def weighted_centroids(img, centres, half):
 
 
 @pytest.mark.parametrize("diameter, truth, limit", [
-    (0.03, "ellipse", 0.01),    # CI-sized targets (radius 3 px): the criterion
+    (0.03, "ellipse", 0.01),    # CI-sized targets (radius 3 px): 0.01 px against the ellipse centre
     (0.07, "centroid", 0.005),  # radius 7 px: exact against the distorted image's centroid
 ])
 def test_distorted_target_centroids_match_the_truth(tmp_path, renderer_cls, diameter, truth, limit):

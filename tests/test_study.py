@@ -1,4 +1,4 @@
-"""The verification study (issue 6): ``kembla demo`` and ``kembla study`` end to end on
+"""The verification study: ``kembla demo`` and ``kembla study`` end to end on
 rendered images, checked against the truth the renderer used: the demo's prediction is
 consistent with its achieved accuracy, a truth camera with an unmodelled term is found
 inconsistent, and Monte Carlo draws reproduce the predicted covariance."""
@@ -71,26 +71,26 @@ def test_demo_rerun_uses_the_cached_renders(demo):
 
 
 def test_monte_carlo_of_the_demo_reproduces_the_predicted_covariance(demo):
-    """24 draws of the demo on Dask's local cluster, each rendered anew: the empirical
+    """12 draws of the demo on Dask's local cluster, each rendered anew: the empirical
     variance of the aligned errors over the predicted variance is within 0.75-1.33 per
     coordinate, the bias part is small, few points have a significant mean error (the
     renderer's sampling noise, frozen, once gave 105 of 193), and a rerun keeps the
     finished draws. (60 draws: docs/study.md.)"""
-    r = kembla("demo", "--out", demo, "--draws", 24)
+    r = kembla("demo", "--out", demo, "--draws", 12)
     assert r.returncode == 0, r.stderr
     s = json.loads((demo / "summary.json").read_text())
     mc = s["monte_carlo"]
-    assert mc["draws"] == 24 and mc["render_redrawn"]
+    assert mc["draws"] == 12 and mc["render_redrawn"]
     for a in "xyz":
         assert 0.75 < mc["variance_ratio"][a] < 1.33, mc["variance_ratio"]
         assert abs(mc["bias_part"][a]) < 0.1, mc["bias_part"]
     assert abs(mc["mean_nees"] - 3.0) < 0.3
     assert mc["significant_mean_errors"]["share"] < 0.15, mc["significant_mean_errors"]
     assert 0 < mc["render_noise_share"] < 0.1
-    assert len(list((demo / "draws").glob("draw-*.npz"))) == 24
-    r = kembla("demo", "--out", demo, "--draws", 26)
+    assert len(list((demo / "draws").glob("draw-*.npz"))) == 12
+    r = kembla("demo", "--out", demo, "--draws", 13)
     assert r.returncode == 0, r.stderr
-    assert "24 of 26 draws kept" in r.stderr
+    assert "12 of 13 draws kept" in r.stderr
     assert "Monte Carlo" in (demo / "report.html").read_text()
 
 

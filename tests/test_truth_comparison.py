@@ -1,4 +1,4 @@
-"""Predicted against achieved (issue 6): the statistics of experiments.truth_comparison
+"""Predicted against achieved: the statistics of experiments.truth_comparison
 checked on simulated networks, where the truth and the noise are known, by Monte Carlo
 and by constructed errors."""
 

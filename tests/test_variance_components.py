@@ -1,4 +1,4 @@
-"""Variance components (issue 7, real data): simulated networks whose image noise varies
+"""Variance components (real data): simulated networks whose image noise varies
 by point and by image with known factors. The estimate must recover the true factors,
 and data snooping with the estimated factors must keep its false-alarm rate at α where
 the uniform a priori model rejects many good observations, and still find the blunders."""

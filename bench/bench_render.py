@@ -64,7 +64,6 @@ def main():
     from render.scene import scene_dict
     from render.study import windows_for
     from render.truth import target_truth
-    from render.scene import disc_centres
     cam = d.cameras["cam"].camera
     st = d.stations[0]
     n_px = cam.width_px * cam.height_px
@@ -85,18 +84,21 @@ def main():
     distorted = replace(cam, K1=2e-4, K2=-1e-7, P1=1e-5, P2=-1e-5, B1=1e-4)
     t_ours, _ = timed("our sensor, full frame (with distortion)",
                       lambda: r.render_image(distorted, st.R, st.X0, 1), n_px * args.spp)
-    sd = scene_dict(d, s, perspective_props(cam, st.R, st.X0, args.spp), folder / "scene")
-    sd["flash"]["position"] = [float(v) for v in st.X0]
+    t_plain, _ = timed("our sensor, full frame (no distortion)",
+                       lambda: r.render_image(cam, st.R, st.X0, 1), n_px * args.spp)
+    X0 = st.X0 - r.origin  # the scene frame (render.scene: centred on the targets)
+    sd = scene_dict(d, s, perspective_props(cam, st.R, X0, args.spp), r.folder, origin=r.origin)
+    sd["flash"]["position"] = [float(v) for v in X0]
     ref_scene = mi.load_dict(sd)
     t_ref, _ = timed("built-in perspective sensor, full frame",
                      lambda: mi.render(ref_scene, seed=1, spp=args.spp), n_px * args.spp)
-    centres = disc_centres(d.targets, s.offset)
-    _, ell, axes = target_truth(distorted, st.R, st.X0, centres, d.targets.normal, 0.5 * d.targets.diameter)
+    _, ell, axes = target_truth(distorted, st.R, st.X0, d.targets.xyz, d.targets.normal, 0.5 * d.targets.diameter)
     size = int(8 * np.ceil((2 * axes[:, 0].max() + 10) / 8))
     wins = windows_for(ell, axes, np.ones(len(ell), bool), size, cam.width_px, cam.height_px)
     t_crop, _ = timed(f"our sensor, {len(wins)} crop windows of {size} px",
                       lambda: r.render_image(distorted, st.R, st.X0, 2, wins), len(wins) * size * size * args.spp)
-    print(f"ratio our sensor / built-in: {t_ours / t_ref:.2f} (target <= 1.1)")
+    print(f"ratio our sensor / built-in: {t_ours / t_ref:.2f} with distortion (target <= 1.1), "
+          f"{t_plain / t_ref:.2f} without")
     print(f"speed-up crop windows / full frame: {t_ours / t_crop:.1f}x (target >= 20x)")
 
 

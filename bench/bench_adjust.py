@@ -15,9 +15,9 @@ import time
 
 import numpy as np
 
-from adjust.bundle import adjust
-from adjust.results_files import build_results
-from adjust.simulate import convergent_network
+from kembla.adjust.bundle import adjust
+from kembla.adjust.results_files import build_results
+from kembla.adjust.simulate import convergent_network
 
 
 def surface_network(rng, n_images, n_points):
@@ -25,8 +25,8 @@ def surface_network(rng, n_images, n_points):
     stations it faces (incidence angle below 75°), targets with fewer than three rays
     dropped: as on a real object."""
     from dataclasses import replace
-    from adjust.network import State
-    from adjust.simulate import simulate_observations
+    from kembla.adjust.network import State
+    from kembla.adjust.simulate import simulate_observations
     sim = convergent_network(rng, n_images=n_images, n_points=n_points, sigma_px=0.1,
                              perturb=1e-3, tilt_deg=25.0)
     face = rng.integers(0, 5, n_points)  # +x -x +y -y +z
@@ -37,7 +37,7 @@ def surface_network(rng, n_images, n_points):
     xyz = rng.uniform(-0.45, 0.45, (n_points, 3))
     xyz[np.arange(n_points), axis] = 0.5 * sign
     truth = State(sim.truth.io, sim.truth.R, sim.truth.X0, xyz)
-    from adjust.simulate import visible_pairs
+    from kembla.adjust.simulate import visible_pairs
     cam = sim.net.cameras[0].camera
     img, pt = visible_pairs(cam, truth.R, truth.X0, xyz, margin_px=10)
     ray = truth.X0[img] - xyz[pt]

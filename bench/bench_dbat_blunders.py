@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from adjust.project_file import initial_state, load_project
-from adjust.variance_components import snoop_with_components
+from kembla.adjust.project_file import initial_state, load_project
+from kembla.adjust.variance_components import snoop_with_components
 
 PROJECT = Path(__file__).resolve().parents[1] / "examples" / "dbat-camcal" / "snooping.toml"
 

@@ -34,8 +34,8 @@ def synthetic(rng, W=6000, H=4000, n=200):
 def main():
     import cv2
     cv2.setNumThreads(1)
-    from measure.centre import measure_centres
-    from measure.detect import detect
+    from kembla.measure.centre import measure_centres
+    from kembla.measure.detect import detect
     rng = np.random.default_rng(1)
     img, truth = synthetic(rng)
     mpx = img.size / 1e6

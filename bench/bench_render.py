@@ -51,8 +51,8 @@ def main():
     ap.add_argument("--width", type=int, default=6000)
     ap.add_argument("--height", type=int, default=4000)
     args = ap.parse_args()
-    from adjust.design.design_file import load_design
-    from render.renderer import Renderer, RenderSettings
+    from kembla.adjust.design.design_file import load_design
+    from kembla.render.renderer import Renderer, RenderSettings
     folder = Path(tempfile.mkdtemp())
     pitch = 0.0039 * 6000 / args.width
     (folder / "d.toml").write_text(DESIGN.format(w=args.width, h=args.height, pitch=pitch))
@@ -60,10 +60,10 @@ def main():
     s = RenderSettings(spp=args.spp, crop=False)
     r = Renderer(d, s, folder / "scene")
     import mitsuba as mi
-    from render.reference_sensor import perspective_props
-    from render.scene import scene_dict
-    from render.study import windows_for
-    from render.truth import target_truth
+    from kembla.render.reference_sensor import perspective_props
+    from kembla.render.scene import scene_dict
+    from kembla.render.study import windows_for
+    from kembla.render.truth import target_truth
     cam = d.cameras["cam"].camera
     st = d.stations[0]
     n_px = cam.width_px * cam.height_px

@@ -38,7 +38,7 @@ def variant(text: str, drop: dict) -> str:
 
 
 def main(argv=None) -> int:
-    from experiments.study import run_study
+    from kembla.experiments.study import run_study
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=str(ROOT / "out" / "bench-sheet-imaging"))
     args = ap.parse_args(argv)

@@ -22,7 +22,7 @@ from matplotlib.colors import LogNorm, Normalize
 from matplotlib.patches import Rectangle
 from matplotlib.ticker import FormatStrFormatter, NullFormatter
 
-from adjust.results_files import image_residuals_px
+from kembla.adjust.results_files import image_residuals_px
 
 from .design_plots import _new_figure, _save
 

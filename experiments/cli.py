@@ -17,9 +17,9 @@ from pathlib import Path
 
 
 def _adjust(args) -> int:
-    from adjust.bundle import adjust
-    from adjust.project_file import initial_state, load_project
-    from adjust.results_files import build_results, write_results
+    from kembla.adjust.bundle import adjust
+    from kembla.adjust.project_file import initial_state, load_project
+    from kembla.adjust.results_files import build_results, write_results
 
     project = load_project(args.project)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
@@ -43,7 +43,7 @@ def _adjust(args) -> int:
     if vc:
         say(f"  variance components by {' x '.join(vc['by'])} (groups with redundancy >= {vc['min_redundancy']:g})")
     if vc and ro.get("reject"):
-        from adjust.variance_components import snoop_with_components
+        from kembla.adjust.variance_components import snoop_with_components
         say(f"  data snooping: {ro['test']}, alpha {ro['alpha']} per coordinate, power {ro['power']}, "
             "alternated with the variance components")
         result, comp = snoop_with_components(
@@ -53,14 +53,14 @@ def _adjust(args) -> int:
         sol, rejected, stopped, rel = result.solution, result.rejected, result.stopped, result.reliability
         say(f"  {len(rejected)} observation(s) rejected; stopped: {stopped}")
     elif vc:
-        from adjust.variance_components import estimate_components
+        from kembla.adjust.variance_components import estimate_components
         comp, sol = estimate_components(
             project.net, state, project.datum, project.solver, vc["by"], None, vc["min_redundancy"],
             vc["tolerance"], vc["max_iterations"],
             progress=lambda k, change: say(f"  variance components, iteration {k}: largest change {change:.3f}"))
         rel = None
     elif ro.get("reject"):
-        from adjust.snooping import snoop
+        from kembla.adjust.snooping import snoop
 
         def rejecting(k, r):
             say(f"  rejected {r.image}/{r.point}: {'tau' if ro['test'] == 'pope' else 'w'} = {r.w:.2f} "
@@ -77,7 +77,7 @@ def _adjust(args) -> int:
     res = build_results(sol, project.covariance, project.units, project.joint_points, elapsed,
                         project.distance_pairs, ro, rejected, stopped, rel, comp)
     if args.pictures:   # before the files: summary.json comes last, when everything is there
-        from experiments.adjust_plots import draw_all
+        from kembla.experiments.adjust_plots import draw_all
         pics = draw_all(sol, args.out, res.reliability, rejected, comp)
         say(f"  pictures: {', '.join(p.name for p in pics)}")
     write_results(res, args.out)
@@ -109,9 +109,9 @@ def _adjust(args) -> int:
 def _design(args) -> int:
     from pathlib import Path
 
-    from adjust.design.design_file import load_design
-    from adjust.design.preanalysis import analyse
-    from adjust.tables import atomic_write_json
+    from kembla.adjust.design.design_file import load_design
+    from kembla.adjust.design.preanalysis import analyse
+    from kembla.adjust.tables import atomic_write_json
 
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
     design = load_design(args.design)
@@ -127,11 +127,11 @@ def _design(args) -> int:
         f"sigma_c = {s['limiting']['sigma_c_mm']:.4g} mm")
     out = Path(args.out)
     if args.optimise:
-        from adjust.design.optimise import optimise
+        from kembla.adjust.design.optimise import optimise
         s["optimised"] = optimise(design, say)
     pictures = []
     if not args.no_pictures:
-        from experiments.design_plots import draw_all
+        from kembla.experiments.design_plots import draw_all
         pictures = draw_all(design, result, out)
     s["pictures"] = [str(p.name) for p in pictures]
     s["timing_s"] = time.perf_counter() - t0
@@ -151,7 +151,7 @@ def _progress_bar(quiet: bool):
 
 
 def _render(args) -> int:
-    from render.study import render_study
+    from kembla.render.study import render_study
 
     progress = _progress_bar(args.quiet)
 
@@ -164,7 +164,7 @@ def _render(args) -> int:
 
 
 def _measure(args) -> int:
-    from measure.run import run_measure
+    from kembla.measure.run import run_measure
 
     progress = _progress_bar(args.quiet)
 
@@ -174,15 +174,17 @@ def _measure(args) -> int:
     return 2 if failures else 0
 
 
-DEMO_STUDY = Path(__file__).resolve().parents[1] / "studies" / "cube-ring.toml"
+def demo_study() -> Path:
+    from kembla.shipped import shipped_path
+    return shipped_path("studies", "cube-ring.toml")
 
 
 def _study(args) -> int:
-    from experiments.study import run_study
+    from kembla.experiments.study import run_study
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
-    study = getattr(args, "study", None) or DEMO_STUDY
+    study = getattr(args, "study", None) or demo_study()
     if not Path(study).exists():
-        from adjust.errors import InputError
+        from kembla.adjust.errors import InputError
         raise InputError(f"{study}: study file not found")
     s = run_study(study, args.out, args.draws, args.scheduler, args.workers, _progress_bar(args.quiet), say)
     say(f"  wrote {args.out}/report.html and summary.json in {s['timing_s']['total'] + s['timing_s'].get('report', 0):.1f} s")
@@ -192,8 +194,10 @@ def _study(args) -> int:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="kembla",
-        description="Photogrammetric network precision checked against truth: "
-                    "self-calibrating bundle adjustment and (later) rendering, measurement and studies.")
+        description="Photogrammetric network precision checked against truth: network design, "
+                    "rendering, measurement, self-calibrating bundle adjustment and verification studies.")
+    from kembla import __version__
+    parser.add_argument("--version", action="version", version=f"kembla {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     p = sub.add_parser("adjust", help="self-calibrating bundle adjustment of a project file",
                        description="Adjust PROJECT.toml (docs/project-file.md) and write "
@@ -255,7 +259,7 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    from adjust.errors import AdjustmentError, InputError
+    from kembla.adjust.errors import AdjustmentError, InputError
     try:
         return args.func(args)
     except (InputError, AdjustmentError) as exc:

@@ -32,8 +32,8 @@ from matplotlib.colors import BoundaryNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Polygon, Rectangle, Wedge
 
-from adjust.design.visibility import VISIBLE
-from adjust.results_files import MM_PER_UNIT
+from kembla.adjust.design.visibility import VISIBLE
+from kembla.adjust.results_files import MM_PER_UNIT
 
 #: Stations with a picture of their own (SIMPAC drew one per station; a block of
 #: aerial photographs would give far too many).

@@ -20,7 +20,7 @@ import matplotlib
 import numpy as np
 from scipy import stats
 
-from adjust.camera import IO_NAMES, IO_UNITS
+from kembla.adjust.camera import IO_NAMES, IO_UNITS
 
 from . import report_figures as rf
 from . import report_plots as rp
@@ -243,7 +243,7 @@ def _photographs(ctx, s, res, out):
 
 
 def _precision(s, a, ctx, design, analysis):
-    from adjust.precision import global_measures
+    from kembla.adjust.precision import global_measures
     mm = ctx.mm
     rows = [["sigma0 (a posteriori standard deviation of unit weight)", s["sigma0"], "–"],
             ["sigma0 in pixels (a posteriori image sigma)", s["sigma0_px"], "px"],
@@ -578,9 +578,9 @@ def build_html(ctx, res, mc, design=None, analysis=None, out=None, started=None)
 
 def write_report(path, ctx, res, mc=None, out=None):
     started = time.perf_counter()
-    from adjust.design.design_file import load_design
-    from adjust.design.preanalysis import analyse
-    from adjust.errors import AdjustmentError, InputError
+    from kembla.adjust.design.design_file import load_design
+    from kembla.adjust.design.preanalysis import analyse
+    from kembla.adjust.errors import AdjustmentError, InputError
     try:
         design = load_design(ctx.path)
     except (InputError, OSError):

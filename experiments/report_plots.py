@@ -25,7 +25,7 @@ from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 from scipy import stats
 
-from adjust.camera import IO_NAMES, correction
+from kembla.adjust.camera import IO_NAMES, correction
 
 from .design_plots import _new_figure, exaggeration
 

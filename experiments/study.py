@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from adjust.camera import IO_NAMES
-from adjust.errors import InputError
-from adjust.tables import atomic_write_json, atomic_write_text
-from adjust.toml_fields import load_toml
+from kembla.adjust.camera import IO_NAMES
+from kembla.adjust.errors import InputError
+from kembla.adjust.tables import atomic_write_json, atomic_write_text
+from kembla.adjust.toml_fields import load_toml
 
 from .study_file import StudyContext, build_context, study_measure_options, study_options
 
@@ -40,7 +40,7 @@ def measure_images(ctx: StudyContext, images: dict, options=None):
     """Measure every image (image id -> array); returns the observations CSV text, the
     per-image summary, and the eccentricity correction each observation got ("image\x1fpoint"
     -> (du, dv) px)."""
-    from measure.run import measure_image, observations_csv
+    from kembla.measure.run import measure_image, observations_csv
     o = options or ctx.measure
     rows, summary = [], {}
     for image_id in ctx.image_ids:  # a loop over images
@@ -71,8 +71,8 @@ def reapply_eccentricity(ctx: StudyContext, rows: list, sol, options) -> list:
     identification's resection from a nominal camera and approximate coordinates: for
     the eccentricity study's large targets (0.35 px of eccentricity and shading) that
     was 6 % off. Returns new rows (raw centre minus the new correction)."""
-    from measure.identify import Approximation, eccentricity, image_shapes
-    from measure.pixel_locking import pixel_locking
+    from kembla.measure.identify import Approximation, eccentricity, image_shapes
+    from kembla.measure.pixel_locking import pixel_locking
     net, st = sol.net, sol.state
     out = []
     for r in rows:  # a loop over images
@@ -101,8 +101,8 @@ def reapply_eccentricity(ctx: StudyContext, rows: list, sol, options) -> list:
 def adjust_observations(ctx: StudyContext, obs_csv: str, folder: Path | None = None):
     """``kembla adjust`` on the measured observations: the project file is written to
     ``folder`` (a temporary one when None) with its inputs, and adjusted."""
-    from adjust.bundle import adjust
-    from adjust.project_file import initial_state, load_project
+    from kembla.adjust.bundle import adjust
+    from kembla.adjust.project_file import initial_state, load_project
 
     def run(d: Path):
         (d / "input").mkdir(parents=True, exist_ok=True)  # kept apart from the result tables
@@ -115,7 +115,7 @@ def adjust_observations(ctx: StudyContext, obs_csv: str, folder: Path | None = N
         project = load_project(d / "project.toml")
         ro = project.reliability
         if ro["reject"]:  # data snooping, exactly as kembla adjust does with this project file
-            from adjust.snooping import snoop
+            from kembla.adjust.snooping import snoop
             res = snoop(project.net, initial_state(project), project.datum, project.solver, ro["alpha"],
                         ro["power"], ro["test"], ro["max_rejections"], ro["robust"])
             return project, res.solution, res.rejected
@@ -133,8 +133,8 @@ def compare_with_truth(ctx: StudyContext, sol, corrections: dict | None = None) 
     """Step 4: points, interior orientation and image errors against truth, verdict
     (``corrections``: the eccentricity correction each observation got, from
     :func:`measure_images`)."""
-    from adjust.covariance import Cofactors
-    from adjust.results_files import image_residuals_px
+    from kembla.adjust.covariance import Cofactors
+    from kembla.adjust.results_files import image_residuals_px
     from .truth_comparison import (JOINT_MAX_POINTS, compare_points, error_budget, exterior_errors, io_z_scores,
                                    nominal_false_alarm_rate, verdict)
     net, st = sol.net, sol.state
@@ -249,7 +249,7 @@ def measure_and_adjust(ctx: StudyContext, images: dict, folder: Path | None = No
         raise InputError(f"{ctx.path}: no target was identified in any image")
     project, sol, rejected = adjust_observations(ctx, obs_with_blunders, folder)
     if o.correct_eccentricity:  # once more, from the adjusted network
-        from measure.run import observations_csv
+        from kembla.measure.run import observations_csv
         rows = reapply_eccentricity(ctx, rows, sol, o)
         obs_csv, corrections = observations_csv(rows), _corrections(rows)
         obs_with_blunders, injected = inject_blunders(ctx, obs_csv, _blunder_rng(ctx, rng, blunder_seed))
@@ -276,7 +276,7 @@ def measure_and_adjust(ctx: StudyContext, images: dict, folder: Path | None = No
 
 def load_images(folder: Path, ctx: StudyContext) -> dict:
     """The rendered images of the study, read and checked as ``kembla measure`` does."""
-    from measure.run import read_image
+    from kembla.measure.run import read_image
     return {i: read_image(folder / f"{i}.png", ctx.image_camera[i]) for i in ctx.image_ids}
 
 
@@ -284,8 +284,8 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
               progress=lambda *a: None, say=lambda *a: None, report: bool = True) -> dict:
     """The whole loop; returns the summary written to ``DIR/summary.json``."""
     import time
-    from adjust.results_files import build_results, write_results
-    from render.study import render_study
+    from kembla.adjust.results_files import build_results, write_results
+    from kembla.render.study import render_study
     t0 = time.perf_counter()
     out = Path(out)
     study_path = Path(study_path)

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from adjust.camera import IO_NAMES
-from adjust.results_files import MM_PER_UNIT
-from adjust.tables import format_csv, read_table
-from adjust.toml_fields import TomlFields, load_toml
+from kembla.adjust.camera import IO_NAMES
+from kembla.adjust.results_files import MM_PER_UNIT
+from kembla.adjust.tables import format_csv, read_table
+from kembla.adjust.toml_fields import TomlFields, load_toml
 
 STUDY_FIELDS = {"initial_camera": "nominal", "approximation_sigma": None, "station_sigma": None,
                 "attitude_sigma_deg": 0.5, "space": "image",
@@ -161,8 +161,8 @@ def identification_approximations(design, opts: dict, approx_xyz: np.ndarray) ->
     never the truth the images were rendered from: the initial camera, the stations
     displaced by ``station_sigma`` (default 1 % of the median distance to the targets)
     and turned by ``attitude_sigma_deg`` (seeded), and the approximate coordinates."""
-    from adjust.rotation import rotation_from_vector
-    from measure.identify import Approximation
+    from kembla.adjust.rotation import rotation_from_vector
+    from kembla.measure.identify import Approximation
     t = design.targets
     rng = np.random.default_rng([design.seed, 4243])
     X0 = np.array([s.X0 for s in design.stations])
@@ -179,7 +179,7 @@ def identification_approximations(design, opts: dict, approx_xyz: np.ndarray) ->
 
 def study_measure_options(path: Path, doc: dict):
     """The study's ``[measure]`` section as ``measure.run.MeasureOptions`` (checked)."""
-    from measure.run import measure_options
+    from kembla.measure.run import measure_options
     mdoc = doc.get("measure", {})
     for k in mdoc:
         if k not in ("detection", "centre", "identification"):
@@ -192,7 +192,7 @@ def measured_truth(options) -> str:
     rim (edge and template fits), the area centroid (centroids of the contrast of a flat
     field, uniform over a printed dot), or the radiance-weighted centroid of the target's
     signal (centroids of a subtracted background: shading included)."""
-    from measure.identify import CENTRE_KIND
+    from kembla.measure.identify import CENTRE_KIND
     if CENTRE_KIND[options.estimator] == "ellipse":
         return "rim_ellipse"
     return "centroid" if options.background_for(options.polarity) == "flat_field" else "intensity"
@@ -200,17 +200,17 @@ def measured_truth(options) -> str:
 
 def build_context(study_path, render_dir) -> StudyContext:
     """Read the study and the truth its render wrote."""
-    from adjust.design.design_file import load_design
-    from measure.identify import Approximation
-    from measure.background import NoiseModel
-    from render.study import load_settings
+    from kembla.adjust.design.design_file import load_design
+    from kembla.measure.identify import Approximation
+    from kembla.measure.background import NoiseModel
+    from kembla.render.study import load_settings
     study_path = Path(study_path)
     design = load_design(study_path)
     settings = load_settings(study_path)
     doc = load_toml(study_path)
     opts = study_options(study_path, doc)
     mo = study_measure_options(study_path, doc)
-    from render.sensor_model import SensorModel
+    from kembla.render.sensor_model import SensorModel
     sm = SensorModel.from_dict(settings.sensor)
     if mo.noise == NoiseModel() and sm.linear:
         # the camera's data sheet is known (EMVA 1288) and its photographs are linear:

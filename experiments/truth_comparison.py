@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from adjust.datum import helmert_fit
+from kembla.adjust.datum import helmert_fit
 
 JOINT_MAX_POINTS = 1500  # the joint statistics need the dense (3n, 3n) covariance
 
@@ -155,7 +155,7 @@ def exterior_errors(R_est, X0_est, R_true, X0_true, similarity, mm: float) -> di
     """Exterior orientation against the truth, after the points' alignment (s, Rs, t):
     projection-centre error (mm, per axis) and the attitude error as the rotation vector
     of R_true · R_alignedᵀ (mrad), with R_aligned = R_est Rsᵀ and X0_aligned = s Rs X0 + t."""
-    from adjust.rotation import vector_from_rotation
+    from kembla.adjust.rotation import vector_from_rotation
     s, Rs, t = similarity
     X0a = s * X0_est @ Rs.T + t
     Ra = R_est @ Rs.T

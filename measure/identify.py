@@ -30,8 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from adjust.network import CameraSetup, Network
-from adjust.initial_values import refine_resection
+from kembla.adjust.network import CameraSetup, Network
+from kembla.adjust.initial_values import refine_resection
 
 
 @dataclass
@@ -173,7 +173,7 @@ def eccentricity(ap: Approximation, estimator: str = "centroid", flash_shading: 
     image, the radiance-weighted one of retro targets under a flash at the camera with
     ``flash_shading``, or the centre of the ellipse through its rim) minus the projected
     disc centre."""
-    from adjust.target_image import measured_centres
+    from kembla.adjust.target_image import measured_centres
     k = np.arange(len(ap.xyz)) if targets is None else np.asarray(targets, int)
     proj = ap.camera.project((ap.xyz[k] - ap.X0) @ ap.R.T)
     return measured_centres(ap.camera, ap.R, ap.X0, ap.xyz[k], ap.normals[k], 0.5 * ap.diameter,
@@ -184,7 +184,7 @@ def image_shapes(ap: Approximation, targets=None) -> np.ndarray:
     """Shape M (n, 2, 2) of the predicted image of the approximation's targets (all, or
     the indices ``targets``), (p − c)ᵀ M (p − c) = 1 px: the ellipse through its rim
     projected through the lens model."""
-    from adjust.target_image import rim_ellipse_shape, rim_points
+    from kembla.adjust.target_image import rim_ellipse_shape, rim_points
     k = np.arange(len(ap.xyz)) if targets is None else np.asarray(targets, int)
     rim = rim_points(ap.camera, ap.R, ap.X0, ap.xyz[k], ap.normals[k], 0.5 * ap.diameter, 64)
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from adjust.errors import InputError
-from adjust.tables import atomic_write_json, atomic_write_text, format_csv, read_table
-from adjust.toml_fields import TomlFields, load_toml
+from kembla.adjust.errors import InputError
+from kembla.adjust.tables import atomic_write_json, atomic_write_text, format_csv, read_table
+from kembla.adjust.toml_fields import TomlFields, load_toml
 
 from .background import BACKGROUNDS, NoiseModel
 from .centre import ESTIMATORS, measure_centres
@@ -31,13 +31,13 @@ def _approximations(f: TomlFields, ident: dict) -> dict:
     """image id -> Approximation."""
     source = ident.get("source", "design")
     if source == "coded":  # resolved per image from the markers it shows (coded_approximation)
-        from adjust.design.design_file import load_design
+        from kembla.adjust.design.design_file import load_design
         design = load_design(f.file(ident, "design", "[identification]"))
         if not design.markers:
             f.fail("[identification] field 'source'", "'coded' needs [[marker]] entries in the design")
         return {"__coded__": design}
     if source in ("design", "truth"):
-        from adjust.design.design_file import load_design
+        from kembla.adjust.design.design_file import load_design
         design = load_design(f.file(ident, "design", "[identification]"))
         t = design.targets
         out = {}
@@ -60,8 +60,8 @@ def _approximations(f: TomlFields, ident: dict) -> dict:
                                           t.normal, t.diameter)
         return out
     if source == "adjustment":
-        from adjust.bundle import adjust
-        from adjust.project_file import initial_state, load_project
+        from kembla.adjust.bundle import adjust
+        from kembla.adjust.project_file import initial_state, load_project
         project = load_project(f.file(ident, "project", "[identification]"))
         sol = adjust(project.net, initial_state(project), project.datum, project.solver)
         net, st = project.net, sol.state
@@ -78,8 +78,8 @@ def coded_approximation(img, design, camera):
     (``cv2.aruco``), the markers' world corners from the design, ``cv2.solvePnP`` with
     the camera converted to OpenCV's model. Returns None when no marker is decoded."""
     import cv2
-    from adjust.design.design_file import marker_corners
-    from adjust.opencv_model import to_opencv
+    from kembla.adjust.design.design_file import marker_corners
+    from kembla.adjust.opencv_model import to_opencv
     a = np.asarray(img, dtype=np.float64)
     lo, hi = np.percentile(a, [1, 99])  # robust range: bright targets must not crush the tags
     a8 = np.clip(255 * (a - lo) / max(hi - lo, 1e-12), 0, 255).astype(np.uint8)

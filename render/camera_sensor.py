@@ -19,7 +19,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from adjust.camera import correction
+from kembla.adjust.camera import correction
 
 _REGISTRY: dict[str, "KemblaSensor"] = {}
 

@@ -50,7 +50,7 @@ class Renderer:
         camera_sensor.register()
         self.mi = mi
         self.design, self.settings = design, settings
-        from adjust.results_files import MM_PER_UNIT
+        from kembla.adjust.results_files import MM_PER_UNIT
         from .scene import scene_origin
         self.mm_per_unit = MM_PER_UNIT.get(design.units, 1000.0)
         self.origin = scene_origin(design)

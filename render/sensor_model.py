@@ -46,7 +46,7 @@ class SensorModel:
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "[render.sensor]") -> "SensorModel":
-        from adjust.errors import InputError
+        from kembla.adjust.errors import InputError
         from .imaging import BAYER_PATTERNS, DEMOSAICING, TONES
         known = cls.__dataclass_fields__
         choices = {"bayer": BAYER_PATTERNS, "demosaicing": DEMOSAICING, "tone": TONES}

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from adjust.design.visibility import REASONS, visibility
-from adjust.errors import InputError
-from adjust.rotation import opk_from_rotation
-from adjust.tables import atomic_write_json, atomic_write_text, format_csv
-from adjust.toml_fields import TomlFields, load_toml
+from kembla.adjust.design.visibility import REASONS, visibility
+from kembla.adjust.errors import InputError
+from kembla.adjust.rotation import opk_from_rotation
+from kembla.adjust.tables import atomic_write_json, atomic_write_text, format_csv
+from kembla.adjust.toml_fields import TomlFields, load_toml
 
 from .renderer import RenderSettings
 from .sensor_model import SensorModel
@@ -109,7 +109,7 @@ class RenderPlan:
 
     @classmethod
     def from_study(cls, study_path) -> "RenderPlan":
-        from adjust.design.design_file import load_design
+        from kembla.adjust.design.design_file import load_design
         study_path = Path(study_path)
         design = load_design(study_path)
         settings = load_settings(study_path)

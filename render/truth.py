@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from adjust.design.visibility import REASONS
-from adjust.target_image import area_centroid, rim_ellipse_centre, rim_points, target_images, weighted_centroid
+from kembla.adjust.design.visibility import REASONS
+from kembla.adjust.target_image import area_centroid, rim_ellipse_centre, rim_points, target_images, weighted_centroid
 
 
 def target_truth(camera, R, X0, centres, normals, radius):

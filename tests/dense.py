@@ -3,8 +3,8 @@ vectorised, blockwise code in adjust/ (small networks only)."""
 
 import numpy as np
 
-from adjust.auxiliary_observations import auxiliary_groups, control_blocks
-from adjust.collinearity import image_equations
+from kembla.adjust.auxiliary_observations import auxiliary_groups, control_blocks
+from kembla.adjust.collinearity import image_equations
 
 
 def residual_vector(net, st, ix, xy, cov):

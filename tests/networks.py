@@ -4,8 +4,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from adjust.network import WEIGHTED, State
-from adjust.simulate import convergent_network, simulate_observations
+from kembla.adjust.network import WEIGHTED, State
+from kembla.adjust.simulate import convergent_network, simulate_observations
 
 
 def free_network(rng, **kw):
@@ -32,7 +32,7 @@ def kitchen_sink(rng, sigma_px=0.1, n_points=40):
     dval = np.linalg.norm(truth.xyz[d[:, 0]] - truth.xyz[d[:, 1]], axis=1) + rng.normal(0, 1e-4, 2)
     pj = np.array([0, 3])
     pos = truth.X0[pj] + rng.normal(0, 0.01, (2, 3))
-    from adjust.rotation import rotation_from_vector
+    from kembla.adjust.rotation import rotation_from_vector
     att = rotation_from_vector(rng.normal(0, 1e-3, (2, 3))) @ truth.R[pj]
     net = replace(net, cameras=[setup], control_point=cp, control_xyz=cxyz, control_cov=ccov,
                   distance_points=d, distance_value=dval, distance_sigma=np.full(2, 1e-4),
@@ -44,7 +44,7 @@ def kitchen_sink(rng, sigma_px=0.1, n_points=40):
 def redraw_all(net, truth, cameras, sigma_px, rng):
     """The same network with new noise on every observation: image points, control,
     distances, projection centres, attitudes and interior-parameter priors."""
-    from adjust.rotation import rotation_from_vector
+    from kembla.adjust.rotation import rotation_from_vector
     new, _ = simulate_observations(net, truth, cameras, sigma_px, rng)
     cs = np.sqrt(np.einsum("kii->ki", net.control_cov))
     a, b = net.distance_points[:, 0], net.distance_points[:, 1]

@@ -22,7 +22,7 @@ def run(project_dir, toml="project.toml"):
     out = project_dir / "out"
     out.mkdir(exist_ok=True)
     (out / "summary.json").write_text("earlier run\n")
-    p = subprocess.run([sys.executable, "-m", "experiments.cli", "adjust", str(project_dir / toml),
+    p = subprocess.run([sys.executable, "-m", "kembla.experiments.cli", "adjust", str(project_dir / toml),
                         "--out", str(out)], capture_output=True, text=True,
                        cwd=Path(__file__).resolve().parents[1])
     lines = [ln for ln in p.stderr.splitlines() if ln.startswith("kembla adjust: error")]

@@ -12,8 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as hs
 
-from adjust.network import CameraSetup, Network, State
-from adjust.simulate import default_camera, look_at, simulate_observations, visible_pairs
+from kembla.adjust.network import CameraSetup, Network, State
+from kembla.adjust.simulate import default_camera, look_at, simulate_observations, visible_pairs
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from networks import write_project_files  # noqa: E402
@@ -43,7 +43,7 @@ def ring(n=6, distance=2.5, tilt_deg=35.0):
 
 def run(*args):
     out = Path(args[-1])
-    p = subprocess.run([sys.executable, "-m", "experiments.cli", *map(str, args)], capture_output=True, text=True,
+    p = subprocess.run([sys.executable, "-m", "kembla.experiments.cli", *map(str, args)], capture_output=True, text=True,
                        cwd=ROOT, timeout=300)
     lines = [ln for ln in p.stderr.splitlines() if ": error: " in ln]
     assert p.returncode == 2, p.stderr
@@ -101,7 +101,7 @@ def test_random_malformed_project_files_never_give_a_traceback(small_project, da
     or duplicated, the file cut short, a CSV row mangled. ``kembla adjust`` returns 0,
     1 or 2 and raises nothing."""
     import shutil
-    from experiments.cli import main
+    from kembla.experiments.cli import main
     work = tmp_path_factory.mktemp("fuzz")
     for f in small_project.iterdir():
         shutil.copy(f, work / f.name)

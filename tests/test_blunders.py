@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adjust.bundle import SolverOptions, adjust
-from adjust.covariance import Cofactors
-from adjust.datum import DatumSpec, helmert_fit
-from adjust.reliability import reliability
-from adjust.simulate import convergent_network, project_state
-from adjust.snooping import snoop
+from kembla.adjust.bundle import SolverOptions, adjust
+from kembla.adjust.covariance import Cofactors
+from kembla.adjust.datum import DatumSpec, helmert_fit
+from kembla.adjust.reliability import reliability
+from kembla.adjust.simulate import convergent_network, project_state
+from kembla.adjust.snooping import snoop
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from networks import write_project_files  # noqa: E402
@@ -139,7 +139,7 @@ def test_rejected_observations_are_written_with_their_test_values(tmp_path):
     observations (image, point, w, mdb_px), residuals.csv has the redundancy number, the
     w-test and the MDB of every observation kept, rejected.csv the rest."""
     import json
-    from experiments.cli import main
+    from kembla.experiments.cli import main
     sim, clean = _network(400)
     net = sim.net
     uv = net.obs_uv.copy()

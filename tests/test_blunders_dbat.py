@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adjust.project_file import initial_state, load_project
-from adjust.variance_components import estimate_components, snoop_with_components
+from kembla.adjust.project_file import initial_state, load_project
+from kembla.adjust.variance_components import estimate_components, snoop_with_components
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "dbat-camcal"
 
@@ -56,7 +56,7 @@ def test_twenty_injected_blunders_are_all_found(project, clean):
     real = got - key
     assert len(real) <= 2 * project.reliability["alpha"] * 2 * len(net.obs_point)
     # after rejection the points agree with the clean solution within their sigmas
-    from adjust.covariance import Cofactors
+    from kembla.adjust.covariance import Cofactors
     sol, ref = res.solution, clean[0].solution
     sd = np.sqrt(np.einsum("kii->ki", Cofactors(sol).point_blocks())) * sol.sigma0
     where = {p: k for k, p in enumerate(ref.net.point_ids)}
@@ -87,7 +87,7 @@ def test_the_weights_move_the_dbat_interior_orientation(project, clean):
     affinity by many of their sigmas, while a correct model moves them by less than 3
     (test_variance_components.py): the camera is not one camera through the session
     (docs/variance-components.md). The object points hardly move."""
-    from adjust.variance_components import weight_sensitivity
+    from kembla.adjust.variance_components import weight_sensitivity
     res, comp = clean
     ws = weight_sensitivity(res.solution, comp, project.solver)
     io = ws["interior_shift_sigma"]["C4040Z"]

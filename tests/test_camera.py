@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from adjust.camera import Camera, correction, remove_correction
-from adjust.rotation import (atk_from_rotation, opk_from_rotation, rotation_from_atk,
+from kembla.adjust.camera import Camera, correction, remove_correction
+from kembla.adjust.rotation import (atk_from_rotation, opk_from_rotation, rotation_from_atk,
                              rotation_from_opk, rotation_from_vector, vector_from_rotation)
 
 # DBAT camcal-level distortion: 0.37 mm (116 px) at the corner of a 7.25 x 5.44 mm format

@@ -6,14 +6,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from adjust.bundle import SolverOptions, adjust
-from adjust.covariance import Cofactors
-from adjust.datum import DatumSpec, similarity_basis
-from adjust.errors import AdjustmentError
-from adjust.precision import distance_sigma
-from adjust.project_file import auto_minimal_constraints
-from adjust.simulate import convergent_network
-from adjust.unknowns import build_unknown_index
+from kembla.adjust.bundle import SolverOptions, adjust
+from kembla.adjust.covariance import Cofactors
+from kembla.adjust.datum import DatumSpec, similarity_basis
+from kembla.adjust.errors import AdjustmentError
+from kembla.adjust.precision import distance_sigma
+from kembla.adjust.project_file import auto_minimal_constraints
+from kembla.adjust.simulate import convergent_network
+from kembla.adjust.unknowns import build_unknown_index
 
 from dense import analytic_jacobian
 

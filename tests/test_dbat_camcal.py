@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments.cli import main
+from kembla.experiments.cli import main
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "dbat-camcal"
 

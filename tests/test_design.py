@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adjust.design.design_file import load_design
-from adjust.design.preanalysis import analyse
-from adjust.design.visibility import OCCLUDED, VISIBLE
+from kembla.adjust.design.design_file import load_design
+from kembla.adjust.design.preanalysis import analyse
+from kembla.adjust.design.visibility import OCCLUDED, VISIBLE
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -124,7 +124,7 @@ datum = "free"
 
 
 def run_design(path):
-    p = subprocess.run([sys.executable, "-m", "experiments.cli", "design", str(path), "--out",
+    p = subprocess.run([sys.executable, "-m", "kembla.experiments.cli", "design", str(path), "--out",
                         str(path.parent / "out"), "--no-pictures"], capture_output=True, text=True, cwd=ROOT)
     return p.returncode, p.stderr
 
@@ -147,8 +147,8 @@ def test_bad_design_files(tmp_path, edit, message):
 
 
 def test_optimise_chooses_fewer_stations_that_meet_the_criterion(tmp_path):
-    from adjust.design.optimise import optimise
-    from adjust.design.optimise import criterion_value
+    from kembla.adjust.design.optimise import optimise
+    from kembla.adjust.design.optimise import criterion_value
     text = (ROOT / "studies" / "cube-optimise.toml").read_text()
     # a smaller candidate set keeps the test quick: two rings of six
     text = text.replace("n = 8", "n = 6")

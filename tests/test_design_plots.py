@@ -7,9 +7,9 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from adjust.design.design_file import load_design
-from adjust.design.preanalysis import analyse
-from experiments import design_plots as dp
+from kembla.adjust.design.design_file import load_design
+from kembla.adjust.design.preanalysis import analyse
+from kembla.experiments import design_plots as dp
 
 STUDY = Path(__file__).resolve().parents[1] / "studies" / "cube-ring.toml"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

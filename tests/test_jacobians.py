@@ -6,8 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from adjust.bundle import apply_step
-from adjust.unknowns import build_unknown_index
+from kembla.adjust.bundle import apply_step
+from kembla.adjust.unknowns import build_unknown_index
 
 from dense import analytic_jacobian, residual_vector
 from networks import kitchen_sink

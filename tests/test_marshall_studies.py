@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
-from adjust.design.design_file import load_design
-from adjust.design.preanalysis import analyse
+from kembla.adjust.design.design_file import load_design
+from kembla.adjust.design.preanalysis import analyse
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies" / "marshall"
 FILES = sorted(STUDIES.glob("*.toml"))

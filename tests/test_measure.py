@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adjust.design.design_file import load_design
+from kembla.adjust.design.design_file import load_design
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -17,15 +17,15 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def plate_render(tmp_path_factory):
     pytest.importorskip("mitsuba")
-    from render.renderer import Renderer, RenderSettings
-    from render.variant import choose_variant
+    from kembla.render.renderer import Renderer, RenderSettings
+    from kembla.render.variant import choose_variant
     if choose_variant().startswith("scalar"):
         pytest.skip("Mitsuba's scalar variant only: too slow for this test")
     sys.path.insert(0, str(ROOT / "tests"))
     from test_render import PLATE
-    from adjust.design.visibility import visibility
-    from render.retro_sheeting import RetroSheeting
-    from render.truth import intensity_centroid, retro_radiance, rim_ellipse, target_truth
+    from kembla.adjust.design.visibility import visibility
+    from kembla.render.retro_sheeting import RetroSheeting
+    from kembla.render.truth import intensity_centroid, retro_radiance, rim_ellipse, target_truth
     tmp = tmp_path_factory.mktemp("plate")
     p = tmp / "plate.toml"
     p.write_text(PLATE.replace("diameter = 0.07", "diameter = 0.03"))
@@ -52,9 +52,9 @@ def plate_render(tmp_path_factory):
 
 @pytest.mark.parametrize("estimator, limit", [("centroid", 0.01), ("squared", 0.05), ("ellipse", 0.05)])
 def test_estimators_on_noiseless_renders(plate_render, estimator, limit):
-    from measure.centre import measure_centres
-    from measure.detect import detect
-    from measure.identify import Approximation, identify
+    from kembla.measure.centre import measure_centres
+    from kembla.measure.detect import detect
+    from kembla.measure.identify import Approximation, identify
     d, cam, centres, renders = plate_render
     errs = []
     for st, img, visible, ell, axes, truth in renders:
@@ -76,10 +76,10 @@ def test_estimators_on_noiseless_renders(plate_render, estimator, limit):
 
 
 def test_identification_survives_perturbed_approximations(plate_render):
-    from adjust.rotation import rotation_from_vector
-    from measure.centre import measure_centres
-    from measure.detect import detect
-    from measure.identify import Approximation, identify
+    from kembla.adjust.rotation import rotation_from_vector
+    from kembla.measure.centre import measure_centres
+    from kembla.measure.detect import detect
+    from kembla.measure.identify import Approximation, identify
     d, cam, centres, renders = plate_render
     st, img, visible, ell, axes, _ = renders[0]
     blobs = detect(img, "bright")
@@ -97,10 +97,10 @@ def test_identification_survives_perturbed_approximations(plate_render):
 def render_study(study, out):
     """``kembla render`` a study (skipped where only Mitsuba's slow scalar variant exists)."""
     pytest.importorskip("mitsuba")
-    from render.variant import choose_variant
+    from kembla.render.variant import choose_variant
     if choose_variant().startswith("scalar"):
         pytest.skip("Mitsuba's scalar variant only: too slow for this test")
-    r = subprocess.run([sys.executable, "-m", "experiments.cli", "render", str(study), "--out", str(out), "--quiet"],
+    r = subprocess.run([sys.executable, "-m", "kembla.experiments.cli", "render", str(study), "--out", str(out), "--quiet"],
                        capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr
 
@@ -124,7 +124,7 @@ design = "{study}"
 truth = "{out}"
 gate_px = 4
 """)
-    p = subprocess.run([sys.executable, "-m", "experiments.cli", "measure", str(m), "--out", str(tmp_path / "m"),
+    p = subprocess.run([sys.executable, "-m", "kembla.experiments.cli", "measure", str(m), "--out", str(tmp_path / "m"),
                         "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=300)
     errors = [ln for ln in p.stderr.splitlines() if "error" in ln]
     assert p.returncode == 2 and len(errors) == 2, p.stderr  # one line per bad image
@@ -149,7 +149,7 @@ gate_px = 4
 def disc_rims(camera, R, X0, centres, normals, radius, n=1 << 14):
     """The rim of every disc's image (k, n, 2) px: n points of the circle projected and
     distorted one by one (as ``render.truth.image_centroid``), so exact through the lens."""
-    from adjust.target_image import plane_basis
+    from kembla.adjust.target_image import plane_basis
     e1, e2 = plane_basis(normals)
     th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
     rim = centres[:, None, :] + radius * (np.cos(th)[None, :, None] * e1[:, None, :]
@@ -212,9 +212,9 @@ def test_noisy_renders_against_the_cramer_rao_bound(plate_render, level):
     """EMVA sensor noise on one noiseless render, 30 draws: the noise-induced error of the
     template matching is within 1.5x the Cramér–Rao bound, and the reported sigmas of
     both estimators agree with the actual scatter within 20 %."""
-    from measure.background import NoiseModel
-    from measure.centre import measure_centres
-    from render.sensor_model import SensorModel
+    from kembla.measure.background import NoiseModel
+    from kembla.measure.centre import measure_centres
+    from kembla.render.sensor_model import SensorModel
     d, cam, centres, renders = plate_render
     st, img, visible, ell, axes, _ = renders[0]
     img = img / img.max()  # the brightest target at 1: the levels are fractions of 40000 photons
@@ -251,10 +251,10 @@ def test_eccentricity_correction_moves_centres_to_the_projected_disc_centres(pla
     """With the target diameter, its normal and the orientation known, the measured
     centre (the area centroid of the image, for a centroid) is corrected to the
     projected disc centre (what the collinearity equations model)."""
-    from adjust.target_image import measured_centres, target_images
-    from measure.centre import measure_centres
-    from measure.detect import detect
-    from measure.identify import Approximation, eccentricity, identify
+    from kembla.adjust.target_image import measured_centres, target_images
+    from kembla.measure.centre import measure_centres
+    from kembla.measure.detect import detect
+    from kembla.measure.identify import Approximation, eccentricity, identify
     d, cam, centres, renders = plate_render
     st, img, visible, ell, axes, _ = renders[1]  # the tilted view: real eccentricities
     blobs = detect(img, "bright")
@@ -281,7 +281,7 @@ def test_coded_markers_identify_without_approximations(tmp_path):
     m = tmp_path / "measure.toml"
     m.write_text(f'[images]\nfolder = "{out / "images"}"\n[identification]\nsource = "coded"\n'
                  f'design = "{study}"\ngate_px = 6\n')
-    from measure.run import run_measure
+    from kembla.measure.run import run_measure
     assert run_measure(m, tmp_path / "m") == 0
     truth = {}
     for line in (out / "truth" / "targets.csv").read_text().splitlines()[1:]:
@@ -301,7 +301,7 @@ def test_pixel_locking_of_the_centroid():
     (64 x 64 samples a pixel): their pixel centroid is off the true centre by up to
     0.01 px (the S-curve), and measure.pixel_locking predicts that bias from the
     measured centroid to a tenth of it."""
-    from measure.pixel_locking import pixel_locking
+    from kembla.measure.pixel_locking import pixel_locking
     rng = np.random.default_rng(2)
     k, half, ss = 40, 6, 64
     c = 20 + rng.uniform(0, 1, (k, 2))
@@ -332,10 +332,10 @@ def test_identification_from_what_a_user_has(plate_render):
     detected target is identified, none wrongly, and the passes show the resection
     taking the matches outwards."""
     from dataclasses import replace
-    from adjust.rotation import rotation_from_vector
-    from measure.centre import measure_centres
-    from measure.detect import detect
-    from measure.identify import Approximation, identify
+    from kembla.adjust.rotation import rotation_from_vector
+    from kembla.measure.centre import measure_centres
+    from kembla.measure.detect import detect
+    from kembla.measure.identify import Approximation, identify
     d, cam, centres, renders = plate_render
     nominal = replace(cam, K1=0.0, K2=0.0, P1=0.0, P2=0.0, B1=0.0)
     rng = np.random.default_rng(12)

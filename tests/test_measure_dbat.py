@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments.cli import main
-from measure.run import run_measure
+from kembla.experiments.cli import main
+from kembla.measure.run import run_measure
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "dbat-camcal"
 

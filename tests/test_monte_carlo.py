@@ -4,10 +4,10 @@ observation)."""
 
 import numpy as np
 
-from adjust.bundle import SolverOptions, adjust
-from adjust.covariance import Cofactors
-from adjust.datum import DatumSpec
-from adjust.simulate import convergent_network, simulate_observations
+from kembla.adjust.bundle import SolverOptions, adjust
+from kembla.adjust.covariance import Cofactors
+from kembla.adjust.datum import DatumSpec
+from kembla.adjust.simulate import convergent_network, simulate_observations
 
 from networks import kitchen_sink, redraw_all
 
@@ -31,7 +31,7 @@ def test_free_network_truth_recovered(rng):
     assert sol.converged
     assert 0.9 < sol.sigma0 < 1.1
     Q = Cofactors(sol).point_blocks() * sol.sigma0**2
-    from adjust.datum import helmert_fit
+    from kembla.adjust.datum import helmert_fit
     s, R, t = helmert_fit(sol.state.xyz, sim.truth.xyz)
     err = s * sol.state.xyz @ R.T + t - sim.truth.xyz
     # errors are of the size the adjustment predicts (at most 5 sigma anywhere)

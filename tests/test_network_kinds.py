@@ -6,13 +6,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from adjust.bundle import SolverOptions, adjust, factor
-from adjust.covariance import Cofactors
-from adjust.datum import DatumSpec
-from adjust.errors import AdjustmentError
-from adjust.network import CameraSetup
-from adjust.simulate import convergent_network, default_camera, simulate_observations
-from adjust.unknowns import build_unknown_index
+from kembla.adjust.bundle import SolverOptions, adjust, factor
+from kembla.adjust.covariance import Cofactors
+from kembla.adjust.datum import DatumSpec
+from kembla.adjust.errors import AdjustmentError
+from kembla.adjust.network import CameraSetup
+from kembla.adjust.simulate import convergent_network, default_camera, simulate_observations
+from kembla.adjust.unknowns import build_unknown_index
 
 from dense import analytic_jacobian
 

@@ -8,9 +8,9 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from adjust.camera import Camera  # noqa: E402
-from adjust.opencv_model import from_opencv, project_opencv, to_opencv  # noqa: E402
-from adjust.rotation import rotation_from_opk  # noqa: E402
+from kembla.adjust.camera import Camera  # noqa: E402
+from kembla.adjust.opencv_model import from_opencv, project_opencv, to_opencv  # noqa: E402
+from kembla.adjust.rotation import rotation_from_opk  # noqa: E402
 
 R_CV = np.diag([1.0, -1.0, -1.0])  # OpenCV's camera frame from ours
 CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-13)

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from adjust.bundle import adjust
-from adjust.covariance import Cofactors
-from adjust.precision import (distance_sigma, ellipsoids, global_measures, lambda_max,
+from kembla.adjust.bundle import adjust
+from kembla.adjust.covariance import Cofactors
+from kembla.adjust.precision import (distance_sigma, ellipsoids, global_measures, lambda_max,
                               object_diameter, variance_factor_test)
-from adjust.simulate import convergent_network
+from kembla.adjust.simulate import convergent_network
 
 
 def test_global_measures_by_hand():

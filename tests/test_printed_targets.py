@@ -8,7 +8,7 @@ epsilon grows with the distance from the origin, docs/render.md)."""
 import numpy as np
 import pytest
 
-from adjust.design.design_file import load_design
+from kembla.adjust.design.design_file import load_design
 
 SHEET = """
 [design]
@@ -51,10 +51,10 @@ datum = "free"
 @pytest.fixture(scope="module")
 def sheet(tmp_path_factory):
     pytest.importorskip("mitsuba")
-    from render.renderer import Renderer, RenderSettings
-    from render.study import windows_for
-    from render.truth import image_centroid, rim_ellipse, target_truth
-    from render.variant import choose_variant
+    from kembla.render.renderer import Renderer, RenderSettings
+    from kembla.render.study import windows_for
+    from kembla.render.truth import image_centroid, rim_ellipse, target_truth
+    from kembla.render.variant import choose_variant
     if choose_variant().startswith("scalar"):
         pytest.skip("Mitsuba's scalar variant only: too slow for this test")
     tmp = tmp_path_factory.mktemp("sheet")
@@ -81,7 +81,7 @@ def test_printed_dots_are_unbiased_near_and_far_from_the_origin(sheet):
     """Noiseless, 256 spp: the flat-field centroid against the exact area centroid and
     the ellipse fit against the ellipse through the exact rim, in every region of the
     sheet: |mean| < 0.005 px."""
-    from measure.centre import measure_centres
+    from kembla.measure.centre import measure_centres
     d, cam, renders = sheet
     xyz = d.targets.xyz
     near = np.abs(xyz[:, :2]).max(axis=1) < 0.44        # where the lifted discs were shifted
@@ -108,9 +108,9 @@ def test_dark_dot_sigmas_match_their_scatter(sheet):
     flat-field centroid and of the ellipse fit, from the sensor's own noise model
     K (I − black) + read noise², agree with the scatter of the centres within 20 %
     (the darkest pixels, a dot's inside, have the smallest variance)."""
-    from measure.background import NoiseModel
-    from measure.centre import measure_centres
-    from render.sensor_model import SensorModel
+    from kembla.measure.background import NoiseModel
+    from kembla.measure.centre import measure_centres
+    from kembla.render.sensor_model import SensorModel
     d, cam, renders = sheet
     st, img, ok, ell, half, _ = renders[1]
     m = SensorModel(photons_per_radiance=1500, read_noise_e=8, gain_dn_per_e=0.5, full_well_e=40000)
@@ -133,7 +133,7 @@ def test_dark_dot_sigmas_match_their_scatter(sheet):
 def test_clipped_sigma_of_integer_pixels():
     """The median absolute deviation of integer pixels is an integer: 1.4826 MAD put a
     4 DN noise at 2.97 or 4.45 DN. The clipped standard deviation does not."""
-    from measure.background import clipped_sigma
+    from kembla.measure.background import clipped_sigma
     rng = np.random.default_rng(3)
     x = np.round(100 + rng.normal(0, 4.0, (200, 120)))
     x[:, :5] = 10.0  # a few pixels of a neighbouring target

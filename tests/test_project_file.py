@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from adjust.rotation import atk_from_rotation, opk_from_rotation
-from adjust.simulate import convergent_network
-from experiments.cli import main
+from kembla.adjust.rotation import atk_from_rotation, opk_from_rotation
+from kembla.adjust.simulate import convergent_network
+from kembla.experiments.cli import main
 
 
 def write_project(tmp_path, rng, angles):
@@ -76,7 +76,7 @@ def test_observed_orientations_define_the_datum(tmp_path, rng, angles):
 def test_a_text_only_table_with_a_header(tmp_path):
     """A header of a table without numeric columns (images: id, path, camera) is read
     as a header, in any column order, and the same table without it as data."""
-    from adjust.tables import read_table
+    from kembla.adjust.tables import read_table
     cols = [("id", "id"), ("path", "text"), ("camera", "id")]
     f = tmp_path / "images.csv"
     f.write_text("camera, id, path\nC1, a, a.png\nC2, b, b.png\n")

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adjust.bundle import SolverOptions, adjust
-from adjust.covariance import Cofactors
-from adjust.datum import DatumSpec
-from adjust.reliability import reliability, residual_cofactor_blocks
-from adjust.simulate import convergent_network
+from kembla.adjust.bundle import SolverOptions, adjust
+from kembla.adjust.covariance import Cofactors
+from kembla.adjust.datum import DatumSpec
+from kembla.adjust.reliability import reliability, residual_cofactor_blocks
+from kembla.adjust.simulate import convergent_network
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from dense import analytic_jacobian  # noqa: E402
@@ -148,7 +148,7 @@ def test_a_wrong_control_coordinate_is_named_not_rejected():
     the largest statistic (the similarity fit to the eight control points spreads some of
     it to others), control_residuals.csv carries its w, and the control stays in. On the
     clean control none is listed."""
-    from adjust.results_files import build_results
+    from kembla.adjust.results_files import build_results
     net, initial = _controlled(42)
     clean = build_results(adjust(net, initial, DatumSpec("absolute"), SolverOptions(tolerance=1e-10)))
     assert clean.summary["reliability"]["control"]["above_boundary"] == []
@@ -194,7 +194,7 @@ def test_every_observation_kind_closes_the_redundancy():
 
 
 def test_scale_bar_mdb_moves_its_w_test_by_delta0_and_a_wrong_centre_is_named():
-    from adjust.results_files import build_results
+    from kembla.adjust.results_files import build_results
     net, truth, initial, _ = kitchen_sink(np.random.default_rng(12), n_points=30)
     datum, solver = DatumSpec("absolute"), SolverOptions(tolerance=1e-11)
     sol = adjust(net, initial, datum, solver)

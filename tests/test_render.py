@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adjust.design.design_file import load_design
+from kembla.adjust.design.design_file import load_design
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "studies" / "cube-render.toml"
@@ -58,8 +58,8 @@ datum = "free"
 @pytest.fixture(scope="module")
 def renderer_cls():
     pytest.importorskip("mitsuba")
-    from render.renderer import Renderer, RenderSettings
-    from render.variant import choose_variant
+    from kembla.render.renderer import Renderer, RenderSettings
+    from kembla.render.variant import choose_variant
     if choose_variant().startswith("scalar"):  # ~10x slower: these renders would take many minutes
         pytest.skip("Mitsuba's scalar variant only (no libLLVM >= 16): run `make setup` as root to install libllvm19")
     return Renderer, RenderSettings
@@ -68,8 +68,8 @@ def renderer_cls():
 def test_our_sensor_equals_mitsubas_perspective_sensor(renderer_cls):
     Renderer, RenderSettings = renderer_cls
     import mitsuba as mi
-    from render.reference_sensor import perspective_props
-    from render.scene import scene_dict
+    from kembla.render.reference_sensor import perspective_props
+    from kembla.render.scene import scene_dict
     d = load_design(STUDY)
     s = RenderSettings(spp=64, crop=False)
     r = Renderer(d, s)
@@ -107,8 +107,8 @@ def weighted_centroids(img, centres, half):
 ])
 def test_distorted_target_centroids_match_the_truth(tmp_path, renderer_cls, diameter, truth, limit):
     Renderer, RenderSettings = renderer_cls
-    from adjust.design.visibility import visibility
-    from render.truth import image_centroid, target_truth
+    from kembla.adjust.design.visibility import visibility
+    from kembla.render.truth import image_centroid, target_truth
     p = tmp_path / "plate.toml"
     p.write_text(PLATE.replace("diameter = 0.07", f"diameter = {diameter}"))
     d = load_design(p)
@@ -153,8 +153,8 @@ def test_distorted_target_centroids_match_the_truth(tmp_path, renderer_cls, diam
 
 def test_crop_windows_equal_the_full_frame(renderer_cls):
     Renderer, RenderSettings = renderer_cls
-    from render.study import windows_for
-    from render.truth import target_truth
+    from kembla.render.study import windows_for
+    from kembla.render.truth import target_truth
     d = load_design(STUDY)
     s = RenderSettings(spp=64)
     r = Renderer(d, s)
@@ -176,7 +176,7 @@ def test_crop_windows_equal_the_full_frame(renderer_cls):
 
 
 def test_llvm_detection(tmp_path):
-    from render.variant import suitable_llvm
+    from kembla.render.variant import suitable_llvm
     (tmp_path / "libLLVM-14.so").write_bytes(b"")
     (tmp_path / "libLLVM-15.so.1").write_bytes(b"")
     assert suitable_llvm([str(tmp_path)]) is None  # old LLVM only: never offered to Dr.Jit
@@ -203,7 +203,7 @@ def test_kembla_render_files_cache_and_determinism(tmp_path):
     out = tmp_path / "out"
 
     def run(*extra):
-        return subprocess.run([sys.executable, "-m", "experiments.cli", "render", str(STUDY), "--out", str(out),
+        return subprocess.run([sys.executable, "-m", "kembla.experiments.cli", "render", str(STUDY), "--out", str(out),
                                *extra], capture_output=True, text=True, cwd=ROOT, timeout=600)
     p = run()
     assert p.returncode == 0, p.stderr
@@ -259,7 +259,7 @@ def test_bad_render_sections(tmp_path, line, message):
     text = STUDY.read_text().replace('material = "retro"\n', "").replace("spp = 16", line)
     p = tmp_path / "s.toml"
     p.write_text(text)
-    r = subprocess.run([sys.executable, "-m", "experiments.cli", "render", str(p), "--out", str(tmp_path / "o")],
+    r = subprocess.run([sys.executable, "-m", "kembla.experiments.cli", "render", str(p), "--out", str(tmp_path / "o")],
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert message in r.stderr
@@ -267,7 +267,7 @@ def test_bad_render_sections(tmp_path, line, message):
 
 def test_printed_dots_are_dark_on_a_white_surface(renderer_cls):
     Renderer, RenderSettings = renderer_cls
-    from render.truth import target_truth
+    from kembla.render.truth import target_truth
     d = load_design(STUDY)
     s = RenderSettings(spp=16, crop=False, material="printed", ambient=0.2)
     r = Renderer(d, s)
@@ -309,7 +309,7 @@ def test_bad_camera_processing_fields(tmp_path, line, message):
     text = STUDY.read_text().replace("bits = 16", f"bits = 16\n{line}")
     p = tmp_path / "s.toml"
     p.write_text(text)
-    r = subprocess.run([sys.executable, "-m", "experiments.cli", "render", str(p), "--out", str(tmp_path / "o")],
+    r = subprocess.run([sys.executable, "-m", "kembla.experiments.cli", "render", str(p), "--out", str(tmp_path / "o")],
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
     assert message in r.stderr
@@ -319,9 +319,9 @@ def test_camera_processing_of_a_grey_scene(rng):
     """A Bayer mosaic of a grey scene, demosaiced and white-balanced, is grey again; its
     luma is the linear image's within the noise; vignetting darkens the corners by the
     polynomial and the cos⁴ law; the sRGB curve lifts the mid-tones."""
-    from adjust.camera import Camera
-    from render.imaging import luma, vignetting_map
-    from render.sensor_model import SensorModel
+    from kembla.adjust.camera import Camera
+    from kembla.render.imaging import luma, vignetting_map
+    from kembla.render.sensor_model import SensorModel
     flat = np.full((64, 80), 0.5)
     plain, _ = SensorModel(gain_dn_per_e=1.0, full_well_e=40000, photons_per_radiance=20000).expose(flat, rng)
     colour, _ = SensorModel(gain_dn_per_e=1.0, full_well_e=40000, photons_per_radiance=20000,
@@ -342,7 +342,7 @@ def test_camera_processing_of_a_grey_scene(rng):
 
 
 def test_jpeg_compression_changes_the_image(rng):
-    from render.sensor_model import SensorModel
+    from kembla.render.sensor_model import SensorModel
     flat = np.zeros((64, 64))
     flat[20:40, 20:40] = 1.0
     plain, _ = SensorModel(bits=8, gain_dn_per_e=0.01).expose(flat, np.random.default_rng(1))
@@ -356,7 +356,7 @@ def test_exr_output(tmp_path):
     text = STUDY.read_text().replace("crop = true", "crop = true\nexr = true").replace("n = 8", "n = 2")
     p = tmp_path / "s.toml"
     p.write_text(text)
-    r = subprocess.run([sys.executable, "-m", "experiments.cli", "render", str(p), "--out", str(tmp_path / "o"),
+    r = subprocess.run([sys.executable, "-m", "kembla.experiments.cli", "render", str(p), "--out", str(tmp_path / "o"),
                         "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 0, r.stderr
     exr = sorted((tmp_path / "o" / "images").glob("*.exr"))
@@ -426,7 +426,7 @@ def test_flat_faces_render_flat_and_curved_meshes_smooth(tmp_path, renderer_cls)
     # facet normal is up to 7.5° from the normal interpolated between the vertices
     d = _surface_scene(tmp_path, "cylinder", "radius = 0.5\nheight = 1.5\ncentre = [0.0, 0.0, 0.0]",
                        "[0.0, -3.0, 0.0]", ["1, 0.0, -0.5, 0.6, 0, -1, 0"])
-    from adjust.design.objects import cylinder
+    from kembla.adjust.design.objects import cylinder
     d.object_mesh = cylinder(0.5, 1.5, sections=24)
     st, cam = d.stations[0], d.cameras["face"].camera
     img = Renderer(d, s).render_image(cam, st.R, st.X0, 1)
@@ -457,7 +457,7 @@ def test_retro_targets_follow_the_sheeting_model(tmp_path, renderer_cls):
     R_A(α, β) · I / d² / cos θ_v of render.retro_sheeting within 2 %; a dark ring
     (``ring_diameter``) shows around each target on a white object."""
     Renderer, RenderSettings = renderer_cls
-    from render.retro_sheeting import RetroSheeting
+    from kembla.render.retro_sheeting import RetroSheeting
     sheet = RetroSheeting()
     c45 = np.sqrt(0.5)
     d = _surface_scene(tmp_path, "box", "extents = [2.0, 2.0, 0.2]\ncentre = [0.0, 0.0, -0.1]", "[0.0, 0.0, 3.0]",

@@ -59,11 +59,11 @@ def demo(tmp_path_factory):
     """``kembla demo`` run once in this process; the report's arguments are kept for
     rebuilding the page with pieces missing."""
     pytest.importorskip("mitsuba")
-    from render.variant import choose_variant
+    from kembla.render.variant import choose_variant
     if choose_variant().startswith("scalar"):
         pytest.skip("Mitsuba's scalar variant only: too slow for this test")
-    import experiments.report as report
-    from experiments.cli import main
+    import kembla.experiments.report as report
+    from kembla.experiments.cli import main
     out = tmp_path_factory.mktemp("demo")
     kept = {}
     original = report.write_report
@@ -166,7 +166,7 @@ def test_labels_and_the_total_timing(demo):
 
 
 def test_missing_pieces_say_so_in_one_line(demo, tmp_path):
-    from experiments.report import build_html
+    from kembla.experiments.report import build_html
     res = copy.copy(demo["res"])
     res.arrays = {k: v for k, v in res.arrays.items() if not k.startswith("eo_")}
     res.summary = {k: v for k, v in res.summary.items() if k != "timing_s"}

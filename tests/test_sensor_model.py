@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from adjust.errors import InputError
-from render.sensor_model import SensorModel
+from kembla.adjust.errors import InputError
+from kembla.render.sensor_model import SensorModel
 
 
 def test_photon_transfer_curve_recovers_gain_and_read_noise(rng):

@@ -16,13 +16,13 @@ STUDIES = ROOT / "studies"
 
 
 def kembla(*args, timeout=900):
-    return subprocess.run([sys.executable, "-m", "experiments.cli", *map(str, args)], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "kembla.experiments.cli", *map(str, args)], capture_output=True, text=True,
                           cwd=ROOT, timeout=timeout)
 
 
 def needs_fast_renderer():
     pytest.importorskip("mitsuba")
-    from render.variant import choose_variant
+    from kembla.render.variant import choose_variant
     if choose_variant().startswith("scalar"):
         pytest.skip("Mitsuba's scalar variant only: too slow for this test")
 

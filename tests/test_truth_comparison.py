@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from adjust.bundle import SolverOptions, adjust
-from adjust.covariance import Cofactors
-from adjust.datum import DatumSpec
-from adjust.rotation import rotation_from_vector
-from adjust.simulate import convergent_network
-from experiments.truth_comparison import align_to_truth, compare_points, error_budget, mean_nees_interval, verdict
+from kembla.adjust.bundle import SolverOptions, adjust
+from kembla.adjust.covariance import Cofactors
+from kembla.adjust.datum import DatumSpec
+from kembla.adjust.rotation import rotation_from_vector
+from kembla.adjust.simulate import convergent_network
+from kembla.experiments.truth_comparison import align_to_truth, compare_points, error_budget, mean_nees_interval, verdict
 
 
 def _solve(k, n_points=60):
@@ -109,7 +109,7 @@ def test_error_budget_normalises_by_the_full_covariance():
 def correlated_draws():
     """One weak network (four images, 150 points: strongly correlated point errors),
     its observation noise drawn 40 times, each adjusted and compared."""
-    from adjust.simulate import default_camera, simulate_observations
+    from kembla.adjust.simulate import default_camera, simulate_observations
     sim = convergent_network(np.random.default_rng([6, 0]), n_images=4, n_points=150)
     out = []
     for k in range(40):

@@ -8,11 +8,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from adjust.bundle import SolverOptions
-from adjust.datum import DatumSpec
-from adjust.simulate import convergent_network, default_camera, simulate_observations
-from adjust.snooping import snoop
-from adjust.variance_components import estimate_components, snoop_with_components
+from kembla.adjust.bundle import SolverOptions
+from kembla.adjust.datum import DatumSpec
+from kembla.adjust.simulate import convergent_network, default_camera, simulate_observations
+from kembla.adjust.snooping import snoop
+from kembla.adjust.variance_components import estimate_components, snoop_with_components
 
 SIGMA = 0.1
 SOLVER = SolverOptions(tolerance=1e-9)
@@ -96,7 +96,7 @@ def test_kembla_adjust_writes_the_components(tmp_path):
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from networks import write_project_files
 
-    from experiments.cli import main
+    from kembla.experiments.cli import main
 
     def read_table(path):
         import csv
@@ -150,7 +150,7 @@ def test_the_weights_do_not_move_a_correct_model():
     """With the functional model right, the estimated weights change the interior
     orientation and the points by less than their sigmas would allow (the difference of
     two unbiased estimates); on the real DBAT data they move it by 9 (test_blunders_dbat)."""
-    from adjust.variance_components import weight_sensitivity
+    from kembla.adjust.variance_components import weight_sensitivity
     for seed in (0, 3):
         net, initial, s, t = heterogeneous(seed)
         comp, sol = estimate_components(net, initial, DatumSpec("free"), SOLVER, ("point", "image"))

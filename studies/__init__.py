@@ -1,0 +1,1 @@
+"""The shipped studies, installed as package data (kembla.shipped)."""

@@ -145,7 +145,7 @@ def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
            options: SolverOptions | None = None, progress=None) -> Solution:
     """Adjust ``net`` from the approximations ``initial``.
 
-    ``datum``: free network (inner constraints, default) or absolute (control etc.).
+    ``datum``: free network (inner constraints, default) or "control" (control, fixed coordinates etc.).
     ``progress``: optional callable(iteration, cost, step) for reporting.
     """
     datum = datum or DatumSpec()
@@ -191,7 +191,7 @@ def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
                 raise AdjustmentError(f"iteration {iterations}: no step lowers the sum of squared residuals "
                                       + (f"({why})" if why else "(diverging; check approximate values)"))
             lam = 1e-4 if lam == 0 else lam * 10
-        predicted = float(lin.K1 @ dx1 + (lin.K2 * dx2).sum())  # ΔᵀNΔ for λ = 0
+        predicted = float(lin.rhs1 @ dx1 + (lin.rhs2 * dx2).sum())  # ΔᵀNΔ for λ = 0
         step = np.sqrt(max(predicted, 0.0) / n_unk)
         st, lin = new, trial
         history.append(lin.cost)

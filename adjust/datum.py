@@ -39,12 +39,17 @@ MOTION_NAMES = ("translation X", "translation Y", "translation Z",
 
 @dataclass
 class DatumSpec:
-    """``kind``: "free" (inner constraints) or "absolute" (defined by control, fixed
-    coordinates and other observations). ``inner_points``: indices of the points the
-    inner constraints run over (None: all points)."""
+    """``kind``: "free" (inner constraints) or "control" (defined by control, fixed
+    coordinates and other observations), as the project file's ``[datum] type`` says.
+    ``inner_points``: indices of the points the inner constraints run over (None: all
+    points)."""
 
     kind: str = "free"
     inner_points: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.kind not in ("free", "control"):
+            raise ValueError(f"datum kind must be 'free' or 'control', got {self.kind!r}")
 
 
 def _motion(xyz: np.ndarray, centre: np.ndarray, scale: bool) -> np.ndarray:

@@ -4,12 +4,12 @@ With unknowns X1 (camera parameters and coupled points) and X2 (independent poin
 blocks), the normal equations are (Marshall 1989 eq. 4.10; Ali & Brandenberger 1981
 eq. 29-30)::
 
-    | N1   N̄  | |X1|   |K1|
-    | N̄ᵀ   N2 | |X2| = |K2|,     N2 = diag(N2_j) with 3x3 blocks.
+    | N1   N̄  | |X1|   |rhs1|
+    | N̄ᵀ   N2 | |X2| = |rhs2|,     N2 = diag(N2_j) with 3x3 blocks.
 
 The point blocks are eliminated (eq. 4.11) to give the reduced normals
-``S = N1 - N̄ N2⁻¹ N̄ᵀ`` and ``k = K1 - N̄ N2⁻¹ K2``; after solving for X1 each point is
-back-substituted, ``X2_j = N2_j⁻¹ (K2_j - N̄_jᵀ X1)`` (eq. 4.12). Everything is formed
+``S = N1 - N̄ N2⁻¹ N̄ᵀ`` and ``k = rhs1 - N̄ N2⁻¹ rhs2``; after solving for X1 each point is
+back-substituted, ``X2_j = N2_j⁻¹ (rhs2_j - N̄_jᵀ X1)`` (eq. 4.12). Everything is formed
 from per-observation Jacobians with vectorised scatter-adds; N̄ is held dense
 (n1 x 3 n2), which is what makes the reduction one matrix product.
 """
@@ -91,8 +91,8 @@ class Linearisation:
     N1: np.ndarray      # (n1, n1)
     Nbar: np.ndarray    # (n1, 3 n2)
     N2: np.ndarray      # (n2, 3, 3)
-    K1: np.ndarray      # (n1,)
-    K2: np.ndarray      # (n2, 3)
+    rhs1: np.ndarray    # (n1,) right-hand side of the camera block
+    rhs2: np.ndarray    # (n2, 3) right-hand sides of the point blocks
     cost: float         # sum of squared whitened residuals
     image: dict         # output of collinearity.image_equations
     groups: list        # auxiliary Group list
@@ -130,7 +130,7 @@ def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
         JtJ[j] = seg.T @ seg
         Jte[j] = seg.T @ es[2 * starts[j]:2 * starts[j + 1]]
     N1 = scatter_square(n1, idx_img, JtJ)
-    K1 = -scatter_vector(n1, idx_img.ravel(), Jte.ravel())
+    rhs1 = -scatter_vector(n1, idx_img.ravel(), Jte.ravel())
     # observations of coupled points: their point columns live in X1
     cp = slot < 0
     if cp.any():
@@ -139,25 +139,25 @@ def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
         full = np.einsum("mri,mrj->mij", J19, J19)
         full[:, :16, :16] = 0.0
         N1 += scatter_square(n1, idx19, full)
-        K1 -= scatter_vector(n1, idx19[:, 16:].ravel(), np.einsum("mri,mr->mi", J19[:, :, 16:], e[cp]).ravel())
+        rhs1 -= scatter_vector(n1, idx19[:, 16:].ravel(), np.einsum("mri,mr->mi", J19[:, :, 16:], e[cp]).ravel())
     # other observation groups
     for g in groups:
         N1 += scatter_square(n1, g.idx, np.einsum("kri,krj->kij", g.J, g.J))
-        K1 -= scatter_vector(n1, g.idx.ravel(), np.einsum("kri,kr->ki", g.J, g.e).ravel())
+        rhs1 -= scatter_vector(n1, g.idx.ravel(), np.einsum("kri,kr->ki", g.J, g.e).ravel())
     # point blocks Σ J_ptᵀ J_pt and N̄ = Σ J16ᵀ J_pt, from one transposed copy
     up, su = struct["up"], struct["su"]
     Ju, eu = (J, e) if struct["all_up"] else (J[up], e[up])
     JT = np.swapaxes(Ju, 1, 2)  # (m_u, 19, 2), a view
     Jp = Ju[:, :, 16:]
     N2 = group_sum(struct["by_point"], n2, JT[:, 16:, :] @ Jp)
-    K2 = -group_sum(struct["by_point"], n2, (JT[:, 16:, :] @ eu[:, :, None])[:, :, 0])
+    rhs2 = -group_sum(struct["by_point"], n2, (JT[:, 16:, :] @ eu[:, :, None])[:, :, 0])
     if len(cslots):
         N2 += group_sum(cslots, n2, np.einsum("kri,krj->kij", cJ, cJ))
-        K2 -= group_sum(cslots, n2, np.einsum("kri,kr->ki", cJ, ce))
+        rhs2 -= group_sum(cslots, n2, np.einsum("kri,kr->ki", cJ, ce))
     fixed_slots = ix.point_fixed[ix.slot_points]  # (n2, 3)
     diag = np.einsum("kii->ki", N2)
     diag[fixed_slots] = 1.0  # held coordinates: identity rows, zero right-hand side
-    K2[fixed_slots] = 0.0
+    rhs2[fixed_slots] = 0.0
     cross = JT[:, :16, :] @ Jp  # (m_u, 16, 3)
     # exterior rows: unique per (image, point) pair, so they are assigned, image by image
     Nbar = np.zeros((n1, n2, 3))
@@ -173,7 +173,7 @@ def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
         kk = np.flatnonzero(ix.io[b] >= 0)
         Nbar[ix.io[b, kk]] += np.transpose(io_sum[b][:, kk, :], (1, 0, 2))
     Nbar = Nbar.reshape(n1, 3 * n2)
-    return Linearisation(N1, Nbar, N2, K1, K2, cost, img, groups, ce)
+    return Linearisation(N1, Nbar, N2, rhs1, rhs2, cost, img, groups, ce)
 
 
 class SingularPointBlocks(ValueError):
@@ -217,12 +217,12 @@ def reduce_normals(lin: Linearisation, damping: float = 0.0) -> Reduced:
     Nb = lin.Nbar.reshape(n1, n2, 3)
     B = M @ np.transpose(Nb, (1, 2, 0))  # (n2, 3, n1) = N2_j⁻¹ N̄_jᵀ
     S = N1 - lin.Nbar @ B.reshape(3 * n2, n1)
-    MK2 = np.einsum("kab,kb->ka", M, lin.K2)
-    k = lin.K1 - lin.Nbar @ MK2.ravel()
+    M_rhs2 = np.einsum("kab,kb->ka", M, lin.rhs2)
+    k = lin.rhs1 - lin.Nbar @ M_rhs2.ravel()
     return Reduced(S, k, M, B)
 
 
 def back_substitute(lin: Linearisation, red: Reduced, dx1: np.ndarray) -> np.ndarray:
-    """Point corrections X2_j = N2_j⁻¹ (K2_j - N̄_jᵀ X1) (Marshall 1989 eq. 4.12), (n2, 3)."""
-    MK2 = np.einsum("kab,kb->ka", red.M, lin.K2)
-    return MK2 - np.einsum("kap,p->ka", red.B, dx1)
+    """Point corrections X2_j = N2_j⁻¹ (rhs2_j - N̄_jᵀ X1) (Marshall 1989 eq. 4.12), (n2, 3)."""
+    M_rhs2 = np.einsum("kab,kb->ka", red.M, lin.rhs2)
+    return M_rhs2 - np.einsum("kap,p->ka", red.B, dx1)

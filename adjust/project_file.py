@@ -339,7 +339,7 @@ def load_project(path) -> Project:
             ctx.fail("[output] field 'distances'", f"entries must be [point id, point id] of observed points, got {entry!r}")
         pairs.append((point_index[str(entry[0])], point_index[str(entry[1])]))
     units = str(doc.get("project", {}).get("units", "m"))
-    return Project(path, net, known_xyz, known, initial_eo, DatumSpec("free" if dtype == "free" else "absolute", inner),
+    return Project(path, net, known_xyz, known, initial_eo, DatumSpec("free" if dtype == "free" else "control", inner),
                    solver, space, cov, joint, check_points, units, pairs, reliability_options(ctx, doc),
                    variance_component_options(ctx, doc))
 

@@ -62,7 +62,7 @@ def main():
     import mitsuba as mi
     from kembla.render.reference_sensor import perspective_props
     from kembla.render.scene import scene_dict
-    from kembla.render.study import windows_for
+    from kembla.render.photographs import windows_for
     from kembla.render.truth import target_truth
     cam = d.cameras["cam"].camera
     st = d.stations[0]

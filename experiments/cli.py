@@ -151,7 +151,7 @@ def _progress_bar(quiet: bool):
 
 
 def _render(args) -> int:
-    from kembla.render.study import render_study
+    from kembla.render.photographs import render_study
 
     progress = _progress_bar(args.quiet)
 

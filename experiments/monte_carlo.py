@@ -53,7 +53,7 @@ def draw_radiance(plan, radiance: dict, ctx, draw: int):
     sampling noise's variance as a share of the sensor's noise variance, over the
     rendered pixels (half the mean squared difference to the study's own render)."""
     from kembla.render.sensor_model import SensorModel
-    from kembla.render.study import render_seed
+    from kembla.render.photographs import render_seed
     sensor = SensorModel.from_dict(plan.settings.sensor)
     to_e = sensor.quantum_efficiency * sensor.photons_per_radiance
     r = _renderer(plan)
@@ -72,7 +72,7 @@ def one_draw(ctx, radiance: dict, sensor, draw: int, plan, redraw: bool = True) 
     """Render (with ``redraw``), expose, measure, adjust and compare draw ``draw`` (runs
     on a worker)."""
     from dataclasses import replace
-    from kembla.render.study import noise_seed
+    from kembla.render.photographs import noise_seed
     from .study import measure_and_adjust
     render_noise = np.nan
     if redraw:
@@ -178,7 +178,7 @@ def run_draws(ctx, radiance_files: dict, folder: Path, n: int, scheduler: str | 
               workers: int | None = None, progress=lambda *a: None, say=lambda *a: None) -> dict:
     """Run the draws still missing in ``folder``; returns the summary and the results."""
     from kembla.render.sensor_model import SensorModel
-    from kembla.render.study import RenderPlan, load_settings
+    from kembla.render.photographs import RenderPlan, load_settings
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path_of = {k: folder / f"draw-{k:04d}.npz" for k in range(n)}

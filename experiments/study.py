@@ -1,6 +1,6 @@
 """``kembla study STUDY.toml --out DIR``: the verification loop (docs/study.md).
 
-1. render the images (``render.study``, cached), 2. measure them (``measure.run``),
+1. render the images (``render.photographs``, cached), 2. measure them (``measure.run``),
 3. adjust them with the study's datum and self-calibration (``kembla adjust``'s own
 code, through a project file written to ``DIR/adjust/project.toml`` that can be rerun
 by hand), 4. compare with truth (``experiments.truth_comparison``).
@@ -285,7 +285,7 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
     """The whole loop; returns the summary written to ``DIR/summary.json``."""
     import time
     from kembla.adjust.results_files import build_results, write_results
-    from kembla.render.study import render_study
+    from kembla.render.photographs import render_study
     t0 = time.perf_counter()
     out = Path(out)
     study_path = Path(study_path)

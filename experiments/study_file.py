@@ -203,7 +203,7 @@ def build_context(study_path, render_dir) -> StudyContext:
     from kembla.adjust.design.design_file import load_design
     from kembla.measure.identify import Approximation
     from kembla.measure.background import NoiseModel
-    from kembla.render.study import load_settings
+    from kembla.render.photographs import load_settings
     study_path = Path(study_path)
     design = load_design(study_path)
     settings = load_settings(study_path)

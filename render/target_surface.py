@@ -164,10 +164,10 @@ def _plugin_class():
             self.layout, self.materials = _REGISTRY[props.get("key", "default")]
             L, m = self.layout, self.materials
             if jit:
-                def f(a):
+                def floats(a):
                     return mi.Float(np.ascontiguousarray(a, np.float32))
-                self.c = [f(L.centres[:, a]) for a in range(3)]
-                self.n = [f(L.normals[:, a]) for a in range(3)]
+                self.c = [floats(L.centres[:, a]) for a in range(3)]
+                self.n = [floats(L.normals[:, a]) for a in range(3)]
                 self.start, self.count = mi.UInt32(L.start), mi.UInt32(L.count)
                 self.items = mi.UInt32(L.items)
             diffuse = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide

@@ -38,7 +38,7 @@ def test_invariants_free_versus_minimal_constraints(rng, scale_bar):
     net = _with_scale_bar(sim, rng) if scale_bar else sim.net
     free = adjust(net, sim.initial, DatumSpec("free"), TIGHT)
     mini_net = _minimal(net, sim.initial, scale_bar)
-    mini = adjust(mini_net, sim.initial, DatumSpec("absolute"), TIGHT)
+    mini = adjust(mini_net, sim.initial, DatumSpec("control"), TIGHT)
     assert int(mini_net.fixed_coordinates.sum()) == (6 if scale_bar else 7)
     assert free.datum_defect == (6 if scale_bar else 7) and mini.datum_defect == 0
     assert free.redundancy == mini.redundancy
@@ -101,7 +101,7 @@ def test_inner_constraint_cofactors_equal_dense_bordered_inverse(rng, subset):
 def test_absolute_datum_cofactors_equal_dense_inverse(rng):
     from networks import kitchen_sink
     net, truth, initial, _ = kitchen_sink(rng, n_points=18)
-    sol = adjust(net, initial, DatumSpec("absolute"), TIGHT)
+    sol = adjust(net, initial, DatumSpec("control"), TIGHT)
     cf = Cofactors(sol)
     xy, cov = net.observations_mm()
     J = analytic_jacobian(net, sol.state, cf.ix, xy, cov)
@@ -125,10 +125,10 @@ def test_absolute_datum_cofactors_equal_dense_inverse(rng):
 def test_datum_defect_is_named(rng):
     sim = convergent_network(rng, n_points=20)
     with pytest.raises(AdjustmentError, match="datum defect of 7"):
-        adjust(sim.net, sim.initial, DatumSpec("absolute"))
+        adjust(sim.net, sim.initial, DatumSpec("control"))
     with pytest.raises(AdjustmentError, match="datum defect of 6"):
-        adjust(_with_scale_bar(sim, rng), sim.initial, DatumSpec("absolute"))
+        adjust(_with_scale_bar(sim, rng), sim.initial, DatumSpec("control"))
     one = replace(sim.net, control_point=np.array([0]), control_xyz=sim.truth.xyz[:1],
                   control_cov=np.eye(3)[None] * 1e-6)
     with pytest.raises(AdjustmentError, match="datum defect of 4 .*rotation"):
-        adjust(one, sim.initial, DatumSpec("absolute"))
+        adjust(one, sim.initial, DatumSpec("control"))

@@ -63,7 +63,7 @@ def test_absolute_datum_with_all_observation_kinds_matches_monte_carlo(rng):
     errors, Q = [], None
     for _ in range(DRAWS):
         net = redraw_all(net0, truth, cams, 0.1, rng)
-        sol = adjust(net, truth, DatumSpec("absolute"), SolverOptions(tolerance=1e-8))
+        sol = adjust(net, truth, DatumSpec("control"), SolverOptions(tolerance=1e-8))
         if Q is None:
             cf = Cofactors(sol)
             Q = cf.point_blocks()

@@ -43,7 +43,7 @@ def test_two_cameras_and_per_image_interior_orientation(rng):
     assert net.n_blocks == 5  # camera A, and one block per image of camera B
     initial = truth.copy()
     initial.io[:, 0] *= 1.001
-    sol = adjust(net, initial, DatumSpec("absolute"), SolverOptions(tolerance=1e-10))
+    sol = adjust(net, initial, DatumSpec("control"), SolverOptions(tolerance=1e-10))
     assert sol.converged
     cf = Cofactors(sol)
     Q = cf.params()

@@ -52,7 +52,7 @@ datum = "free"
 def sheet(tmp_path_factory):
     pytest.importorskip("mitsuba")
     from kembla.render.renderer import Renderer, RenderSettings
-    from kembla.render.study import windows_for
+    from kembla.render.photographs import windows_for
     from kembla.render.truth import image_centroid, rim_ellipse, target_truth
     from kembla.render.variant import choose_variant
     if choose_variant().startswith("scalar"):

@@ -61,7 +61,7 @@ def test_observed_orientations_define_the_datum(tmp_path, rng, angles):
     assert main(["adjust", str(tmp_path / "p.toml"), "--out", str(out), "--quiet"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["converged"] and 0.8 < s["sigma0"] < 1.2
-    assert s["datum"]["type"] == "absolute"
+    assert s["datum"]["type"] == "control"
     pts = np.genfromtxt(out / "points.csv", delimiter=",", names=True, dtype=None, encoding=None)
     xyz = np.stack([pts["X"], pts["Y"], pts["Z"]], 1)
     sig = np.stack([pts["sigma_X"], pts["sigma_Y"], pts["sigma_Z"]], 1)

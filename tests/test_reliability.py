@@ -39,7 +39,7 @@ def test_residual_cofactor_blocks_equal_the_dense_ones(kind):
         net, initial, datum = sim.net, sim.initial, DatumSpec("free")
     else:
         net, truth, initial, _ = kitchen_sink(rng, n_points=30)
-        datum = DatumSpec("absolute")
+        datum = DatumSpec("control")
     sol = adjust(net, initial, datum, SolverOptions(tolerance=1e-9))
     R, _ = residual_cofactor_blocks(sol, Cofactors(sol))
     Rd, full = _dense_R(sol)
@@ -89,7 +89,7 @@ def test_external_reliability_is_the_effect_of_the_mdb_on_the_point():
     an observation moves its point by the predicted effect (first order), and no
     function of the unknowns by more than δ̄ of its sigma."""
     net, truth, initial, _ = kitchen_sink(np.random.default_rng(12), n_points=30)
-    datum = DatumSpec("absolute")
+    datum = DatumSpec("control")
     sol = adjust(net, initial, datum, SolverOptions(tolerance=1e-10))
     rel = reliability(sol)
     i, a = 17, 0
@@ -121,7 +121,7 @@ def test_control_redundancy_numbers_close_the_redundancy():
     """Image and control observations only: their redundancy numbers sum to the
     redundancy, each between 0 and 1."""
     net, initial = _controlled(40)
-    sol = adjust(net, initial, DatumSpec("absolute"), SolverOptions(tolerance=1e-10))
+    sol = adjust(net, initial, DatumSpec("control"), SolverOptions(tolerance=1e-10))
     rel = reliability(sol)
     c = rel.control
     assert c is not None and c.redundancy.shape == (8, 3)
@@ -133,7 +133,7 @@ def test_control_mdb_moves_its_w_test_by_delta0():
     """One MDB added to a control coordinate raises that coordinate's w by δ0 (the
     non-centrality the MDB is defined by), to first order."""
     net, initial = _controlled(41)
-    datum, solver = DatumSpec("absolute"), SolverOptions(tolerance=1e-11)
+    datum, solver = DatumSpec("control"), SolverOptions(tolerance=1e-11)
     sol = adjust(net, initial, datum, solver)
     rel = reliability(sol)
     for k, a in [(2, 0), (5, 2)]:
@@ -150,11 +150,11 @@ def test_a_wrong_control_coordinate_is_named_not_rejected():
     clean control none is listed."""
     from kembla.adjust.results_files import build_results
     net, initial = _controlled(42)
-    clean = build_results(adjust(net, initial, DatumSpec("absolute"), SolverOptions(tolerance=1e-10)))
+    clean = build_results(adjust(net, initial, DatumSpec("control"), SolverOptions(tolerance=1e-10)))
     assert clean.summary["reliability"]["control"]["above_boundary"] == []
     xyz = net.control_xyz.copy()
     xyz[3, 2] += 10 * np.sqrt(net.control_cov[3, 2, 2])
-    sol = adjust(replace(net, control_xyz=xyz), initial, DatumSpec("absolute"), SolverOptions(tolerance=1e-10))
+    sol = adjust(replace(net, control_xyz=xyz), initial, DatumSpec("control"), SolverOptions(tolerance=1e-10))
     res = build_results(sol)
     c = res.summary["reliability"]["control"]
     worst = max(c["above_boundary"], key=lambda b: b["statistic"])
@@ -177,7 +177,7 @@ def test_every_observation_kind_closes_the_redundancy():
     numbers together sum to the redundancy. Also in a free network with scale bars,
     where the cofactors carry an index of their own."""
     net, truth, initial, _ = kitchen_sink(np.random.default_rng(12), n_points=30)
-    sol = adjust(net, initial, DatumSpec("absolute"), SolverOptions(tolerance=1e-10))
+    sol = adjust(net, initial, DatumSpec("control"), SolverOptions(tolerance=1e-10))
     rel = reliability(sol)
     assert {g.name for g in rel.auxiliary} == {"position", "attitude", "distance", "interior"}
     assert _all_redundancy(rel) == pytest.approx(sol.redundancy, abs=1e-6)
@@ -196,7 +196,7 @@ def test_every_observation_kind_closes_the_redundancy():
 def test_scale_bar_mdb_moves_its_w_test_by_delta0_and_a_wrong_centre_is_named():
     from kembla.adjust.results_files import build_results
     net, truth, initial, _ = kitchen_sink(np.random.default_rng(12), n_points=30)
-    datum, solver = DatumSpec("absolute"), SolverOptions(tolerance=1e-11)
+    datum, solver = DatumSpec("control"), SolverOptions(tolerance=1e-11)
     sol = adjust(net, initial, datum, solver)
     rel = reliability(sol)
     dist = next(g for g in rel.auxiliary if g.name == "distance")

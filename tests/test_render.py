@@ -153,7 +153,7 @@ def test_distorted_target_centroids_match_the_truth(tmp_path, renderer_cls, diam
 
 def test_crop_windows_equal_the_full_frame(renderer_cls):
     Renderer, RenderSettings = renderer_cls
-    from kembla.render.study import windows_for
+    from kembla.render.photographs import windows_for
     from kembla.render.truth import target_truth
     d = load_design(STUDY)
     s = RenderSettings(spp=64)

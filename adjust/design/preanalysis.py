@@ -77,7 +77,7 @@ def _with_datum(design, net, truth, remap, datum):
         if not held.any():
             held = auto_minimal_constraints(truth.xyz, np.ones(net.n_points, bool), net.obs_point,
                                             bool(design.scale_bars))
-        return _bars(design, replace(net, fixed_coordinates=held), truth, remap), DatumSpec("absolute")
+        return _bars(design, replace(net, fixed_coordinates=held), truth, remap), DatumSpec("control")
     cp = remap[design.control]
     cp = cp[cp >= 0]
     if design.control_sigma is None:
@@ -87,7 +87,7 @@ def _with_datum(design, net, truth, remap, datum):
     else:
         out = replace(net, fixed_coordinates=held, control_point=cp, control_xyz=truth.xyz[cp],
                       control_cov=np.repeat((design.control_sigma ** 2 * np.eye(3))[None], len(cp), 0))
-    return _bars(design, out, truth, remap), DatumSpec("absolute")
+    return _bars(design, out, truth, remap), DatumSpec("control")
 
 
 def _bars(design, net, truth, remap):

@@ -43,6 +43,18 @@ IO_UNITS: dict[str, str] = {
 INVERSE_ITERATIONS = 8
 
 
+def pixel_to_image(u, v, width_px, height_px, px, py):
+    """Pixel (u, v) -> image coordinates (x, y) in mm, the one home of the mapping
+    (docs/conventions.md): u right and v down from the top-left corner of the first
+    pixel, x right and y up from the format centre. Any numeric type (numpy, Dr.Jit)."""
+    return (u - 0.5 * width_px) * px, (0.5 * height_px - v) * py
+
+
+def image_to_pixel(x, y, width_px, height_px, px, py):
+    """Image coordinates (x, y) in mm -> pixel (u, v): the inverse of :func:`pixel_to_image`."""
+    return x / px + 0.5 * width_px, 0.5 * height_px - y / py
+
+
 @dataclass(frozen=True)
 class Camera:
     """Interior orientation and sensor geometry of one camera.
@@ -84,13 +96,11 @@ class Camera:
     # -- pixels <-> image coordinates -----------------------------------------------
     def pixel_to_image(self, u, v):
         """Pixel (u, v) -> image coordinates (x, y) in mm (origin at the format centre)."""
-        px, py = self.pixel_pitch_mm
-        return (u - 0.5 * self.width_px) * px, (0.5 * self.height_px - v) * py
+        return pixel_to_image(u, v, self.width_px, self.height_px, *self.pixel_pitch_mm)
 
     def image_to_pixel(self, x, y):
         """Image coordinates (x, y) in mm -> pixel (u, v)."""
-        px, py = self.pixel_pitch_mm
-        return x / px + 0.5 * self.width_px, 0.5 * self.height_px - y / py
+        return image_to_pixel(x, y, self.width_px, self.height_px, *self.pixel_pitch_mm)
 
     # -- the model ----------------------------------------------------------------------
     def ideal_from_measured(self, x, y):

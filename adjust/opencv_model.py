@@ -36,7 +36,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .camera import Camera, correction_basis
+from .camera import Camera, correction_basis, pixel_to_image
+
+# OpenCV counts pixels from the first pixel's centre, kembla from its corner: u_cv = u − ½
+OPENCV_PIXEL_CENTRE = 0.5
 
 #: Newton iterations when inverting OpenCV's distortion (quadratic convergence).
 UNDISTORT_ITERATIONS = 20
@@ -140,7 +143,7 @@ def project_opencv(ocv: OpenCVCamera, points_cam_ours) -> np.ndarray:
     p = np.asarray(points_cam_ours, dtype=float)
     fx, fy, cx, cy, s = _intrinsics(ocv.K)
     xd, yd = _distort(-p[..., 0] / p[..., 2], p[..., 1] / p[..., 2], _distortion(ocv.dist))
-    return np.stack([fx * xd + s * yd + cx + 0.5, fy * yd + cy + 0.5], axis=-1)
+    return np.stack([fx * xd + s * yd + cx + OPENCV_PIXEL_CENTRE, fy * yd + cy + OPENCV_PIXEL_CENTRE], axis=-1)
 
 
 def to_opencv(camera: Camera, grid=(41, 31), skew: bool = False) -> OpenCVCamera:
@@ -159,13 +162,14 @@ def to_opencv(camera: Camera, grid=(41, 31), skew: bool = False) -> OpenCVCamera
     W, H = cam.width_px, cam.height_px
     fx, fy = cam.c / ((1.0 + cam.B1) * px), cam.c / py
     s = fx * cam.B2 if skew else 0.0
-    cx, cy = cam.xp / px + 0.5 * W - 0.5, 0.5 * H - 0.5 - cam.yp / py
+    cx, cy = np.subtract(cam.image_to_pixel(cam.xp, cam.yp), OPENCV_PIXEL_CENTRE)
     u, v = _grid(W, H, grid)
     xi, yi = cam.ideal_from_measured(*cam.pixel_to_image(u, v))
     xn, yn = xi / cam.c, -yi / cam.c
     bx, by = _ocv_basis(xn, yn)
     A = np.concatenate([fx * bx + s * by, fy * by])
-    b = np.concatenate([u - 0.5 - cx - fx * xn - s * yn, v - 0.5 - cy - fy * yn])
+    uc, vc = u - OPENCV_PIXEL_CENTRE, v - OPENCV_PIXEL_CENTRE
+    b = np.concatenate([uc - cx - fx * xn - s * yn, vc - cy - fy * yn])
     K = np.array([[fx, s, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     ocv = OpenCVCamera(K, _lstsq(A, b), W, H)
     err = _errors(project_opencv(ocv, _rays(xn, yn)), u, v)
@@ -189,12 +193,13 @@ def from_opencv(K, dist, width_px, height_px, pixel_pitch_mm, grid=(41, 31)):
     W, H = int(width_px), int(height_px)
     c = fy * py
     B1, B2 = c / (fx * px) - 1.0, s / fx
-    xp, yp = (cx + 0.5 - 0.5 * W) * px, (0.5 * H - 0.5 - cy) * py
+    xp, yp = pixel_to_image(cx + OPENCV_PIXEL_CENTRE, cy + OPENCV_PIXEL_CENTRE, W, H, px, py)
     cam = Camera(c=float(c), width_px=W, height_px=H, pixel_pitch_mm=(float(px), float(py)),
                  xp=float(xp), yp=float(yp), B1=float(B1), B2=float(B2))
     u, v = _grid(W, H, grid)
-    yd = (v - 0.5 - cy) / fy
-    xn, yn = _undistort((u - 0.5 - cx - s * yd) / fx, yd, d)
+    uc, vc = u - OPENCV_PIXEL_CENTRE, v - OPENCV_PIXEL_CENTRE
+    yd = (vc - cy) / fy
+    xn, yn = _undistort((uc - cx - s * yd) / fx, yd, d)
     x, y = cam.pixel_to_image(u, v)
     xb, yb = x - xp, y - yp
     bx, by = _our_basis(xb, yb)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from kembla.adjust.camera import correction
+from kembla.adjust.camera import correction, pixel_to_image
 
 _REGISTRY: dict[str, "KemblaSensor"] = {}
 
@@ -110,8 +110,8 @@ class KemblaSensor(mi.Sensor):
     def _ray(self, u, v, time, sample3):
         """The ray of pixel position (u, v): pixel -> measured mm -> ideal (correction) -> world."""
         p = self.values
-        xb = (u - 0.5 * p["W"]) * p["px"] - p["xp"]
-        yb = (0.5 * p["H"] - v) * p["py"] - p["yp"]
+        x, y = pixel_to_image(u, v, p["W"], p["H"], p["px"], p["py"])
+        xb, yb = x - p["xp"], y - p["yp"]
         dx, dy = correction(xb, yb, p["K1"], p["K2"], p["K3"], p["P1"], p["P2"], p["B1"], p["B2"])
         cx, cy, cz = xb + dx, yb + dy, -p["c"]  # ray direction in the camera frame
         ox, oy = mi.Float(0.0), mi.Float(0.0)

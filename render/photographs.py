@@ -2,7 +2,7 @@
 ``[render]`` section, docs/render.md).
 
 Writes ``DIR/images/<image id>.png`` (16-bit), ``DIR/truth/cameras.json`` and
-``DIR/truth/targets.csv`` (columns of ../shared/DESIGN.md). Noiseless renders are kept
+``DIR/truth/targets.csv`` (its columns in docs/render.md). Noiseless renders are kept
 in ``DIR/cache/`` under a hash of everything that affects their pixels, so a rerun
 reuses finished images and an interrupted run resumes; the sensor noise is applied
 afterwards from its own seed. Same inputs, same seed: same bytes.

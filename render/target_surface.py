@@ -183,27 +183,7 @@ def _plugin_class():
             if not jit:
                 _, zone = self.layout.lookup(np.array([[si.p[0], si.p[1], si.p[2]]]))
                 return bool(zone[0] == 1), bool(zone[0] == 2)
-            L = self.layout
-            cell = [mi.Int32(dr.floor(si.p[a] * (1.0 / L.cell))) for a in range(3)]
-            h = mi.UInt32(0)
-            for a, prime in enumerate(_HASH):
-                h ^= dr.reinterpret_array(mi.UInt32, cell[a]) * mi.UInt32(prime)
-            b = h & mi.UInt32(L.table_mask)
-            start = dr.gather(mi.UInt32, self.start, b)
-            count = dr.gather(mi.UInt32, self.count, b)
-            best_r2 = mi.Float(dr.inf)
-            for j in range(L.max_count):  # bucket slots, unrolled (a few)
-                valid = mi.UInt32(j) < count
-                t = dr.gather(mi.UInt32, self.items, start + j, valid)
-                d = [si.p[a] - dr.gather(mi.Float, self.c[a], t, valid) for a in range(3)]
-                nn = [dr.gather(mi.Float, self.n[a], t, valid) for a in range(3)]
-                hh = d[0] * nn[0] + d[1] * nn[1] + d[2] * nn[2]
-                r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] - hh * hh
-                hit = valid & (dr.abs(hh) <= PLANE_TOLERANCE * L.outer_radius) & (r2 <= L.outer_radius ** 2)
-                best_r2 = dr.select(hit & (r2 < best_r2), r2, best_r2)
-            inside = best_r2 <= L.outer_radius ** 2
-            core = inside & (best_r2 <= L.core_radius ** 2)
-            return core, inside & ~core
+            return _hashed_zones(self, si.p)
 
         # -- the model ---------------------------------------------------------------------
         def _reflectance(self, core, ring):
@@ -249,13 +229,7 @@ def _plugin_class():
             core, ring = self.zones(si)
             wo = mi.warp.square_to_cosine_hemisphere(sample2)
             if self.materials.kind == "retro":
-                u1 = dr.maximum(1.0 - sample2[0], 1e-12)
-                a = self.lobe_rad * dr.sqrt(-2.0 * dr.log(u1))
-                phi = 2.0 * dr.pi * sample2[1]
-                sa, ca = dr.sin(a), dr.cos(a)
-                local = mi.Vector3f(sa * dr.cos(phi), sa * dr.sin(phi), ca)
-                wl = mi.Frame3f(si.wi).to_world(local)
-                wo = dr.select(core & (sample1 < LOBE_WEIGHT), wl, wo)
+                wo = dr.select(core & (sample1 < LOBE_WEIGHT), _lobe_direction(self.lobe_rad, si.wi, sample2), wo)
             bs = dr.zeros(mi.BSDFSample3f)
             bs.wo = wo
             bs.pdf = self._pdf(si, wo, core)
@@ -283,3 +257,42 @@ def _plugin_class():
             return f"TargetSurface[{len(self.layout.centres)} targets, {self.materials.kind}]"
 
     return TargetSurface
+
+
+def _hashed_zones(bsdf, p):
+    """(core, ring) masks of the points p under the JIT variants: the nearest target in
+    the spatial hash's bucket of p's cell (``TargetLayout``), within the plane tolerance."""
+    import drjit as dr
+    import mitsuba as mi
+    L = bsdf.layout
+    cell = [mi.Int32(dr.floor(p[a] * (1.0 / L.cell))) for a in range(3)]
+    h = mi.UInt32(0)
+    for a, prime in enumerate(_HASH):
+        h ^= dr.reinterpret_array(mi.UInt32, cell[a]) * mi.UInt32(prime)
+    b = h & mi.UInt32(L.table_mask)
+    start = dr.gather(mi.UInt32, bsdf.start, b)
+    count = dr.gather(mi.UInt32, bsdf.count, b)
+    best_r2 = mi.Float(dr.inf)
+    for j in range(L.max_count):  # bucket slots, unrolled (a few)
+        valid = mi.UInt32(j) < count
+        t = dr.gather(mi.UInt32, bsdf.items, start + j, valid)
+        d = [p[a] - dr.gather(mi.Float, bsdf.c[a], t, valid) for a in range(3)]
+        nn = [dr.gather(mi.Float, bsdf.n[a], t, valid) for a in range(3)]
+        hh = d[0] * nn[0] + d[1] * nn[1] + d[2] * nn[2]
+        r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] - hh * hh
+        hit = valid & (dr.abs(hh) <= PLANE_TOLERANCE * L.outer_radius) & (r2 <= L.outer_radius ** 2)
+        best_r2 = dr.select(hit & (r2 < best_r2), r2, best_r2)
+    inside = best_r2 <= L.outer_radius ** 2
+    core = inside & (best_r2 <= L.core_radius ** 2)
+    return core, inside & ~core
+
+
+def _lobe_direction(lobe_rad, wi, sample2):
+    """A direction in the retro lobe around wi: α Rayleigh-distributed with scale
+    ``lobe_rad`` (the Gaussian cone whose density ``_lobe_pdf`` gives), φ uniform."""
+    import drjit as dr
+    import mitsuba as mi
+    a = lobe_rad * dr.sqrt(-2.0 * dr.log(dr.maximum(1.0 - sample2[0], 1e-12)))
+    phi = 2.0 * dr.pi * sample2[1]
+    sa, ca = dr.sin(a), dr.cos(a)
+    return mi.Frame3f(wi).to_world(mi.Vector3f(sa * dr.cos(phi), sa * dr.sin(phi), ca))

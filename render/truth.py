@@ -76,8 +76,7 @@ def target_signal(settings, camera_position, flash_position):
 
 
 def truth_rows(image_id, point_ids, proj, ell, axes_px, vis_reason, incidence, saturated, centroid, rim, intensity):
-    """Rows of truth/targets.csv for one image (columns of ../shared/DESIGN.md plus
-    semi-axes and saturation)."""
+    """Rows of truth/targets.csv for one image (its columns in docs/render.md)."""
     return {
         "image": np.full(len(point_ids), image_id, dtype=object), "point": np.asarray(point_ids, dtype=object),
         "proj_u": proj[:, 0], "proj_v": proj[:, 1], "ellipse_u": ell[:, 0], "ellipse_v": ell[:, 1],

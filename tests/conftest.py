@@ -1,5 +1,22 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
+
+# Test files that render, measure photographs or run whole studies: minutes, not seconds.
+# `make test-fast` (pytest -m "not slow") runs the rest, the core mathematics, in under a
+# minute; `make test` runs everything.
+SLOW_FILES = {
+    "test_study.py", "test_render.py", "test_measure.py", "test_measure_dbat.py", "test_report.py",
+    "test_printed_targets.py", "test_blunders.py", "test_blunders_dbat.py", "test_variance_components.py",
+    "test_bad_input_pipeline.py", "test_install.py",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if Path(str(item.fspath)).name in SLOW_FILES:
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture

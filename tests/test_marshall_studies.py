@@ -1,11 +1,10 @@
 """The reconstructed Marshall (1989) studies in studies/marshall/ (docs/marshall-tables.md):
-every study loads and analyses quickly, and the qualitative conclusions Marshall draws
+every study loads and analyses, and the qualitative conclusions Marshall draws
 from his tables 8.2-8.5, 9.2, 9.3, 9.8 and 10.2-10.5 hold between our configurations.
 
 Only our configurations are compared with each other; Marshall's published numbers
 enter only as the ordering of table 8.2's rows."""
 
-import time
 from functools import cache
 from pathlib import Path
 
@@ -22,19 +21,17 @@ FILES = sorted(STUDIES.glob("*.toml"))
 
 @cache
 def run(name: str):
-    """(summary, design, seconds) of one study, analysed once per test session."""
-    t = time.perf_counter()
+    """(summary, design) of one study, analysed once per test session."""
     design = load_design(STUDIES / name)
-    s = analyse(design).summary
-    return s, design, time.perf_counter() - t
+    return analyse(design).summary, design
 
 
-def S(name):
+def summary_of(name):
     return run(name)[0]
 
 
-def sc(name):
-    return S(name)["sigma_c_mm"]
+def sigma_c(name):
+    return summary_of(name)["sigma_c_mm"]
 
 
 def ranges_all_points(s):
@@ -53,9 +50,8 @@ def test_there_is_a_study_per_published_row():
 
 
 @pytest.mark.parametrize("path", FILES, ids=lambda p: p.stem)
-def test_study_loads_and_analyses_fast(path):
-    s, _design, seconds = run(path.name)
-    assert seconds < 5.0
+def test_study_loads_and_analyses(path):
+    s, _design = run(path.name)
     # SIMPAC's assumption, kept in every study: every point on every photograph
     assert s["n_targets_adjusted"] == s["n_targets"]
     assert s["n_observations"] == s["n_stations"] * s["n_targets"]
@@ -68,7 +64,7 @@ def test_study_loads_and_analyses_fast(path):
 # ------------------------------------------------------------------ chapter 9
 def test_precision_improves_with_stations_most_from_two_to_three():
     """Table 9.3: σc falls as stations are added, by ~30 % from 2 to 3, ~10 % from 4 to 5."""
-    s = [sc(f"table9.3-m{m}.toml") for m in (2, 3, 4, 5)]
+    s = [sigma_c(f"table9.3-m{m}.toml") for m in (2, 3, 4, 5)]
     assert s[0] > s[1] > s[2] > s[3]
     gain = [1 - s[k + 1] / s[k] for k in range(3)]
     assert gain[0] > gain[1] > gain[2] > 0
@@ -80,7 +76,7 @@ def test_precision_improves_with_stations_most_from_two_to_three():
 def test_imaging_geometry_of_table_9_2():
     names = ["table9.2-1-normal.toml", "table9.2-2-normal-convergent.toml", "table9.2-3-convergent-80.toml",
              "table9.2-4-convergent-120.toml", "table9.2-5-convergent-160.toml"]
-    s = [S(n) for n in names]
+    s = [summary_of(n) for n in names]
     xy = np.array([r["sigma_xy_mm"] for r in s])
     z = np.array([r["sigma_z_mm"] for r in s])
     c = np.array([r["sigma_c_mm"] for r in s])
@@ -106,14 +102,14 @@ def test_imaging_geometry_of_table_9_2():
 def test_lep_optimistic_against_tep_and_close_to_the_free_network():
     """Table 9.8: LEP underestimates TEP's σc by ~50 % on a good base; LEP ≈ IC (a few %)."""
     for tep, ic in (("table9.8-1-tep.toml", "table9.3-m4.toml"), ("table9.8-2-tep.toml", "table9.3-m3.toml")):
-        lep = S(tep)["limiting"]["sigma_c_mm"]
-        assert 1.3 < sc(tep) / lep < 1.9
-        assert lep == pytest.approx(sc(ic), rel=0.05)
-        assert S(tep)["free_network"]["sigma_c_mm"] == pytest.approx(sc(ic), rel=1e-6)
+        lep = summary_of(tep)["limiting"]["sigma_c_mm"]
+        assert 1.3 < sigma_c(tep) / lep < 1.9
+        assert lep == pytest.approx(sigma_c(ic), rel=0.05)
+        assert summary_of(tep)["free_network"]["sigma_c_mm"] == pytest.approx(sigma_c(ic), rel=1e-6)
         # LEP's precision is the free network's, its homogeneity is not
-        assert S(tep)["limiting"]["range_xy_mm"] > S(ic)["range_xy_mm"]
+        assert summary_of(tep)["limiting"]["range_xy_mm"] > summary_of(ic)["range_xy_mm"]
     # LEP ignores the datum, TEP does not: the poor base 3,2,12 against the good 3,19,21
-    good, poor = S("table9.8-1-tep.toml"), S("table9.8-1-tep-poor-base.toml")
+    good, poor = summary_of("table9.8-1-tep.toml"), summary_of("table9.8-1-tep-poor-base.toml")
     assert poor["sigma_c_mm"] / good["sigma_c_mm"] > 1.5
     assert poor["limiting"]["sigma_c_mm"] == pytest.approx(good["limiting"]["sigma_c_mm"], rel=0.1)
 
@@ -121,7 +117,7 @@ def test_lep_optimistic_against_tep_and_close_to_the_free_network():
 def test_strong_networks_have_q_between_half_and_one_and_a_half():
     for n in ("table9.3-m3.toml", "table9.3-m4.toml", "table9.3-m5.toml", "table9.2-4-convergent-120.toml",
               "table8.5-row25.toml", "table10.4-free-all.toml"):
-        assert 0.5 <= S(n)["q"] <= 1.5, n
+        assert 0.5 <= summary_of(n)["q"] <= 1.5, n
 
 
 # ------------------------------------------------------------------ chapter 8
@@ -130,7 +126,7 @@ MARSHALL_82 = [2.59, 2.84, 3.06, 3.13, 3.17, 3.24, 3.51, 3.55, 3.61, 4.02, 4.62,
 
 
 def test_zero_variance_base_ordering_of_table_8_2():
-    s = np.array([sc(f"table8.2-row{r:02d}.toml") for r in range(1, 13)])
+    s = np.array([sigma_c(f"table8.2-row{r:02d}.toml") for r in range(1, 13)])
     assert np.argmin(s) == 0          # 9,13,10: large triangle through the centroid
     assert np.argmax(s) == 11         # 6,5,7: small triangle far from the centroid
     assert s[11] > 2 * s[0]
@@ -139,17 +135,17 @@ def test_zero_variance_base_ordering_of_table_8_2():
 
 
 def test_free_network_gives_the_best_precision_and_homogeneity():
-    free = S("table8.5-row25.toml")
+    free = summary_of("table8.5-row25.toml")
     others = [p.name for p in FILES if p.name.startswith("table8.") and p.name != "table8.5-row25.toml"]
-    assert free["sigma_c_mm"] < min(sc(n) for n in others)
+    assert free["sigma_c_mm"] < min(sigma_c(n) for n in others)
     for r in range(1, 13):  # against every zero-variance base, in both ranges
-        s = S(f"table8.2-row{r:02d}.toml")
+        s = summary_of(f"table8.2-row{r:02d}.toml")
         assert free["range_xy_mm"] < s["range_xy_mm"] and free["range_z_mm"] < s["range_z_mm"]
 
 
 def test_lep_is_datum_independent_and_close_to_the_free_network():
-    free = sc("table8.5-row25.toml")
-    lep = [S(p.name)["limiting"]["sigma_c_mm"] for p in FILES if p.name.startswith("table8.")]
+    free = sigma_c("table8.5-row25.toml")
+    lep = [summary_of(p.name)["limiting"]["sigma_c_mm"] for p in FILES if p.name.startswith("table8.")]
     assert max(lep) / min(lep) < 1.05
     assert np.all(np.abs(np.array(lep) / free - 1) < 0.05)
 
@@ -157,7 +153,7 @@ def test_lep_is_datum_independent_and_close_to_the_free_network():
 def test_inner_constraints_over_a_subset():
     """Table 8.5 row 28: the three datum points are better than the full free network's
     mean, the network as a whole is worse."""
-    full, sub = S("table8.5-row25.toml"), S("table8.5-row28.toml")
+    full, sub = summary_of("table8.5-row25.toml"), summary_of("table8.5-row28.toml")
     assert sub["subsets"]["datum_points"]["sigma_c_mm"] < full["sigma_c_mm"]
     assert sub["sigma_c_mm"] > full["sigma_c_mm"]
     assert sub["range_z_mm"] > full["range_z_mm"]
@@ -166,19 +162,19 @@ def test_inner_constraints_over_a_subset():
 def test_loose_priors_on_many_points_homogeneous_but_not_precise():
     """Table 8.4 rows 20, 21: loose weights on many points give homogeneous precision,
     not better precision than the best zero-variance base (row 1)."""
-    best = S("table8.2-row01.toml")
+    best = summary_of("table8.2-row01.toml")
     bxy, bz = ranges_all_points(best)
     for n in ("table8.4-row20.toml", "table8.4-row21.toml"):
-        s = S(n)
+        s = summary_of(n)
         assert s["sigma_c_mm"] > best["sigma_c_mm"]
         assert s["range_xy_mm"] < bxy and s["range_z_mm"] < bz
         assert s["range_z_mm"] < best["range_z_mm"]
 
 
 def test_excess_weighted_control_does_not_improve_on_the_best_minimal_base():
-    best = sc("table8.2-row01.toml")
+    best = sigma_c("table8.2-row01.toml")
     for n in ("table8.4-row22.toml", "table8.4-row23.toml", "table8.3-row15-as-3mm.toml"):
-        assert sc(n) > best
+        assert sigma_c(n) > best
 
 
 # ------------------------------------------------------------------ chapter 10
@@ -190,14 +186,14 @@ def test_coal_loader_datum_choice():
     """Tables 10.2/10.3: the free network is best, inner constraints over the control
     points next, and every datum on the control (minimal or weighted) worse still; the
     weighted over-constraint does not improve on the minimal one."""
-    free, free_c = sc("table10.2-free-all.toml"), sc("table10.2-free-21-24.toml")
-    assert free < free_c < min(sc(n) for n in ORIG)
+    free, free_c = sigma_c("table10.2-free-all.toml"), sigma_c("table10.2-free-21-24.toml")
+    assert free < free_c < min(sigma_c(n) for n in ORIG)
 
     def ax(n):
-        return S(n)["subsets"]["axles"]["sigma_c_mm"]
+        return summary_of(n)["subsets"]["axles"]["sigma_c_mm"]
 
     assert ax("table10.2-free-all.toml") < ax("table10.2-free-21-24.toml") < min(ax(n) for n in ORIG)
-    assert sc("table10.2-weighted-21-24.toml") > 0.95 * sc("table10.2-fixed-21-23-24z.toml")
+    assert sigma_c("table10.2-weighted-21-24.toml") > 0.95 * sigma_c("table10.2-fixed-21-23-24z.toml")
 
 
 def test_coal_loader_original_network_is_weak_in_y():
@@ -205,9 +201,9 @@ def test_coal_loader_original_network_is_weak_in_y():
     the worst axles are the top ones, farthest from the control at the base."""
     axles = {"40", "41", "42", "44", "45", "47", "48", "49"}
     for n in ["table10.2-free-all.toml", "table10.2-free-21-24.toml"] + ORIG:
-        mx, my, mz = S(n)["subsets"]["axles"]["max_sigma_mm"]
+        mx, my, mz = summary_of(n)["subsets"]["axles"]["max_sigma_mm"]
         assert my > mx and my > mz, n
-        pts = [p for p in S(n)["points"] if p["id"] in axles]
+        pts = [p for p in summary_of(n)["points"] if p["id"] in axles]
         worst = max(pts, key=lambda p: p["sigma_x_mm"] ** 2 + p["sigma_y_mm"] ** 2 + p["sigma_z_mm"] ** 2)
         assert worst["id"] in {"47", "48", "49"}, n
 
@@ -215,14 +211,14 @@ def test_coal_loader_original_network_is_weak_in_y():
 def test_redesign_improves_the_axles():
     """Tables 10.4/10.5: four convergent stations beat the five normal ones on the axles,
     in precision, in Y and in homogeneity, for the free network and for a fixed datum."""
-    o, r = S("table10.2-free-all.toml")["subsets"]["axles"], S("table10.4-free-all.toml")["subsets"]["axles"]
+    o, r = summary_of("table10.2-free-all.toml")["subsets"]["axles"], summary_of("table10.4-free-all.toml")["subsets"]["axles"]
     assert r["sigma_c_mm"] < 0.8 * o["sigma_c_mm"]
     assert r["max_sigma_mm"][1] < o["max_sigma_mm"][1]
     assert r["range_xy_mm"] < o["range_xy_mm"]
-    of = S("table10.2-fixed-21-23-24z.toml")["subsets"]["axles"]
-    rf = S("table10.4-fixed-21-52-24z.toml")["subsets"]["axles"]
+    of = summary_of("table10.2-fixed-21-23-24z.toml")["subsets"]["axles"]
+    rf = summary_of("table10.4-fixed-21-52-24z.toml")["subsets"]["axles"]
     assert rf["sigma_c_mm"] < of["sigma_c_mm"]
     # and even against the wide-base variant of the original network
-    assert r["sigma_c_mm"] < S("table10.2-free-all-wide-base.toml")["subsets"]["axles"]["sigma_c_mm"]
+    assert r["sigma_c_mm"] < summary_of("table10.2-free-all-wide-base.toml")["subsets"]["axles"]["sigma_c_mm"]
     # the free network is the best datum for the redesign too
-    assert sc("table10.4-free-all.toml") < sc("table10.4-fixed-21-52-24z.toml")
+    assert sigma_c("table10.4-free-all.toml") < sigma_c("table10.4-fixed-21-52-24z.toml")

@@ -1,8 +1,11 @@
 """The project file of ``kembla adjust`` (TOML, docs/project-file.md).
 
 Builds a :class:`~adjust.network.Network`, approximate values, the datum and solver
-options from a project file. Relative paths are relative to the project file. Every
-problem raises :class:`~adjust.errors.InputError` naming the file and the field.
+options from a project file. The file is validated first against its schema
+(``adjust.project_schema``: every table, key and value); the builders below read the
+data files it names and check what needs them (ids that exist). Relative paths are
+relative to the project file. Every problem raises :class:`~adjust.errors.InputError`
+naming the file and the field.
 """
 
 from __future__ import annotations
@@ -17,7 +20,9 @@ from .camera import IO_NAMES, Camera
 from .datum import DatumSpec
 from .errors import InputError
 from .network import FIXED, FREE, WEIGHTED, CameraSetup, Network, State
+from .project_schema import CameraTable, ProjectFile
 from .rotation import rotation_from_atk, rotation_from_opk
+from .schema import validate
 from .tables import first_row, is_number, read_table
 from .toml_fields import TomlFields, load_toml
 
@@ -41,378 +46,339 @@ class Project:
     variance_components: dict | None = None            # [variance_components], None: not estimated
 
 
-def _camera(ctx: TomlFields, i: int, t: dict) -> CameraSetup:
-    where = f"[[camera]] #{i + 1}"
-    cid = str(t.get("id", f"camera{i + 1}"))
-    w = ctx.number(t, "width_px", where, positive=True)
-    h = ctx.number(t, "height_px", where, positive=True)
-    if "pixel_pitch_mm" in t:
-        pp = t["pixel_pitch_mm"]
-        pp = [pp, pp] if isinstance(pp, (int, float)) else pp
-        if not (isinstance(pp, list) and len(pp) == 2 and all(isinstance(x, (int, float)) and x > 0 for x in pp)):
-            ctx.fail(f"{where} field 'pixel_pitch_mm'", "must be a positive number or [px, py]")
-        pitch = (float(pp[0]), float(pp[1]))
-    elif "sensor_mm" in t:
-        s = t["sensor_mm"]
-        if not (isinstance(s, list) and len(s) == 2 and all(isinstance(x, (int, float)) and x > 0 for x in s)):
-            ctx.fail(f"{where} field 'sensor_mm'", "must be [width, height] in mm")
-        pitch = (s[0] / w, s[1] / h)
-    else:
-        ctx.fail(where, "give 'pixel_pitch_mm' or 'sensor_mm'")
-    vals = {n: ctx.number(t, n, where, default=0.0) for n in IO_NAMES[1:]}
-    c = ctx.number(t, "c", where, positive=True)
-    cam = Camera(c=c, width_px=int(w), height_px=int(h), pixel_pitch_mm=pitch, id=cid,
-                 name=str(t.get("name", "")), **vals)
-    status = np.full(10, FIXED)
-    sigma = np.full(10, np.inf)
-    free = t.get("free", [])
-    if not isinstance(free, list) or any(n not in IO_NAMES for n in free):
-        ctx.fail(f"{where} field 'free'", f"must be a list of names from {', '.join(IO_NAMES)}")
-    for n in free:
-        status[IO_NAMES.index(n)] = FREE
-    weighted = t.get("weighted", {})
-    if not isinstance(weighted, dict):
-        ctx.fail(f"{where} field 'weighted'", "must be a table name -> sigma")
-    for n, s in weighted.items():
-        if n not in IO_NAMES:
-            ctx.fail(f"{where} field 'weighted'", f"unknown parameter '{n}'")
-        if isinstance(s, bool) or not isinstance(s, (int, float)) or not s > 0:
-            ctx.fail(f"{where} field 'weighted.{n}'", f"sigma must be positive, got {s!r}")
-        status[IO_NAMES.index(n)] = WEIGHTED
-        sigma[IO_NAMES.index(n)] = float(s)
-    return CameraSetup(cam, status, sigma, bool(t.get("per_image", False)))
+@dataclass
+class Observed:
+    """The image observations and the images and points they index."""
+
+    file: Path
+    table: dict                    # read_table's columns of the observation file
+    cov_px: np.ndarray | None      # (n, 2, 2) when the file gives full covariances
+    image_ids: list
+    image_camera: np.ndarray       # camera index of each image
+    point_ids: list
+    point_index: dict              # point id -> index
+    obs_image: np.ndarray
+    obs_point: np.ndarray
+
+    def index_of(self, ctx: TomlFields, where: str, point_id: str) -> int:
+        """The index of an observed point; another id is an error at ``where``."""
+        if point_id not in self.point_index:
+            ctx.fail(where, f"point '{point_id}' is not observed")
+        return self.point_index[point_id]
+
+
+@dataclass
+class ControlConstraints:
+    """Weighted control points, held coordinates and check points from [control]."""
+
+    point: np.ndarray
+    xyz: np.ndarray
+    cov: np.ndarray
+    fixed: np.ndarray              # (n_points, 3) bool
+    check_points: dict
 
 
 def load_project(path) -> Project:
+    """Read and check a project file and the files it names."""
     path = Path(path)
-    doc = load_toml(path)
+    doc = validate(ProjectFile, load_toml(path), str(path))
     ctx = TomlFields(path)
-    cams = doc.get("camera")
-    if not isinstance(cams, list) or not cams:
-        ctx.fail("[[camera]]", "at least one camera is required")
-    setups = [_camera(ctx, i, t) for i, t in enumerate(cams)]
-    cam_ids = [s.camera.id for s in setups]
-    if len(set(cam_ids)) != len(cam_ids):
-        ctx.fail("[[camera]] field 'id'", "camera ids must be unique")
+    setups = [camera_setup(cam, cid) for cam, cid in zip(doc.camera, doc.camera_ids)]
+    ofile, obs, cov_px = read_observations(ctx, doc)
+    image_ids, img_cams = read_images(ctx, doc, ofile, obs)
+    control = read_control(ctx, doc)
+    approx = read_points(ctx, doc, control, ofile, obs)
+    seen = index_observations(ofile, obs, cov_px, image_ids, img_cams, doc.camera_ids)
+    known, known_xyz = known_coordinates(seen, approx, control)
+    held = control_constraints(ctx, doc, control, seen, known_xyz)
+    initial_eo, pos, att = exterior_orientation(ctx, doc, seen.image_ids)
+    d_pts, d_val, d_sig = distance_observations(ctx, doc, seen)
+    datum, fixed = datum_definition(ctx, doc, seen, known, known_xyz, held.fixed, len(d_val) > 0)
+    net = Network(setups, seen.image_ids, seen.image_camera, seen.point_ids, seen.obs_image, seen.obs_point,
+                  np.stack([obs["x_px"], obs["y_px"]], 1), obs["sigma_px"] if cov_px is None else cov_px,
+                  control_point=held.point, control_xyz=held.xyz, control_cov=held.cov, fixed_coordinates=fixed,
+                  position_image=pos[0], position_xyz=pos[1], position_cov=pos[2],
+                  attitude_image=att[0], attitude_R=att[1], attitude_sigma=att[2],
+                  distance_points=np.array(d_pts, dtype=int).reshape(-1, 2),
+                  distance_value=np.array(d_val), distance_sigma=np.array(d_sig),
+                  residual_space=doc.observations.space)
+    joint, pairs = output_points(ctx, doc, seen)
+    return Project(path, net, known_xyz, known, initial_eo, datum,
+                   SolverOptions(max_iterations=doc.solver.max_iterations, tolerance=doc.solver.tolerance),
+                   doc.observations.space, doc.output.covariance, joint, held.check_points, doc.project.units,
+                   pairs, doc.reliability.model_dump(), variance_components(doc))
 
-    # observations
-    ot = doc.get("observations")
-    if not isinstance(ot, dict):
-        ctx.fail("[observations]", "section is missing")
-    ofile = ctx.file(ot, "file", "[observations]")
-    cov_cols = ("sigma_x_px", "sigma_y_px", "rho_xy")
+
+def camera_setup(t: CameraTable, cid: str) -> CameraSetup:
+    """A ``[[camera]]`` table as a camera with the status of each interior parameter."""
+    cam = Camera(c=t.c, width_px=t.width_px, height_px=t.height_px, pixel_pitch_mm=t.pitch_mm, id=cid,
+                 name=t.name, **{n: getattr(t, n) for n in IO_NAMES[1:]})
+    status = np.full(10, FIXED)
+    sigma = np.full(10, np.inf)
+    for n in t.free:
+        status[IO_NAMES.index(n)] = FREE
+    for n, s in t.weighted.items():
+        status[IO_NAMES.index(n)] = WEIGHTED
+        sigma[IO_NAMES.index(n)] = s
+    return CameraSetup(cam, status, sigma, t.per_image)
+
+
+COVARIANCE_COLUMNS = ("sigma_x_px", "sigma_y_px", "rho_xy")
+
+
+def read_observations(ctx: TomlFields, doc: ProjectFile):
+    """The observation file: its columns, and the 2x2 covariances when it names them."""
+    ofile = ctx.existing_file(doc.observations.file, "[observations] field 'file'")
+    cols = COVARIANCE_COLUMNS
     obs = read_table(ofile, [("image", "id"), ("point", "id"), ("x_px", "float"), ("y_px", "float"),
-                             ("sigma_px", "float")] + [(c, "float") for c in cov_cols],
-                     optional=("sigma_px",) + cov_cols, by_name_only=cov_cols,
+                             ("sigma_px", "float")] + [(c, "float") for c in cols],
+                     optional=("sigma_px",) + cols, by_name_only=cols,
                      aliases={"x_px": ("x", "u"), "y_px": ("y", "v"), "sigma_px": ("sigma", "sxy")})
-    cov_px = None
-    if any(c in obs for c in cov_cols):
-        missing = [c for c in cov_cols if c not in obs]
-        if missing:
-            raise InputError(f"{ofile}: a 2x2 covariance needs the columns {', '.join(cov_cols)}; "
-                             f"missing {', '.join(missing)}")
-        sx, sy, rho = obs["sigma_x_px"], obs["sigma_y_px"], obs["rho_xy"]
-        bad = np.flatnonzero((sx <= 0) | (sy <= 0) | (np.abs(rho) >= 1))
-        if len(bad):
-            raise InputError(f"{ofile}:{obs['_line'][bad[0]]}: fields 'sigma_x_px', 'sigma_y_px', "
-                             f"'rho_xy': sigmas must be positive and |rho| < 1")
-        cov_px = np.zeros((len(sx), 2, 2))
-        cov_px[:, 0, 0], cov_px[:, 1, 1] = sx**2, sy**2
-        cov_px[:, 0, 1] = cov_px[:, 1, 0] = rho * sx * sy
-        obs["sigma_px"] = np.sqrt(0.5 * (sx**2 + sy**2))
+    cov_px = observation_covariances(ofile, obs) if any(c in obs for c in cols) else None
     if "sigma_px" not in obs:
-        sig = ctx.number(ot, "sigma_px", "[observations]")
-        obs["sigma_px"] = np.full(len(obs["image"]), sig)
+        if doc.observations.sigma_px is None:
+            ctx.fail("[observations]", "field 'sigma_px' is missing (the file has no sigma column)")
+        obs["sigma_px"] = np.full(len(obs["image"]), doc.observations.sigma_px)
     bad = np.flatnonzero(obs["sigma_px"] <= 0)
     if len(bad):
         raise InputError(f"{ofile}:{obs['_line'][bad[0]]}: field 'sigma_px': must be positive, "
                          f"got {obs['sigma_px'][bad[0]]:g}")
-    space = ot.get("space", "image")
-    if space not in ("image", "corrected"):
-        ctx.fail("[observations] field 'space'", "must be 'image' or 'corrected'")
+    return ofile, obs, cov_px
 
-    # images
-    it = doc.get("images", {})
-    default_cam = it.get("camera", cam_ids[0])
-    if default_cam not in cam_ids:
-        ctx.fail("[images] field 'camera'", f"unknown camera '{default_cam}'")
-    if "file" in it:
-        ifile = ctx.file(it, "file", "[images]")
-        imgs = read_table(ifile, [("id", "id"), ("path", "text"), ("camera", "id")], optional=("path", "camera"))
-        image_ids = list(imgs["id"])
-        if len(set(image_ids)) != len(image_ids):
-            dup = next(i for i in image_ids if image_ids.count(i) > 1)
-            raise InputError(f"{ifile}: field 'id': image '{dup}' listed twice")
-        img_cams = list(imgs.get("camera", [default_cam] * len(image_ids)))
-        for k, c in enumerate(img_cams):
-            if c not in cam_ids:
-                raise InputError(f"{ifile}:{imgs['_line'][k]}: field 'camera': unknown camera '{c}'")
-        known_images = set(image_ids)
-        unknown = [k for k, i in enumerate(obs["image"]) if i not in known_images]
-        if unknown:
-            k = unknown[0]
-            raise InputError(f"{ofile}:{obs['_line'][k]}: field 'image': unknown image '{obs['image'][k]}' "
-                             f"(not in {ifile.name})")
-    else:
+
+def observation_covariances(ofile: Path, obs: dict) -> np.ndarray:
+    """(n, 2, 2) covariances from sigma_x_px, sigma_y_px and rho_xy; sets sigma_px to
+    their mean."""
+    missing = [c for c in COVARIANCE_COLUMNS if c not in obs]
+    if missing:
+        raise InputError(f"{ofile}: a 2x2 covariance needs the columns {', '.join(COVARIANCE_COLUMNS)}; "
+                         f"missing {', '.join(missing)}")
+    sx, sy, rho = obs["sigma_x_px"], obs["sigma_y_px"], obs["rho_xy"]
+    bad = np.flatnonzero((sx <= 0) | (sy <= 0) | (np.abs(rho) >= 1))
+    if len(bad):
+        raise InputError(f"{ofile}:{obs['_line'][bad[0]]}: fields 'sigma_x_px', 'sigma_y_px', "
+                         f"'rho_xy': sigmas must be positive and |rho| < 1")
+    cov = np.zeros((len(sx), 2, 2))
+    cov[:, 0, 0], cov[:, 1, 1] = sx**2, sy**2
+    cov[:, 0, 1] = cov[:, 1, 0] = rho * sx * sy
+    obs["sigma_px"] = np.sqrt(0.5 * (sx**2 + sy**2))
+    return cov
+
+
+def read_images(ctx: TomlFields, doc: ProjectFile, ofile: Path, obs: dict) -> tuple[list, list]:
+    """Image ids and their camera ids: from [images] file (every observed image must be
+    listed there, with a camera that exists), else the observed images."""
+    default_cam = doc.images.camera if doc.images.camera is not None else doc.camera_ids[0]
+    if doc.images.file is None:
         image_ids = list(dict.fromkeys(obs["image"]))
-        img_cams = [default_cam] * len(image_ids)
-    image_index = {i: k for k, i in enumerate(image_ids)}
+        return image_ids, [default_cam] * len(image_ids)
+    ifile = ctx.existing_file(doc.images.file, "[images] field 'file'")
+    imgs = read_table(ifile, [("id", "id"), ("path", "text"), ("camera", "id")], optional=("path", "camera"))
+    image_ids = list(imgs["id"])
+    if len(set(image_ids)) != len(image_ids):
+        dup = next(i for i in image_ids if image_ids.count(i) > 1)
+        raise InputError(f"{ifile}: field 'id': image '{dup}' listed twice")
+    img_cams = list(imgs.get("camera", [default_cam] * len(image_ids)))
+    for k, c in enumerate(img_cams):
+        if c not in doc.camera_ids:
+            raise InputError(f"{ifile}:{imgs['_line'][k]}: field 'camera': unknown camera '{c}'")
+    listed = set(image_ids)
+    unknown = [k for k, i in enumerate(obs["image"]) if i not in listed]
+    if unknown:
+        k = unknown[0]
+        raise InputError(f"{ofile}:{obs['_line'][k]}: field 'image': unknown image '{obs['image'][k]}' "
+                         f"(not in {ifile.name})")
+    return image_ids, img_cams
 
-    # points: observed ids, control, approximations
-    ct = doc.get("control")
-    control = None
-    if ct is not None:
-        cfile = ctx.file(ct, "file", "[control]")
-        row = first_row(cfile)
-        has_label = len(row) > 1 and not is_number(row[1]) and "x" not in [f.lower() for f in row]
-        cols = [("id", "id")] + ([("label", "text")] if has_label else []) + [
-            ("X", "float"), ("Y", "float"), ("Z", "float"), ("sigma", "float")]
-        control = read_table(cfile, cols, optional=("label", "sigma"),
-                             aliases={"sigma": ("sxyz", "sigma_xyz")})
-        if len(set(control["id"])) != len(control["id"]):
-            raise InputError(f"{cfile}: field 'id': a control point is listed twice")
-    pt_approx = None
-    pt_table = doc.get("points")
-    if pt_table is not None:
-        pfile = ctx.file(pt_table, "file", "[points]")
-        pt_approx = read_table(pfile, [("id", "id"), ("X", "float"), ("Y", "float"), ("Z", "float")])
-        listed = set(pt_approx["id"]) | (set(control["id"]) if control else set())
-        unknown = [k for k, p in enumerate(obs["point"]) if p not in listed]
-        if unknown:
-            k = unknown[0]
-            raise InputError(f"{ofile}:{obs['_line'][k]}: field 'point': unknown point '{obs['point'][k]}' "
-                             f"(not in {pfile.name} or the control file)")
+
+def read_control(ctx: TomlFields, doc: ProjectFile) -> dict | None:
+    """The control file's columns (id [, label], X, Y, Z [, sigma]), or None."""
+    if doc.control is None:
+        return None
+    cfile = ctx.existing_file(doc.control.file, "[control] field 'file'")
+    row = first_row(cfile)
+    has_label = len(row) > 1 and not is_number(row[1]) and "x" not in [f.lower() for f in row]
+    cols = [("id", "id")] + ([("label", "text")] if has_label else []) + [
+        ("X", "float"), ("Y", "float"), ("Z", "float"), ("sigma", "float")]
+    control = read_table(cfile, cols, optional=("label", "sigma"), aliases={"sigma": ("sxyz", "sigma_xyz")})
+    if len(set(control["id"])) != len(control["id"]):
+        raise InputError(f"{cfile}: field 'id': a control point is listed twice")
+    return control
+
+
+def read_points(ctx: TomlFields, doc: ProjectFile, control: dict | None, ofile: Path, obs: dict) -> dict | None:
+    """Approximate coordinates from [points] (every observed point listed there or in
+    the control file), or None."""
+    if doc.points is None:
+        return None
+    pfile = ctx.existing_file(doc.points.file, "[points] field 'file'")
+    approx = read_table(pfile, [("id", "id"), ("X", "float"), ("Y", "float"), ("Z", "float")])
+    listed = set(approx["id"]) | (set(control["id"]) if control else set())
+    unknown = [k for k, p in enumerate(obs["point"]) if p not in listed]
+    if unknown:
+        k = unknown[0]
+        raise InputError(f"{ofile}:{obs['_line'][k]}: field 'point': unknown point '{obs['point'][k]}' "
+                         f"(not in {pfile.name} or the control file)")
+    return approx
+
+
+def index_observations(ofile: Path, obs: dict, cov_px, image_ids: list, img_cams: list, cam_ids: list) -> Observed:
+    """Index the observations by image and point; a point observed twice in one image
+    is an error; images never observed are left out."""
+    image_index = {i: k for k, i in enumerate(image_ids)}
     point_ids = list(dict.fromkeys(obs["point"]))
     point_index = {p: k for k, p in enumerate(point_ids)}
     oi = np.array([image_index[i] for i in obs["image"]], dtype=int)
     op = np.array([point_index[p] for p in obs["point"]], dtype=int)
     pair = oi * len(point_ids) + op
-    uniq, first, counts = np.unique(pair, return_index=True, return_counts=True)
+    _, first, counts = np.unique(pair, return_index=True, return_counts=True)
     if (counts > 1).any():
         dup = first[np.argmax(counts > 1)]
         k2 = np.flatnonzero(pair == pair[dup])[1]
         raise InputError(f"{ofile}:{obs['_line'][k2]}: duplicated observation of point "
                          f"'{obs['point'][dup]}' in image '{obs['image'][dup]}' (also line {obs['_line'][dup]})")
-    observed_images = np.zeros(len(image_ids), bool)
-    observed_images[oi] = True
-    if not observed_images.all():
-        image_ids = [i for i, o in zip(image_ids, observed_images) if o]
-        img_cams = [c for c, o in zip(img_cams, observed_images) if o]
-        remap = np.cumsum(observed_images) - 1
-        oi = remap[oi]
+    observed = np.zeros(len(image_ids), bool)
+    observed[oi] = True
+    if not observed.all():
+        image_ids = [i for i, o in zip(image_ids, observed) if o]
+        img_cams = [c for c, o in zip(img_cams, observed) if o]
+        oi = (np.cumsum(observed) - 1)[oi]
     image_camera = np.array([cam_ids.index(c) for c in img_cams], dtype=int)
+    return Observed(ofile, obs, cov_px, image_ids, image_camera, point_ids, point_index, oi, op)
 
-    known = np.zeros(len(point_ids), bool)
-    known_xyz = np.zeros((len(point_ids), 3))
-    if pt_approx is not None:
-        for k, p in enumerate(pt_approx["id"]):
-            if p in point_index:
-                j = point_index[p]
+
+def known_coordinates(seen: Observed, approx: dict | None, control: dict | None):
+    """(known, xyz) of the observed points: from [points], then from the control file."""
+    known = np.zeros(len(seen.point_ids), bool)
+    xyz = np.zeros((len(seen.point_ids), 3))
+    for table in (approx, control):
+        if table is None:
+            continue
+        for k, p in enumerate(table["id"]):
+            if p in seen.point_index:
+                j = seen.point_index[p]
                 known[j] = True
-                known_xyz[j] = (pt_approx["X"][k], pt_approx["Y"][k], pt_approx["Z"][k])
+                xyz[j] = (table["X"][k], table["Y"][k], table["Z"][k])
+    return known, xyz
 
-    dt = doc.get("datum", {"type": "control" if control is not None else "free"})
-    dtype = dt.get("type", "control" if control is not None else "free")
-    if dtype not in ("free", "minimal", "control"):
-        ctx.fail("[datum] field 'type'", "must be 'free', 'minimal' or 'control'")
-    c_pts = np.zeros(0, int)
-    c_xyz = np.zeros((0, 3))
-    c_cov = np.zeros((0, 3, 3))
-    fixed = np.zeros((len(point_ids), 3), bool)
-    check_points = {}
-    if control is not None:
-        sel = [k for k, p in enumerate(control["id"]) if p in point_index]
-        ids = control["id"][sel]
-        xyz = np.stack([control["X"][sel], control["Y"][sel], control["Z"][sel]], 1)
-        idx = np.array([point_index[p] for p in ids], dtype=int)
-        known[idx] = True
-        known_xyz[idx] = xyz
-        if dtype == "control":
-            hold = bool(ct.get("fixed", "sigma" not in control and "sigma" not in ct))
-            if hold:
-                fixed[idx] = True
-            else:
-                if "sigma" in control:
-                    s = control["sigma"][sel]
-                else:
-                    s = np.full(len(sel), ctx.number(ct, "sigma", "[control]", positive=True))
-                if (s <= 0).any():
-                    ctx.fail("[control]", "control sigmas must be positive")
-                c_pts, c_xyz = idx, xyz
-                c_cov = s[:, None, None] ** 2 * np.eye(3)
-        else:
-            check_points = {p: known_xyz[point_index[p]] for p in ids}
 
-    # exterior orientation: approximations and/or observations
-    initial_eo = None
+def control_constraints(ctx: TomlFields, doc: ProjectFile, control: dict | None, seen: Observed,
+                        known_xyz: np.ndarray) -> ControlConstraints:
+    """With datum 'control': the observed control points held (fixed) or weighted
+    (sigmas from the file or [control] sigma); with another datum they are check points."""
+    n = len(seen.point_ids)
+    out = ControlConstraints(np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((n, 3), bool), {})
+    if control is None:
+        return out
+    sel = [k for k, p in enumerate(control["id"]) if p in seen.point_index]
+    idx = np.array([seen.point_index[p] for p in control["id"][sel]], dtype=int)
+    if doc.datum_type != "control":
+        out.check_points = {seen.point_ids[j]: known_xyz[j] for j in idx}
+        return out
+    ct = doc.control
+    hold = ct.fixed if ct.fixed is not None else ("sigma" not in control and ct.sigma is None)
+    if hold:
+        out.fixed[idx] = True
+        return out
+    if "sigma" in control:
+        s = control["sigma"][sel]
+    elif ct.sigma is not None:
+        s = np.full(len(sel), ct.sigma)
+    else:
+        ctx.fail("[control]", "field 'sigma' is missing (weighted control: the file has no sigma column)")
+    if (s <= 0).any():
+        ctx.fail("[control]", "control sigmas must be positive")
+    out.point, out.xyz = idx, known_xyz[idx]
+    out.cov = s[:, None, None] ** 2 * np.eye(3)
+    return out
+
+
+ANGLE_COLUMNS = {"omega_phi_kappa": (("omega_deg", "phi_deg", "kappa_deg"), rotation_from_opk),
+                 "azimuth_tilt_kappa": (("azimuth_deg", "tilt_deg", "kappa_deg"), rotation_from_atk)}
+
+
+def exterior_orientation(ctx: TomlFields, doc: ProjectFile, image_ids: list):
+    """[exterior]: approximate orientations (R, X0) when every image has one, and, when
+    ``observed``, the weighted position and attitude observations."""
     pos = (np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3)))
     att = (np.zeros(0, int), np.zeros((0, 3, 3)), np.zeros((0, 3)))
-    et = doc.get("exterior")
-    if et is not None:
-        efile = ctx.file(et, "file", "[exterior]")
-        angles = et.get("angles", "omega_phi_kappa")
-        names = {"omega_phi_kappa": ("omega_deg", "phi_deg", "kappa_deg"),
-                 "azimuth_tilt_kappa": ("azimuth_deg", "tilt_deg", "kappa_deg")}.get(angles)
-        if names is None:
-            ctx.fail("[exterior] field 'angles'", "must be 'omega_phi_kappa' or 'azimuth_tilt_kappa'")
-        to_matrix = rotation_from_opk if angles == "omega_phi_kappa" else rotation_from_atk
-        eo = read_table(efile, [("image", "id"), ("X0", "float"), ("Y0", "float"), ("Z0", "float")]
-                        + [(n, "float") for n in names] + [("sigma_xyz", "float"), ("sigma_deg", "float")],
-                        optional=("sigma_xyz", "sigma_deg"))
-        R = np.tile(np.eye(3), (len(image_ids), 1, 1))
-        X0 = np.zeros((len(image_ids), 3))
-        have = np.zeros(len(image_ids), bool)
-        local = {i: k for k, i in enumerate(image_ids)}
-        rows = [k for k, i in enumerate(eo["image"]) if i in local]
-        j = np.array([local[eo["image"][k]] for k in rows], dtype=int)
-        X0[j] = np.stack([eo["X0"], eo["Y0"], eo["Z0"]], 1)[rows]
-        R[j] = to_matrix(*(np.radians(eo[n][rows]) for n in names))
-        have[j] = True
-        if have.all():
-            initial_eo = (R, X0)
-        if et.get("observed", False):
-            if "sigma_xyz" in eo:
-                s = eo["sigma_xyz"][rows]
-                if (s <= 0).any():
-                    raise InputError(f"{efile}: field 'sigma_xyz': must be positive")
-                pos = (j, X0[j], s[:, None, None] ** 2 * np.eye(3))
-            if "sigma_deg" in eo:
-                s = np.radians(eo["sigma_deg"][rows])
-                if (s <= 0).any():
-                    raise InputError(f"{efile}: field 'sigma_deg': must be positive")
-                att = (j, R[j], np.repeat(s[:, None], 3, axis=1))
+    et = doc.exterior
+    if et is None:
+        return None, pos, att
+    efile = ctx.existing_file(et.file, "[exterior] field 'file'")
+    names, to_matrix = ANGLE_COLUMNS[et.angles]
+    eo = read_table(efile, [("image", "id"), ("X0", "float"), ("Y0", "float"), ("Z0", "float")]
+                    + [(n, "float") for n in names] + [("sigma_xyz", "float"), ("sigma_deg", "float")],
+                    optional=("sigma_xyz", "sigma_deg"))
+    R = np.tile(np.eye(3), (len(image_ids), 1, 1))
+    X0 = np.zeros((len(image_ids), 3))
+    local = {i: k for k, i in enumerate(image_ids)}
+    rows = [k for k, i in enumerate(eo["image"]) if i in local]
+    j = np.array([local[eo["image"][k]] for k in rows], dtype=int)
+    X0[j] = np.stack([eo["X0"], eo["Y0"], eo["Z0"]], 1)[rows]
+    R[j] = to_matrix(*(np.radians(eo[n][rows]) for n in names))
+    initial = (R, X0) if len(set(j.tolist())) == len(image_ids) else None
+    if et.observed and "sigma_xyz" in eo:
+        s = eo["sigma_xyz"][rows]
+        if (s <= 0).any():
+            raise InputError(f"{efile}: field 'sigma_xyz': must be positive")
+        pos = (j, X0[j], s[:, None, None] ** 2 * np.eye(3))
+    if et.observed and "sigma_deg" in eo:
+        s = np.radians(eo["sigma_deg"][rows])
+        if (s <= 0).any():
+            raise InputError(f"{efile}: field 'sigma_deg': must be positive")
+        att = (j, R[j], np.repeat(s[:, None], 3, axis=1))
+    return initial, pos, att
 
-    # distances
-    d_pts, d_val, d_sig = [], [], []
-    for k, d in enumerate(doc.get("distance", [])):
+
+def distance_observations(ctx: TomlFields, doc: ProjectFile, seen: Observed):
+    """[[distance]]: scale bars between observed points: (point pairs, lengths, sigmas)."""
+    pts, val, sig = [], [], []
+    for k, d in enumerate(doc.distance):
         where = f"[[distance]] #{k + 1}"
-        a, b = str(d.get("from", "")), str(d.get("to", ""))
-        for end, name in ((a, "from"), (b, "to")):
-            if end not in point_index:
-                ctx.fail(f"{where} field '{name}'", f"point '{end}' is not observed")
-        d_pts.append((point_index[a], point_index[b]))
-        d_val.append(ctx.number(d, "length", where, positive=True))
-        d_sig.append(ctx.number(d, "sigma", where, positive=True))
+        pts.append((seen.index_of(ctx, f"{where} field 'from'", d.from_),
+                    seen.index_of(ctx, f"{where} field 'to'", d.to)))
+        val.append(d.length)
+        sig.append(d.sigma)
+    return pts, val, sig
 
+
+def datum_definition(ctx: TomlFields, doc: ProjectFile, seen: Observed, known: np.ndarray, known_xyz: np.ndarray,
+                     fixed: np.ndarray, scale_defined: bool) -> tuple[DatumSpec, np.ndarray]:
+    """The datum: inner constraints (over [datum] points, or all), or the held
+    coordinates of minimal constraints ([datum] fixed, or chosen), added to ``fixed``."""
+    dt, kind = doc.datum, doc.datum_type
     inner = None
-    if dtype == "free" and "points" in dt:
-        names = dt["points"]
-        if not isinstance(names, list) or any(str(p) not in point_index for p in names):
-            ctx.fail("[datum] field 'points'", "must list observed point ids")
-        inner = np.array([point_index[str(p)] for p in names], dtype=int)
-    if dtype == "minimal":
-        spec = dt.get("fixed")
-        if spec is None:
-            fixed |= auto_minimal_constraints(known_xyz, known, op, len(d_val) > 0)
-        else:
-            for entry in spec:
-                if not (isinstance(entry, list) and len(entry) == 2 and str(entry[0]) in point_index
-                        and set(str(entry[1])) <= set("XYZ")):
-                    ctx.fail("[datum] field 'fixed'", f"entries must be [point id, 'XYZ'], got {entry!r}")
-                for ax in str(entry[1]):
-                    fixed[point_index[str(entry[0])], "XYZ".index(ax)] = True
-            if not known[fixed.any(axis=1)].all():
-                ctx.fail("[datum] field 'fixed'", "fixed points need coordinates ([points] or [control])")
-
-    net = Network(setups, image_ids, image_camera, point_ids, oi, op,
-                  np.stack([obs["x_px"], obs["y_px"]], 1), obs["sigma_px"] if cov_px is None else cov_px,
-                  control_point=c_pts, control_xyz=c_xyz, control_cov=c_cov, fixed_coordinates=fixed,
-                  position_image=pos[0], position_xyz=pos[1], position_cov=pos[2],
-                  attitude_image=att[0], attitude_R=att[1], attitude_sigma=att[2],
-                  distance_points=np.array(d_pts, dtype=int).reshape(-1, 2),
-                  distance_value=np.array(d_val), distance_sigma=np.array(d_sig),
-                  residual_space=space)
-    st = doc.get("solver", {})
-    solver = SolverOptions(max_iterations=int(ctx.number(st, "max_iterations", "[solver]", 30, True)),
-                           tolerance=ctx.number(st, "tolerance", "[solver]", 1e-5, True))
-    out = doc.get("output", {})
-    cov = out.get("covariance", "a_posteriori")
-    if cov not in ("a_posteriori", "a_priori"):
-        ctx.fail("[output] field 'covariance'", "must be 'a_posteriori' or 'a_priori'")
-    joint = [str(p) for p in out.get("joint_points", [])]
-    for p in joint:
-        if p not in point_index:
-            ctx.fail("[output] field 'joint_points'", f"point '{p}' is not observed")
-    pairs = []
-    for entry in out.get("distances", []):
-        if not (isinstance(entry, list) and len(entry) == 2 and all(str(e) in point_index for e in entry)):
-            ctx.fail("[output] field 'distances'", f"entries must be [point id, point id] of observed points, got {entry!r}")
-        pairs.append((point_index[str(entry[0])], point_index[str(entry[1])]))
-    units = str(doc.get("project", {}).get("units", "m"))
-    return Project(path, net, known_xyz, known, initial_eo, DatumSpec("free" if dtype == "free" else "control", inner),
-                   solver, space, cov, joint, check_points, units, pairs, reliability_options(ctx, doc),
-                   variance_component_options(ctx, doc))
+    if kind == "free" and dt.points is not None:
+        inner = np.array([seen.index_of(ctx, "[datum] field 'points'", p) for p in dt.points], dtype=int)
+    if kind == "minimal" and dt.fixed is None:
+        fixed = fixed | auto_minimal_constraints(known_xyz, known, seen.obs_point, scale_defined)
+    elif kind == "minimal":
+        fixed = fixed.copy()
+        for pid, axes in dt.fixed:
+            j = seen.index_of(ctx, "[datum] field 'fixed'", pid)
+            for ax in axes:
+                fixed[j, "XYZ".index(ax)] = True
+        if not known[fixed.any(axis=1)].all():
+            ctx.fail("[datum] field 'fixed'", "fixed points need coordinates ([points] or [control])")
+    return DatumSpec("free" if kind == "free" else "control", inner), fixed
 
 
-RELIABILITY_FIELDS = ("test", "alpha", "power", "reject", "max_rejections", "robust")
+def output_points(ctx: TomlFields, doc: ProjectFile, seen: Observed) -> tuple[list, list]:
+    """[output]: the points whose joint covariance is written, and the point pairs whose
+    adjusted distances are."""
+    joint = [p for p in doc.output.joint_points if seen.index_of(ctx, "[output] field 'joint_points'", p) >= 0]
+    pairs = [(seen.index_of(ctx, "[output] field 'distances'", a), seen.index_of(ctx, "[output] field 'distances'", b))
+             for a, b in doc.output.distances]
+    return joint, pairs
 
 
-def reliability_options(ctx: TomlFields, doc: dict) -> dict:
-    """``[reliability]``: the data-snooping test (baarda: w with the a priori σ0; pope: τ
-    with the estimated one; none), its level α0 per coordinate test and power β0,
-    automatic rejection, its limit, and a first robust (Huber) pass."""
-    r = doc.get("reliability", {})
-    if not isinstance(r, dict):
-        ctx.fail("[reliability]", "must be a table")
-    for k in r:
-        if k not in RELIABILITY_FIELDS:
-            ctx.fail(f"[reliability] field '{k}'", f"unknown (known: {', '.join(RELIABILITY_FIELDS)})")
-    test = r.get("test", "baarda")
-    if test not in ("baarda", "pope", "none"):
-        ctx.fail("[reliability] field 'test'", f"must be 'baarda', 'pope' or 'none', got {test!r}")
-    alpha = ctx.number(r, "alpha", "[reliability]", 0.001, positive=True)
-    power = ctx.number(r, "power", "[reliability]", 0.8, positive=True)
-    if not alpha < 0.5:
-        ctx.fail("[reliability] field 'alpha'", f"must be between 0 and 0.5, got {alpha}")
-    if not 0.5 <= power < 1:
-        ctx.fail("[reliability] field 'power'", f"must be at least 0.5 and below 1, got {power}")
-    for k in ("reject", "robust"):
-        if not isinstance(r.get(k, False), bool):
-            ctx.fail(f"[reliability] field '{k}'", f"must be true or false, got {r.get(k)!r}")
-    mr = r.get("max_rejections")
-    if mr is not None and (isinstance(mr, bool) or not isinstance(mr, int) or mr < 0):
-        ctx.fail("[reliability] field 'max_rejections'", f"must be a whole number >= 0, got {mr!r}")
-    if r.get("reject", False) and test == "none":
-        ctx.fail("[reliability] field 'reject'", "rejection needs a test ('baarda' or 'pope')")
-    return {"test": test, "alpha": alpha, "power": power, "reject": bool(r.get("reject", False)),
-            "max_rejections": mr, "robust": bool(r.get("robust", False))}
-
-
-VARIANCE_COMPONENT_FIELDS = ("by", "min_redundancy", "tolerance", "max_iterations")
-
-
-def variance_component_options(ctx: TomlFields, doc: dict) -> dict | None:
-    """``[variance_components]``: the groupings whose variance factors are estimated
-    (``adjust.variance_components``), the least redundancy a group needs, the
-    convergence tolerance and the iteration limit. None when the section is absent."""
-    from .variance_components import GROUPINGS
-    if "variance_components" not in doc:
-        return None
-    v = doc["variance_components"]
-    where = "[variance_components]"
-    if not isinstance(v, dict):
-        ctx.fail(where, "must be a table")
-    for k in v:
-        if k not in VARIANCE_COMPONENT_FIELDS:
-            ctx.fail(f"{where} field '{k}'", f"unknown (known: {', '.join(VARIANCE_COMPONENT_FIELDS)})")
-    by = v.get("by", ["point", "image"])
-    if isinstance(by, str):
-        by = [by]
-    if not (isinstance(by, list) and by and all(isinstance(g, str) for g in by)):
-        ctx.fail(f"{where} field 'by'", f"must be a list of groupings ({', '.join(GROUPINGS)}), got {by!r}")
-    for g in by:
-        if g not in GROUPINGS:
-            ctx.fail(f"{where} field 'by'", f"unknown grouping '{g}' (known: {', '.join(GROUPINGS)})")
-    if len(set(by)) < len(by):
-        ctx.fail(f"{where} field 'by'", f"a grouping is named twice: {by!r}")
-    min_r = ctx.number(v, "min_redundancy", where, 5.0, positive=True)
-    tol = ctx.number(v, "tolerance", where, 0.01, positive=True)
-    if not tol < 1:
-        ctx.fail(f"{where} field 'tolerance'", f"must be between 0 and 1, got {tol}")
-    it = v.get("max_iterations", 30)
-    if isinstance(it, bool) or not isinstance(it, int) or it < 1:
-        ctx.fail(f"{where} field 'max_iterations'", f"must be a whole number >= 1, got {it!r}")
-    return {"by": tuple(by), "min_redundancy": float(min_r), "tolerance": float(tol), "max_iterations": it}
+def variance_components(doc: ProjectFile) -> dict | None:
+    """[variance_components] (``adjust.variance_components``): the groupings, the least
+    redundancy a group needs, the tolerance and the iteration limit; None when absent."""
+    v = doc.variance_components
+    return None if v is None else {"by": tuple(v.by), "min_redundancy": v.min_redundancy,
+                                   "tolerance": v.tolerance, "max_iterations": v.max_iterations}
 
 
 def auto_minimal_constraints(xyz: np.ndarray, known: np.ndarray, obs_point: np.ndarray,

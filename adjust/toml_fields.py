@@ -1,12 +1,10 @@
-"""Reading fields of a parsed TOML file with one clear error line each (file, field,
-what is wrong): shared by the project file and the design file."""
+"""Reading a TOML input file and reporting what its schema cannot check, with one clear
+error line each (file, field, what is wrong): shared by every input file."""
 
 from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-
-import numpy as np
 
 from .errors import InputError
 
@@ -25,40 +23,19 @@ def load_toml(path) -> dict:
 
 
 class TomlFields:
+    """Errors of one TOML file, after its schema has validated it (``adjust.schema``):
+    the checks that need more than the file itself (a named file exists, an id is in a
+    data file), each one line naming the file and the field."""
+
     def __init__(self, path: Path):
         self.path = Path(path)
 
     def fail(self, where: str, what: str):
         raise InputError(f"{self.path}: {where}: {what}")
 
-    def file(self, table: dict, key: str, where: str) -> Path:
-        """A file named relative to the TOML file; it must exist."""
-        val = table.get(key)
-        if not isinstance(val, str) or not val:
-            self.fail(where, f"field '{key}' must name a file")
-        p = (self.path.parent / val).resolve()
+    def existing_file(self, name: str, where: str) -> Path:
+        """The file ``name`` (relative to the TOML file) given at ``where``; it must exist."""
+        p = (self.path.parent / name).resolve()
         if not p.is_file():
-            self.fail(f"{where} field '{key}'", f"file not found: {val}")
+            self.fail(where, f"file not found: {name}")
         return p
-
-    def number(self, table: dict, key: str, where: str, default=None, positive=False, lo=None, hi=None):
-        """A finite number, optionally positive or strictly between lo and hi."""
-        val = table.get(key, default)
-        if val is None:
-            self.fail(where, f"field '{key}' is missing")
-        if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val):
-            self.fail(f"{where} field '{key}'", f"must be a finite number, got {val!r}")
-        if positive and val <= 0:
-            self.fail(f"{where} field '{key}'", f"must be positive, got {val!r}")
-        if (lo is not None and val <= lo) or (hi is not None and val >= hi):
-            self.fail(f"{where} field '{key}'", f"must lie between {lo} and {hi} (exclusive), got {val!r}")
-        return float(val)
-
-    def vector(self, table: dict, key: str, where: str, n: int = 3, default=None) -> np.ndarray:
-        val = table.get(key, default)
-        if val is None:
-            self.fail(where, f"field '{key}' is missing")
-        if not (isinstance(val, list) and len(val) == n and all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) for x in val)):
-            self.fail(f"{where} field '{key}'", f"must be a list of {n} numbers, got {val!r}")
-        return np.asarray(val, float)

@@ -17,28 +17,30 @@ from pathlib import Path
 import numpy as np
 
 from kembla.adjust.errors import InputError
+from kembla.adjust.schema import validate
 from kembla.adjust.tables import atomic_write_json, atomic_write_text, format_csv, read_table
 from kembla.adjust.toml_fields import TomlFields, load_toml
 
-from .background import BACKGROUNDS, NoiseModel
-from .centre import ESTIMATORS, measure_centres
+from .background import NoiseModel
+from .centre import measure_centres
 from .detect import detect
 from .identify import Approximation, eccentricity, identify, image_shapes
+from .measure_schema import CentreTable, IdentificationTable, ImagesTable, MeasureFile, MeasureOptionsTables
 from .pixel_locking import pixel_locking
 
 
-def _approximations(f: TomlFields, ident: dict) -> dict:
-    """image id -> Approximation."""
-    source = ident.get("source", "design")
+def _approximations(f: TomlFields, ident: IdentificationTable) -> dict:
+    """image id -> Approximation, from the validated ``[identification]`` table."""
+    source = ident.source
     if source == "coded":  # resolved per image from the markers it shows (coded_approximation)
         from kembla.adjust.design.design_file import load_design
-        design = load_design(f.file(ident, "design", "[identification]"))
+        design = load_design(f.existing_file(ident.design, "[identification] field 'design'"))
         if not design.markers:
             f.fail("[identification] field 'source'", "'coded' needs [[marker]] entries in the design")
         return {"__coded__": design}
     if source in ("design", "truth"):
         from kembla.adjust.design.design_file import load_design
-        design = load_design(f.file(ident, "design", "[identification]"))
+        design = load_design(f.existing_file(ident.design, "[identification] field 'design'"))
         t = design.targets
         out = {}
         if source == "design":
@@ -46,7 +48,7 @@ def _approximations(f: TomlFields, ident: dict) -> dict:
                 out[s.label] = Approximation(design.cameras[s.camera].camera, s.R, s.X0, list(t.ids), t.xyz,
                                              t.normal, t.diameter)
             return out
-        folder = (f.path.parent / str(ident.get("truth", ""))).resolve()
+        folder = (f.path.parent / ident.truth).resolve()
         try:
             cams = json.loads((folder / "truth" / "cameras.json").read_text())
         except (OSError, ValueError) as exc:
@@ -59,18 +61,17 @@ def _approximations(f: TomlFields, ident: dict) -> dict:
             out[im["id"]] = Approximation(cam, np.array(im["R_cam_world"]), np.array(im["X0"]), list(t.ids), xyz,
                                           t.normal, t.diameter)
         return out
-    if source == "adjustment":
-        from kembla.adjust.bundle import adjust
-        from kembla.adjust.project_file import initial_state, load_project
-        project = load_project(f.file(ident, "project", "[identification]"))
-        sol = adjust(project.net, initial_state(project), project.datum, project.solver)
-        net, st = project.net, sol.state
-        out = {}
-        for j, image_id in enumerate(net.image_ids):
-            cam = net.cameras[net.image_camera[j]].camera.with_io(st.io[net.image_block[j]])
-            out[image_id] = Approximation(cam, st.R[j], st.X0[j], list(net.point_ids), st.xyz)
-        return out
-    f.fail("[identification] field 'source'", f"must be design, truth or adjustment, got {source!r}")
+    from kembla.adjust.bundle import solve_bundle
+    from kembla.adjust.project_file import initial_state, load_project
+    # source 'adjustment': the orientations and points of the adjusted project
+    project = load_project(f.existing_file(ident.project, "[identification] field 'project'"))
+    sol = solve_bundle(project.net, initial_state(project), project.datum, project.solver)
+    net, st = project.net, sol.state
+    out = {}
+    for j, image_id in enumerate(net.image_ids):
+        cam = net.cameras[net.image_camera[j]].camera.with_io(st.io[net.image_block[j]])
+        out[image_id] = Approximation(cam, st.R[j], st.X0[j], list(net.point_ids), st.xyz)
+    return out
 
 
 def coded_approximation(img, design, camera):
@@ -107,18 +108,19 @@ def coded_approximation(img, design, camera):
     return Approximation(camera, R, X0, list(t.ids), t.xyz, t.normal, t.diameter)
 
 
-def _image_list(f: TomlFields, it: dict) -> list[tuple[str, Path]]:
-    if "file" in it:
-        path = f.file(it, "file", "[images]")
+def _image_list(f: TomlFields, it: ImagesTable) -> list[tuple[str, Path]]:
+    """(image id, path) of every image: from the ``[images]`` file (id, path), or the
+    images of a folder matching the pattern (the file names are the ids)."""
+    if it.file is not None:
+        path = f.existing_file(it.file, "[images] field 'file'")
         tab = read_table(path, [("id", "id"), ("path", "text")])
         return [(i, (path.parent / p).resolve()) for i, p in zip(tab["id"], tab["path"])]
-    if "folder" in it:
-        folder = (f.path.parent / str(it["folder"])).resolve()
-        files = sorted(p for p in folder.glob(str(it.get("pattern", "*.png"))) if not p.name.startswith("."))
-        if not files:
-            f.fail("[images] field 'folder'", f"no images matching {it.get('pattern', '*.png')} in {folder}")
-        return [(p.stem, p) for p in files]
-    f.fail("[images]", "give 'file' (id, path) or 'folder'")
+    folder = (f.path.parent / it.folder).resolve()
+    pattern = it.pattern or "*.png"
+    files = sorted(p for p in folder.glob(pattern) if not p.name.startswith("."))
+    if not files:
+        f.fail("[images] field 'folder'", f"no images matching {pattern} in {folder}")
+    return [(p.stem, p) for p in files]
 
 
 def grey(img: np.ndarray) -> np.ndarray:
@@ -170,42 +172,20 @@ class MeasureOptions:
         return self.background or ("flat_field" if polarity == "dark" else "median")
 
 
-def _noise_model(f: TomlFields, cen: dict) -> NoiseModel:
-    vals = {}
-    for k in ("gain_dn_per_e", "black_level_dn", "read_noise_dn", "prnu"):
-        if k in cen:
-            vals[k] = f.number(cen, k, "[centre]")
-            if vals[k] < 0 or (k == "gain_dn_per_e" and vals[k] == 0):
-                f.fail(f"[centre] field '{k}'", f"must be {'positive' if k == 'gain_dn_per_e' else 'non-negative'}, "
-                                                f"got {cen[k]!r}")
-    return NoiseModel(**vals)
+def _noise_model(cen: CentreTable) -> NoiseModel:
+    """The sensor's noise model, as far as ``[centre]`` gives its data sheet."""
+    return NoiseModel(**{k: getattr(cen, k) for k in ("gain_dn_per_e", "black_level_dn", "read_noise_dn", "prnu")
+                         if getattr(cen, k) is not None})
 
 
-def measure_options(f: TomlFields, doc: dict) -> MeasureOptions:
-    det, cen, ident = doc.get("detection", {}), doc.get("centre", {}), doc.get("identification", {})
-    polarity = det.get("polarity", "bright")
-    if polarity not in ("bright", "dark", "auto"):
-        f.fail("[detection] field 'polarity'", "must be 'bright', 'dark' or 'auto'")
-    estimator = cen.get("estimator", "centroid")
-    if estimator not in ESTIMATORS:
-        f.fail("[centre] field 'estimator'", f"must be one of {', '.join(ESTIMATORS)}")
-    background = cen.get("background")
-    if background is not None and background not in BACKGROUNDS:
-        f.fail("[centre] field 'background'", f"must be one of {', '.join(BACKGROUNDS)}, got {background!r}")
-    if background == "flat_field" and polarity == "bright":
-        f.fail("[centre] field 'background'", "'flat_field' is for dark targets on a lit surface (polarity 'dark')")
-    search = ident.get("search_px")
-    shading = cen.get("flash_shading")
-    if shading is not None:
-        shading = f.number(cen, "flash_shading", "[centre]", positive=True)
-    return MeasureOptions(polarity, estimator, _noise_model(f, cen), bool(cen.get("correct_eccentricity", False)),
-                          f.number(ident, "gate_px", "[identification]", 8.0, positive=True),
-                          f.number(cen, "sigma_floor_px", "[centre]", 0.01, positive=True),
-                          int(det.get("block", 51)), det.get("offset"), int(det.get("min_area", 6)),
-                          int(det.get("max_area", 20000)), float(det.get("min_fill", 0.6)), det.get("min_contrast"),
-                          det.get("saturation"), int(cen.get("margin_px", 4)), background,
-                          None if search is None else f.number(ident, "search_px", "[identification]", positive=True),
-                          shading)
+def measure_options(tables: MeasureOptionsTables | MeasureFile) -> MeasureOptions:
+    """The options of the validated ``[detection]``, ``[centre]`` and
+    ``[identification]`` tables (of a measure file, or of a study's ``[measure]``)."""
+    det, cen, ident = tables.detection, tables.centre, tables.identification
+    return MeasureOptions(det.polarity, cen.estimator, _noise_model(cen), cen.correct_eccentricity, ident.gate_px,
+                          cen.sigma_floor_px, det.block, det.offset, det.min_area, det.max_area, det.min_fill,
+                          det.min_contrast, det.saturation, cen.margin_px, cen.background, ident.search_px,
+                          cen.flash_shading)
 
 
 def measure_image(img: np.ndarray, ap: Approximation, image_id: str, o: MeasureOptions, where: str = ""):
@@ -293,12 +273,11 @@ def observations_csv(rows: list) -> str:
 def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int:
     """Measure every image; returns the number of images that could not be measured."""
     path = Path(path)
-    doc = load_toml(path)
+    doc = validate(MeasureFile, load_toml(path), str(path))
     f = TomlFields(path)
-    opts = measure_options(f, doc)
-    ident = doc.get("identification", {})
-    images = _image_list(f, doc.get("images", {}))
-    approx = _approximations(f, ident)
+    opts = measure_options(doc)
+    images = _image_list(f, doc.images)
+    approx = _approximations(f, doc.identification)
     rows, summary, failures = [], {}, 0
     coded = approx.get("__coded__")
     for k, (image_id, ipath) in enumerate(images):  # a loop over images

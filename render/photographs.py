@@ -22,7 +22,7 @@ from kembla.adjust.design.visibility import REASONS, visibility
 from kembla.adjust.errors import InputError
 from kembla.adjust.rotation import opk_from_rotation
 from kembla.adjust.tables import atomic_write_json, atomic_write_text, format_csv
-from kembla.adjust.toml_fields import TomlFields, load_toml
+from kembla.adjust.toml_fields import load_toml
 
 from .renderer import RenderSettings
 from .sensor_model import SensorModel
@@ -32,37 +32,12 @@ CACHE_VERSION = "kembla-render-4"  # bump whenever the rendering of pixels chang
 
 
 def load_settings(path: Path) -> RenderSettings:
-    doc = load_toml(path)
-    r = dict(doc.get("render", {}))
-    known = RenderSettings.__dataclass_fields__
-    for k in r:
-        if k not in known:
-            raise InputError(f"{path}: [render]: unknown field '{k}' (known: {', '.join(known)})")
-    if r.get("material", "retro") not in ("retro", "printed"):
-        raise InputError(f"{path}: [render] field 'material': must be 'retro' or 'printed'")
-    spp = r.get("spp", 16)
-    if not isinstance(spp, int) or spp < 1:
-        raise InputError(f"{path}: [render] field 'spp': must be a positive whole number, got {spp!r}")
-    f = TomlFields(path)
-    for k in ("retro_coefficient", "dark_reflectance", "object_reflectance", "dot_reflectance", "ring_reflectance",
-              "flash_intensity", "ambient", "ring_diameter"):
-        if k in r:
-            f.number(r, k, "[render]", lo=None if k != "retro_coefficient" else 0.0)
-            if r[k] < 0:
-                f.fail(f"[render] field '{k}'", f"must not be negative, got {r[k]!r}")
-    if "flash_offset" in r:
-        r["flash_offset"] = tuple(f.vector(r, "flash_offset", "[render]", n=2))
-    if "vignetting" in r:
-        v = r["vignetting"]
-        if not (isinstance(v, list) and len(v) <= 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                            and np.isfinite(x) for x in v)):
-            f.fail("[render] field 'vignetting'", f"must be up to three numbers v1, v2, v3 (mm^-2, ^-4, ^-6), got {v!r}")
-        r["vignetting"] = tuple(float(x) for x in v)
-    if not isinstance(r.get("natural_vignetting", False), bool):
-        f.fail("[render] field 'natural_vignetting'", f"must be true or false, got {r['natural_vignetting']!r}")
-    s = RenderSettings(**r)
-    SensorModel.from_dict(s.sensor, f"{path}: [render.sensor]")
-    return s
+    """The ``[render]`` and ``[render.sensor]`` tables of a study file, validated against
+    their schema (``render.settings_schema``: unknown keys, types, ranges)."""
+    from kembla.adjust.schema import validate
+    from .settings_schema import RenderSection
+    raw = load_toml(path).get("render", {})
+    return validate(RenderSection, {"render": raw}, str(path)).render.settings(raw)
 
 
 def _digest(*parts) -> str:

@@ -12,7 +12,8 @@ import numpy as np
 
 @dataclass
 class RenderSettings:
-    """The ``[render]`` section of a study file (docs/render.md)."""
+    """The ``[render]`` section of a study file (docs/render.md). A file's table is
+    validated by ``render.settings_schema.RenderTable``, whose defaults are these."""
 
     spp: int = 16
     material: str = "retro"            # retro | printed
@@ -50,9 +51,9 @@ class Renderer:
         camera_sensor.register()
         self.mi = mi
         self.design, self.settings = design, settings
-        from kembla.adjust.results_files import MM_PER_UNIT
+        from kembla.adjust.units import mm_per_unit
         from .scene import scene_origin
-        self.mm_per_unit = MM_PER_UNIT.get(design.units, 1000.0)
+        self.mm_per_unit = mm_per_unit(design.units)
         self.origin = scene_origin(design)
         self.folder = Path(folder or tempfile.mkdtemp(prefix="kembla-render-"))
         self._scene_dict = lambda w, h: scene_dict(design, settings, self._sensor_props(w, h), self.folder,

@@ -46,30 +46,11 @@ class SensorModel:
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "[render.sensor]") -> "SensorModel":
-        from kembla.adjust.errors import InputError
-        from .imaging import BAYER_PATTERNS, DEMOSAICING, TONES
-        known = cls.__dataclass_fields__
-        choices = {"bayer": BAYER_PATTERNS, "demosaicing": DEMOSAICING, "tone": TONES}
-        for k, v in d.items():
-            if k not in known:
-                raise InputError(f"{where}: unknown field '{k}' (known: {', '.join(known)})")
-            if k in choices:
-                if v not in choices[k]:
-                    raise InputError(f"{where} field '{k}': must be one of {', '.join(choices[k])}, got {v!r}")
-            elif k == "colour_response":
-                if not (isinstance(v, list) and len(v) == 3 and all(
-                        isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 for x in v)):
-                    raise InputError(f"{where} field '{k}': must be three positive numbers (R, G, B), got {v!r}")
-            elif k not in ("jpeg_quality", "bits", "pattern_seed") and (
-                    isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0):
-                raise InputError(f"{where} field '{k}': must be a non-negative number, got {v!r}")
-        m = cls(**{k: tuple(v) if k == "colour_response" else v for k, v in d.items()})
-        if not 8 <= int(m.bits) <= 16:
-            raise InputError(f"{where} field 'bits': must be 8 to 16, got {m.bits!r}")
-        if m.jpeg_quality is not None and not (isinstance(m.jpeg_quality, int) and 1 <= m.jpeg_quality <= 100):
-            raise InputError(f"{where} field 'jpeg_quality': must be a whole number from 1 to 100, got "
-                             f"{m.jpeg_quality!r}")
-        return m
+        """The model of a ``[render.sensor]`` table, validated against its schema
+        (``render.settings_schema.SensorTable``); ``where`` starts the error line."""
+        from kembla.adjust.schema import validate
+        from .settings_schema import SensorTable
+        return cls(**validate(SensorTable, d, where).as_dict())
 
     @property
     def linear(self) -> bool:

@@ -118,4 +118,4 @@ def test_unknown_variance_component_grouping(project):
 
 def test_unknown_variance_component_field(project):
     edit(project / "project.toml", "[datum]", '[variance_components]\nby = ["image"]\nmin_redundncy = 3\n\n[datum]')
-    assert "[variance_components] field 'min_redundncy': unknown (known: by, min_redundancy," in run(project)
+    assert "[variance_components]: unknown field 'min_redundncy' (did you mean 'min_redundancy'?)" in run(project)

@@ -47,5 +47,5 @@ def test_fixed_pattern_is_separate_from_temporal_noise(rng):
 def test_bad_sensor_fields():
     with pytest.raises(InputError, match="unknown field 'gian'"):
         SensorModel.from_dict({"gian": 1.0})
-    with pytest.raises(InputError, match="field 'read_noise_e': must be a non-negative number"):
+    with pytest.raises(InputError, match="field 'read_noise_e': must not be negative"):
         SensorModel.from_dict({"read_noise_e": -1})

@@ -1,6 +1,9 @@
 """The design file of ``kembla design`` (TOML, docs/design-file.md): object, targets,
-cameras, stations, visibility limits, datum and analysis options. Relative paths are
-relative to the file; every problem raises InputError naming file and field."""
+cameras, stations, visibility limits, datum and analysis options. The file is validated
+first against its schema (``adjust.design.design_schema``); the builders below turn the
+validated tables into meshes, targets and stations and check what needs them (target
+ids that exist, stations outside the object). Relative paths are relative to the file;
+every problem raises InputError naming file and field."""
 
 from __future__ import annotations
 
@@ -12,10 +15,12 @@ import trimesh
 
 from ..camera import IO_NAMES
 from ..errors import InputError
+from ..schema import validate
 from ..tables import read_table
 from ..toml_fields import TomlFields, load_toml
 from . import objects, stations as st_gen
 from .catalogue import CATALOGUE, CatalogueCamera, digital_camera
+from .design_schema import CameraTable, DesignFile, RingTable
 from .intersect import points_inside
 from .targets import Targets, cube_array, grid_targets, random_targets, spread_subset
 
@@ -55,41 +60,180 @@ class Design:
         return np.concatenate([m.triangles for m in meshes], axis=0)
 
 
-def _camera(ctx, t, where) -> CatalogueCamera:
-    if "catalogue" in t:
-        name = t["catalogue"]
-        if name not in CATALOGUE:
-            ctx.fail(f"{where} field 'catalogue'", f"unknown camera '{name}' (known: {', '.join(CATALOGUE)})")
-        cam = CATALOGUE[name]
-        if "sigma_image_um" in t:
-            cam = replace(cam, sigma_image_mm=ctx.number(t, "sigma_image_um", where, positive=True) / 1000)
+def load_design(path) -> Design:
+    """Read and check a design (or study) file and the mesh and target files it names."""
+    path = Path(path)
+    doc = validate(DesignFile, load_toml(path), str(path))
+    ctx = TomlFields(path)
+    cameras = {c.camera.id: c for c in (design_camera(t) for t in doc.camera)}
+    mesh = objects.build(doc.object.as_dict(), f"{path}: [object]", path.parent)
+    obstructions = [objects.build(o.as_dict(), f"{path}: [[obstruction]] #{k + 1}", path.parent)
+                    for k, o in enumerate(doc.obstruction)]
+    targets = design_targets(ctx, doc, mesh)
+    stations = hand_made_stations(ctx, doc, cameras, targets.xyz)
+    stations_outside(ctx, stations, [mesh] + obstructions, targets.xyz)
+    index = {t: k for k, t in enumerate(targets.ids)}
+    control, control_sigma = control_points(ctx, doc, index, targets.xyz)
+    bars = scale_bars(ctx, doc, index)
+    datum, fixed, inner, subsets = datum_options(ctx, doc, index, control, bars)
+    centre = targets.xyz.mean(axis=0)
+    candidates = [s for k, r in enumerate(doc.optimise.candidate_ring)
+                  for s in ring_stations(r, centre, next(iter(cameras)), f"C{k + 1}.")]
+    vis, an = doc.visibility, doc.analysis
+    return Design(path, doc.design.name or path.stem, doc.design.units, doc.design.seed, cameras,
+                  tuple(an.self_calibration), mesh, obstructions, targets, stations, control, control_sigma, bars,
+                  datum, vis.margin_px, vis.max_incidence_deg, vis.min_diameter_px, vis.all_visible, an.noise, fixed,
+                  inner, subsets, candidates, {"measure": doc.optimise.measure, "target": doc.optimise.target},
+                  an.diameter, markers(doc))
+
+
+def design_camera(t: CameraTable) -> CatalogueCamera:
+    """A ``[camera]`` table: a catalogue camera (optionally with its own image precision)
+    or a digital camera by pixel count and pitch, with the true interior orientation of
+    the simulated camera."""
+    if t.catalogue is not None:
+        cam = CATALOGUE[t.catalogue]
+        if t.sigma_image_um is not None:
+            cam = replace(cam, sigma_image_mm=t.sigma_image_um / 1000)
     else:
-        cam = digital_camera(str(t.get("id", "camera")), ctx.number(t, "c", where, positive=True),
-                             int(ctx.number(t, "width_px", where, positive=True)),
-                             int(ctx.number(t, "height_px", where, positive=True)),
-                             ctx.number(t, "pixel_pitch_mm", where, positive=True),
-                             ctx.number(t, "sigma_px", where, 0.1, positive=True))
-    if "id" in t:
-        cam = replace(cam, camera=replace(cam.camera, id=str(t["id"])))
-    # interior orientation of the simulated camera: principal point and lens distortion
-    io = {n: ctx.number(t, n, where) for n in IO_NAMES[1:] if n in t}
-    if io:
-        cam = replace(cam, camera=replace(cam.camera, **io))
-    return cam
+        cam = digital_camera(t.camera_id, t.c, t.width_px, t.height_px, t.pixel_pitch_mm, t.sigma_px)
+    io = {n: getattr(t, n) for n in IO_NAMES[1:] if getattr(t, n) is not None}
+    return replace(cam, camera=replace(cam.camera, id=t.camera_id, **io))
 
 
-def _markers(ctx, doc) -> list:
+MAX_TARGETS = 1_000_000  # far beyond any network: a larger grid is a mistake in its spacing
+
+
+def design_targets(ctx: TomlFields, doc: DesignFile, mesh: trimesh.Trimesh) -> Targets:
+    """The targets of ``[targets]``: a grid on the faces, Marshall's cube array, random
+    points on the surface, or a file of id, X, Y, Z, nx, ny, nz."""
+    tt = doc.targets
+    if tt.layout == "file":
+        f = (ctx.path.parent / tt.file).resolve()
+        tab = read_table(f, [("id", "id"), ("X", "float"), ("Y", "float"), ("Z", "float"),
+                             ("nx", "float"), ("ny", "float"), ("nz", "float")])
+        xyz = np.stack([tab["X"], tab["Y"], tab["Z"]], 1)
+        nrm = np.stack([tab["nx"], tab["ny"], tab["nz"]], 1)
+        lens = np.linalg.norm(nrm, axis=1)
+        if np.any(lens < 1e-9):
+            raise InputError(f"{f}: fields 'nx, ny, nz': a target normal is zero")
+        return Targets(list(tab["id"]), xyz, nrm / lens[:, None], tt.diameter)
+    if tt.layout == "grid":
+        per_face = (float(np.ptp(mesh.vertices, axis=0).max()) / tt.spacing + 1) ** 2
+        if per_face > MAX_TARGETS:
+            ctx.fail("[targets] field 'spacing'", f"a grid this fine gives up to {per_face:.3g} targets per face "
+                                                  f"(at most {MAX_TARGETS}), got {tt.spacing!r}")
+        xyz, nrm = grid_targets(mesh, tt.spacing, tt.diameter if tt.margin is None else tt.margin, tt.facing,
+                                30.0 if tt.max_angle_deg is None else tt.max_angle_deg)
+    elif tt.layout == "cube_array":
+        xyz, nrm = cube_array(tt.size, tt.centre or [0.0, 0.0, 0.0], tt.with_centre is not False)
+    else:
+        xyz, nrm = random_targets(mesh, tt.count, doc.design.seed)
+    if len(xyz) == 0:
+        ctx.fail("[targets]", "the layout gives no targets (spacing larger than the faces?)")
+    return Targets([str(i + 1) for i in range(len(xyz))], xyz, nrm, tt.diameter)
+
+
+def ring_stations(r: RingTable, centre, default_camera: str, label: str) -> list:
+    """The stations of one ``[[ring]]`` (or candidate ring)."""
+    return st_gen.ring(r.n, r.convergence_deg, r.distance, r.centre or list(centre), r.axis, r.start_deg,
+                       r.kappa_deg, r.camera or default_camera, label)
+
+
+def hand_made_stations(ctx: TomlFields, doc: DesignFile, cameras: dict, xyz: np.ndarray) -> list:
+    """The stations of every ``[[ring]]``, ``[[normal]]``, ``[aerial]`` and ``[[station]]``."""
+    default = next(iter(cameras))
+    centre = list(xyz.mean(axis=0))
+    stations = [s for k, r in enumerate(doc.ring) for s in ring_stations(r, centre, default, f"R{k + 1}.")]
+    for k, r in enumerate(doc.normal):
+        stations += st_gen.normal_strip(r.n, r.base_distance_ratio, r.distance, r.centre or centre, r.axis,
+                                        r.kappa_deg, r.camera or default, f"N{k + 1}.", r.direction)
+    if doc.aerial is not None:
+        a = doc.aerial
+        cam = cameras[a.camera or default].camera
+        fw, fh = cam.format_mm
+        ext = np.ptp(xyz, axis=0)
+        H = a.flying_height
+        stations += st_gen.aerial_block(a.centre or centre, H, a.ground_size or [float(ext[0]), float(ext[1])],
+                                        (fw * H / cam.c, fh * H / cam.c), a.overlap, a.sidelap, a.kappa_deg,
+                                        a.camera or default, "A")
+    for k, s in enumerate(doc.station):
+        stations.append(st_gen.explicit(s.position, s.camera or default, s.atk_deg, s.opk_deg, s.look_at,
+                                        s.kappa_deg or 0.0, s.label or f"S{k + 1}"))
+    if not stations:
+        ctx.fail("stations", "no stations: give [[ring]], [[normal]], [aerial] or [[station]]")
+    return stations
+
+
+def stations_outside(ctx: TomlFields, stations: list, meshes: list, xyz: np.ndarray):
+    """No station may lie inside the object or an obstruction."""
+    X0 = np.array([s.X0 for s in stations])
+    far = 10 * float(np.ptp(np.concatenate([X0, xyz]), axis=0).max() + 1)
+    for m in meshes:
+        inside = points_inside(X0, m.triangles, far)
+        if inside.any():
+            ctx.fail(f"station {stations[int(np.argmax(inside))].label}", "lies inside the object or an obstruction")
+
+
+def target_indices(ctx: TomlFields, where: str, ids: list, index: dict) -> np.ndarray:
+    """Indices of target ids; an id that is not a target is an error at ``where``."""
+    bad = [p for p in ids if p not in index]
+    if bad:
+        ctx.fail(where, f"unknown target '{bad[0]}'")
+    return np.array([index[p] for p in ids], dtype=int)
+
+
+def control_points(ctx: TomlFields, doc: DesignFile, index: dict, xyz: np.ndarray):
+    """``[control]``: the control targets (by id, or spread over the array) and their
+    sigma (None: held fixed)."""
+    ct = doc.control
+    if ct.points is not None:
+        control = target_indices(ctx, "[control] field 'points'", ct.points, index)
+    elif ct.count is not None:
+        if ct.count > len(xyz):
+            ctx.fail("[control] field 'count'", f"there are only {len(xyz)} targets, got {ct.count}")
+        control = spread_subset(xyz, ct.count)
+    else:
+        control = np.zeros(0, int)
+    return control, (None if ct.fixed or not len(control) else ct.sigma)
+
+
+def scale_bars(ctx: TomlFields, doc: DesignFile, index: dict) -> list:
+    """``[[scale_bar]]``: (target index, target index, sigma)."""
+    bars = []
+    for k, b in enumerate(doc.scale_bar):
+        w = f"[[scale_bar]] #{k + 1}"
+        i = target_indices(ctx, f"{w} field 'from'", [b.from_], index)[0]
+        j = target_indices(ctx, f"{w} field 'to'", [b.to], index)[0]
+        bars.append((int(i), int(j), b.sigma))
+    return bars
+
+
+def datum_options(ctx: TomlFields, doc: DesignFile, index: dict, control: np.ndarray, bars: list):
+    """``[analysis]``: the datum (default control when there is any), held coordinates,
+    the targets of inner constraints and the named subsets."""
+    an = doc.analysis
+    datum = an.datum or ("control" if len(control) else "free")
+    if datum == "control" and not len(control) and not bars:
+        ctx.fail("[analysis] field 'datum'", "'control' needs [control] points or scale bars")
+    fixed = [(int(target_indices(ctx, "[analysis] field 'fixed'", [pid], index)[0]), axes) for pid, axes in an.fixed]
+    if fixed and datum == "free":
+        ctx.fail("[analysis] field 'fixed'", "held coordinates need datum 'minimal' or 'control'")
+    inner = None if an.inner_points is None else target_indices(ctx, "[analysis] field 'inner_points'",
+                                                                an.inner_points, index)
+    subsets = {name: target_indices(ctx, f"[analysis] field 'subsets.{name}'", ids, index)
+               for name, ids in an.subsets.items()}
+    return datum, fixed, inner, subsets
+
+
+def markers(doc: DesignFile) -> list:
     """``[[marker]]``: coded AprilTag 36h11 markers (id, centre, normal, up, size: the
     side of the black square, object units) placed on the object by the renderer."""
     out = []
-    for k, m in enumerate(doc.get("marker", [])):
-        w = f"[[marker]] #{k + 1}"
-        n = ctx.vector(m, "normal", w)
-        up = ctx.vector(m, "up", w, default=[0.0, 0.0, 1.0])
-        if np.linalg.norm(n) == 0 or np.linalg.norm(np.cross(n, up)) < 1e-6:
-            ctx.fail(w, "'normal' must be non-zero and not parallel to 'up'")
-        out.append({"id": int(ctx.number(m, "id", w)), "centre": ctx.vector(m, "centre", w),
-                    "normal": n / np.linalg.norm(n), "up": up, "size": ctx.number(m, "size", w, positive=True)})
+    for m in doc.marker:
+        n = np.asarray(m.normal)
+        out.append({"id": m.id, "centre": np.asarray(m.centre), "normal": n / np.linalg.norm(n),
+                    "up": np.asarray(m.up), "size": m.size})
     return out
 
 
@@ -103,184 +247,3 @@ def marker_corners(marker) -> np.ndarray:
     h = 0.5 * marker["size"]
     c = marker["centre"]
     return np.array([c - h * right + h * up, c + h * right + h * up, c + h * right - h * up, c - h * right - h * up])
-
-
-def load_design(path) -> Design:
-    path = Path(path)
-    doc = load_toml(path)
-    ctx = TomlFields(path)
-    meta = doc.get("design", {})
-    seed = int(meta.get("seed", 1))
-    # cameras
-    cam_tables = doc.get("camera")
-    if cam_tables is None:
-        ctx.fail("[camera]", "a camera is required")
-    cam_tables = cam_tables if isinstance(cam_tables, list) else [cam_tables]
-    cameras = {}
-    for i, t in enumerate(cam_tables):
-        c = _camera(ctx, t, f"[camera] #{i + 1}")
-        cameras[c.camera.id] = c
-    default_cam = next(iter(cameras))
-    selfcal = tuple(doc.get("analysis", {}).get("self_calibration", []))
-    if any(n not in IO_NAMES for n in selfcal):
-        ctx.fail("[analysis] field 'self_calibration'", f"names must be from {', '.join(IO_NAMES)}")
-    # object and obstructions
-    if "object" not in doc:
-        ctx.fail("[object]", "section is missing")
-    mesh = objects.build(doc["object"], f"{path}: [object]", path.parent)
-    obstructions = [objects.build(o, f"{path}: [[obstruction]] #{k + 1}", path.parent)
-                    for k, o in enumerate(doc.get("obstruction", []))]
-    # targets
-    tt = doc.get("targets", {})
-    diameter = ctx.number(tt, "diameter", "[targets]", positive=True)
-    layout = tt.get("layout", "grid")
-    if layout == "grid":
-        xyz, nrm = grid_targets(mesh, ctx.number(tt, "spacing", "[targets]", positive=True),
-                                float(tt.get("margin", diameter)), tt.get("facing"),
-                                float(tt.get("max_angle_deg", 30.0)))
-        ids = [str(i + 1) for i in range(len(xyz))]
-    elif layout == "cube_array":
-        xyz, nrm = cube_array(ctx.number(tt, "size", "[targets]", positive=True),
-                              ctx.vector(tt, "centre", "[targets]", default=[0, 0, 0]), bool(tt.get("with_centre", True)))
-        ids = [str(i + 1) for i in range(len(xyz))]
-    elif layout == "random":
-        xyz, nrm = random_targets(mesh, int(ctx.number(tt, "count", "[targets]", positive=True)), seed)
-        ids = [str(i + 1) for i in range(len(xyz))]
-    elif layout == "file":
-        f = (path.parent / str(tt.get("file", ""))).resolve()
-        tab = read_table(f, [("id", "id"), ("X", "float"), ("Y", "float"), ("Z", "float"),
-                             ("nx", "float"), ("ny", "float"), ("nz", "float")])
-        ids = list(tab["id"])
-        xyz = np.stack([tab["X"], tab["Y"], tab["Z"]], 1)
-        nrm = np.stack([tab["nx"], tab["ny"], tab["nz"]], 1)
-        lens = np.linalg.norm(nrm, axis=1)
-        if np.any(lens < 1e-9):
-            raise InputError(f"{f}: fields 'nx, ny, nz': a target normal is zero")
-        nrm = nrm / lens[:, None]
-    else:
-        ctx.fail("[targets] field 'layout'", f"must be grid, cube_array, random or file, got {layout!r}")
-    if len(xyz) == 0:
-        ctx.fail("[targets]", "the layout gives no targets (spacing larger than the faces?)")
-    targets = Targets(ids, xyz, nrm, diameter)
-    centre = xyz.mean(axis=0)
-    # stations
-    stations = []
-    for k, r in enumerate(doc.get("ring", [])):
-        w = f"[[ring]] #{k + 1}"
-        stations += st_gen.ring(int(ctx.number(r, "n", w, positive=True)),
-                                ctx.number(r, "convergence_deg", w, lo=0.0, hi=180.0),
-                                ctx.number(r, "distance", w, positive=True),
-                                ctx.vector(r, "centre", w, default=list(centre)), ctx.vector(r, "axis", w, default=[0, -1, 0]),
-                                float(r.get("start_deg", 0.0)), r.get("kappa_deg", []), r.get("camera", default_cam),
-                                f"R{k + 1}.")
-    for k, r in enumerate(doc.get("normal", [])):
-        w = f"[[normal]] #{k + 1}"
-        stations += st_gen.normal_strip(int(ctx.number(r, "n", w, 2, positive=True)),
-                                        ctx.number(r, "base_distance_ratio", w, positive=True),
-                                        ctx.number(r, "distance", w, positive=True),
-                                        ctx.vector(r, "centre", w, default=list(centre)),
-                                        ctx.vector(r, "axis", w, default=[0, -1, 0]), r.get("kappa_deg", []),
-                                        r.get("camera", default_cam), f"N{k + 1}.",
-                                        ctx.vector(r, "direction", w) if "direction" in r else None)
-    if "aerial" in doc:
-        a = doc["aerial"]
-        w = "[aerial]"
-        cam = cameras[a.get("camera", default_cam)].camera
-        H = ctx.number(a, "flying_height", w, positive=True)
-        fw, fh = cam.format_mm
-        ext = np.ptp(xyz, axis=0)
-        stations += st_gen.aerial_block(ctx.vector(a, "centre", w, default=list(centre)), H,
-                                        a.get("ground_size", [float(ext[0]), float(ext[1])]),
-                                        (fw * H / cam.c, fh * H / cam.c), ctx.number(a, "overlap", w, 0.6, lo=0, hi=1),
-                                        ctx.number(a, "sidelap", w, 0.2, lo=-1, hi=1), a.get("kappa_deg", []),
-                                        a.get("camera", default_cam), "A")
-    for k, s in enumerate(doc.get("station", [])):
-        w = f"[[station]] #{k + 1}"
-        if not any(key in s for key in ("atk_deg", "opk_deg", "look_at")):
-            ctx.fail(w, "give 'atk_deg', 'opk_deg' or 'look_at'")
-        stations.append(st_gen.explicit(ctx.vector(s, "position", w), s.get("camera", default_cam),
-                                        s.get("atk_deg"), s.get("opk_deg"),
-                                        s.get("look_at"), float(s.get("kappa_deg", 0.0)), s.get("label", f"S{k + 1}")))
-    if not stations:
-        ctx.fail("stations", "no stations: give [[ring]], [[normal]], [aerial] or [[station]]")
-    for s in stations:
-        if s.camera not in cameras:
-            ctx.fail(f"station {s.label} field 'camera'", f"unknown camera '{s.camera}'")
-    X0 = np.array([s.X0 for s in stations])
-    meshes = [mesh] + obstructions
-    far = 10 * float(np.ptp(np.concatenate([X0, xyz]), axis=0).max() + 1)
-    for m in meshes:
-        inside = points_inside(X0, m.triangles, far)
-        if inside.any():
-            ctx.fail(f"station {stations[int(np.argmax(inside))].label}", "lies inside the object or an obstruction")
-    # control and scale bars
-    ct = doc.get("control", {})
-    index = {t: k for k, t in enumerate(ids)}
-    if "points" in ct:
-        bad = [p for p in ct["points"] if str(p) not in index]
-        if bad:
-            ctx.fail("[control] field 'points'", f"unknown target '{bad[0]}'")
-        control = np.array([index[str(p)] for p in ct["points"]], dtype=int)
-    elif "count" in ct:
-        control = spread_subset(xyz, int(ctx.number(ct, "count", "[control]", positive=True)))
-    else:
-        control = np.zeros(0, int)
-    control_sigma = None if ct.get("fixed", False) else (ctx.number(ct, "sigma", "[control]", positive=True)
-                                                          if len(control) else None)
-    bars = []
-    for k, b in enumerate(doc.get("scale_bar", [])):
-        w = f"[[scale_bar]] #{k + 1}"
-        for end in ("from", "to"):
-            if str(b.get(end, "")) not in index:
-                ctx.fail(f"{w} field '{end}'", f"unknown target '{b.get(end)}'")
-        bars.append((index[str(b["from"])], index[str(b["to"])], ctx.number(b, "sigma", w, positive=True)))
-    an = doc.get("analysis", {})
-    datum = an.get("datum", "control" if len(control) else "free")
-    if datum not in ("free", "minimal", "control"):
-        ctx.fail("[analysis] field 'datum'", "must be free, minimal or control")
-    if datum == "control" and not len(control) and not bars:
-        ctx.fail("[analysis] field 'datum'", "'control' needs [control] points or scale bars")
-    fixed = []
-    for entry in an.get("fixed", []):
-        if not (isinstance(entry, list) and len(entry) == 2 and str(entry[0]) in index
-                and str(entry[1]) and set(str(entry[1])) <= set("XYZ")):
-            ctx.fail("[analysis] field 'fixed'", f"entries must be [target id, 'XYZ'], got {entry!r}")
-        fixed.append((index[str(entry[0])], str(entry[1])))
-    inner = None
-    if "inner_points" in an:
-        bad = [p for p in an["inner_points"] if str(p) not in index]
-        if bad:
-            ctx.fail("[analysis] field 'inner_points'", f"unknown target '{bad[0]}'")
-        inner = np.array([index[str(p)] for p in an["inner_points"]], dtype=int)
-    subsets = {}
-    for name, pts in an.get("subsets", {}).items():
-        bad = [p for p in pts if str(p) not in index]
-        if bad:
-            ctx.fail(f"[analysis.subsets] field '{name}'", f"unknown target '{bad[0]}'")
-        subsets[name] = np.array([index[str(p)] for p in pts], dtype=int)
-    if fixed and datum == "free":
-        ctx.fail("[analysis] field 'fixed'", "held coordinates need datum 'minimal' or 'control'")
-    vis = doc.get("visibility", {})
-    for key in ("margin_px", "min_diameter_px"):
-        if key in vis and ctx.number(vis, key, "[visibility]") < 0:
-            ctx.fail(f"[visibility] field '{key}'", f"must not be negative, got {vis[key]!r}")
-    if "max_incidence_deg" in vis:
-        ctx.number(vis, "max_incidence_deg", "[visibility]", lo=0.0, hi=180.0)
-    diameter_D = ctx.number(an, "diameter", "[analysis]", positive=True) if "diameter" in an else None
-    cands = []
-    opt = doc.get("optimise", {})
-    for k, r in enumerate(opt.get("candidate_ring", [])):
-        w = f"[[optimise.candidate_ring]] #{k + 1}"
-        cands += st_gen.ring(int(ctx.number(r, "n", w, positive=True)), ctx.number(r, "convergence_deg", w, lo=0, hi=180),
-                             ctx.number(r, "distance", w, positive=True), ctx.vector(r, "centre", w, default=list(centre)),
-                             ctx.vector(r, "axis", w, default=[0, -1, 0]), float(r.get("start_deg", 0.0)),
-                             r.get("kappa_deg", []), r.get("camera", default_cam), f"C{k + 1}.")
-    criterion = {"measure": opt.get("measure", "sigma_c_mm"), "target": opt.get("target")}
-    if criterion["measure"] not in ("sigma_c_mm", "worst_point_mm", "lambda_max"):
-        ctx.fail("[optimise] field 'measure'", "must be sigma_c_mm, worst_point_mm or lambda_max")
-    return Design(path, str(meta.get("name", path.stem)), str(meta.get("units", "m")), seed, cameras, selfcal,
-                  mesh, obstructions, targets, stations, control, control_sigma, bars, datum,
-                  float(vis.get("margin_px", 10.0)), float(vis.get("max_incidence_deg", 75.0)),
-                  float(vis.get("min_diameter_px", 0.0)), bool(vis.get("all_visible", False)),
-                  bool(an.get("noise", True)), fixed, inner, subsets, cands, criterion, diameter_D,
-                  _markers(ctx, doc))

@@ -1,0 +1,347 @@
+"""The schema of the design file of ``kembla design`` (docs/design-file.md), which is
+also the body of a study file: every table, every key, what it accepts, and the checks
+between keys that need no mesh or target file (a shape's own parameters, a layout's,
+one way to aim a station, cameras that exist). A study file's ``[render]``,
+``[measure]`` and ``[study]`` sections are validated by the commands that read them
+(``render.settings_schema``, ``measure.measure_schema``, ``experiments.study_schema``);
+here they only have to be tables. What needs the targets (ids that exist) is checked by
+the builders in ``adjust.design.design_file``."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+from pydantic import Field, field_validator, model_validator
+
+from ..camera import IO_NAMES
+from ..schema import (Bool, Count, Direction, Elsewhere, Id, IdList, Number, NonNegative, NumberList, PixelCount,
+                      Positive, PositiveInt, Table, Text, Vector3, choice, field_problem, held_coordinates, names_from,
+                      number, problem, value_type, vector, whole)
+from ..units import UNITS
+from .catalogue import CATALOGUE
+
+Stations = whole(1, most=10_000)  # stations of a ring or strip: more is a mistake
+
+SHAPES = {  # shape -> (required parameters, optional parameters)
+    "box": (("extents",), ("centre",)),
+    "cylinder": (("radius", "height"), ("centre",)),
+    "plate": (("width", "height"), ("thickness", "centre")),
+    "frame": ((), ("length", "depth", "height", "bays", "levels", "section", "centre")),
+    "wall": (("start", "end", "height"), ("thickness",)),
+    "pole": (("at", "height"), ("radius",)),
+    "file": (("path",), ()),
+}
+
+LAYOUTS = {  # target layout -> (required parameters, optional parameters)
+    "grid": (("spacing",), ("margin", "facing", "max_angle_deg")),
+    "cube_array": (("size",), ("centre", "with_centre")),
+    "random": (("count",), ()),
+    "file": (("file",), ()),
+}
+
+
+def _point(v):
+    """A wall's end: [X, Y] or [X, Y, Z]."""
+    if not (isinstance(v, list) and len(v) in (2, 3) and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and abs(x) < float("inf") for x in v)):
+        raise problem("must be a list of 2 or 3 numbers", v)
+    return [float(x) for x in v]
+
+
+PlanPoint = value_type(list, _point, "list of 2 or 3 numbers")
+
+
+def _directions(v):
+    """``facing``: one or more non-zero directions."""
+    if not (isinstance(v, list) and v and all(
+            isinstance(d, list) and len(d) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                        and abs(x) < float("inf") for x in d) and any(d) for d in v)):
+        raise problem("must be a list of directions [x, y, z], not all zero", v)
+    return [[float(x) for x in d] for d in v]
+
+
+Directions = value_type(list, _directions, "list of directions [x, y, z]")
+
+
+def shape_parameters(table: Table, kinds: dict, key: str, common=()):
+    """The parameters a shape or layout needs are given, and none it does not use
+    (besides the ``common`` ones of every kind)."""
+    kind = getattr(table, key)
+    needed, optional = kinds[kind]
+    given = table.given() - {key} - set(common)
+    for name in needed:
+        if name not in given:
+            raise field_problem((), f"{key} '{kind}' needs field '{name}'")
+    for name in sorted(given - set(needed) - set(optional)):
+        takes = ", ".join(needed + optional) or "nothing else"
+        raise field_problem((name,), f"not used by {key} '{kind}' (it takes {takes})")
+
+
+class DesignTable(Table):
+    name: Text = Field(None, description="the design's name (default: the file name)")
+    units: choice(UNITS) = Field("m", description="object units")
+    seed: Count = Field(1, description="every random draw (noise, random targets) comes from it")
+
+
+class CameraTable(Table):
+    catalogue: choice(CATALOGUE, "named", "camera") = Field(None, description="a camera of the catalogue")
+    sigma_image_um: Positive = Field(None, description="image precision of a catalogue camera, µm")
+    id: Id = Field(None, description="camera id (default: the catalogue name, or 'camera')")
+    c: Positive = Field(None, description="principal distance of a digital camera, mm")
+    width_px: PixelCount = Field(None, description="format width of a digital camera, pixels")
+    height_px: PixelCount = Field(None, description="format height of a digital camera, pixels")
+    pixel_pitch_mm: Positive = Field(None, description="pixel size of a digital camera, mm")
+    sigma_px: Positive = Field(0.1, description="image precision of a digital camera, pixels")
+    xp: Number = Field(None, description="true principal point x of the simulated camera, mm")
+    yp: Number = Field(None, description="true principal point y, mm")
+    K1: Number = Field(None, description="true radial distortion, mm^-2")
+    K2: Number = Field(None, description="mm^-4")
+    K3: Number = Field(None, description="mm^-6")
+    P1: Number = Field(None, description="true decentring distortion")
+    P2: Number = Field(None, description="true decentring distortion")
+    B1: Number = Field(None, description="true affinity")
+    B2: Number = Field(None, description="true shear")
+
+    DIGITAL: ClassVar[tuple] = ("c", "width_px", "height_px", "pixel_pitch_mm")
+
+    @model_validator(mode="after")
+    def _catalogue_or_digital(self):
+        given = self.given()
+        if self.catalogue is not None:
+            for name in self.DIGITAL + ("sigma_px",):
+                if name in given:
+                    raise field_problem((name,), f"not used with 'catalogue' (the catalogue camera "
+                                                 f"'{self.catalogue}' sets it)")
+            return self
+        if "sigma_image_um" in given:
+            raise field_problem(("sigma_image_um",), "is for a catalogue camera (a digital camera takes sigma_px)")
+        for name in self.DIGITAL:
+            if name not in given:
+                raise field_problem((), f"field '{name}' is missing (give 'catalogue', or a digital camera's "
+                                        f"{', '.join(self.DIGITAL)})")
+        return self
+
+    @property
+    def camera_id(self) -> str:
+        return self.id if self.id is not None else (self.catalogue or "camera")
+
+
+class ObjectTable(Table):
+    shape: choice(SHAPES) = Field(description="the primitive, or a mesh file")
+    extents: vector(3, positive=True) = Field(None, description="box: sizes along X, Y, Z")
+    centre: Vector3 = Field(None, description="box, cylinder, plate, frame: centre ([0, 0, 0])")
+    radius: Positive = Field(None, description="cylinder, pole (pole: 0.1)")
+    height: Positive = Field(None, description="cylinder, plate, frame, wall, pole")
+    width: Positive = Field(None, description="plate: along X")
+    thickness: Positive = Field(None, description="plate (0.01), wall (0.2)")
+    length: Positive = Field(None, description="frame: along X (50)")
+    depth: Positive = Field(None, description="frame: along Y (10)")
+    bays: whole(1, most=1000) = Field(None, description="frame: bays along X (4)")
+    levels: whole(1, most=1000) = Field(None, description="frame: storeys (4)")
+    section: Positive = Field(None, description="frame: member size (0.8)")
+    start: PlanPoint = Field(None, description="wall: one end [X, Y (, Z of its foot)]")
+    end: PlanPoint = Field(None, description="wall: the other end")
+    at: Vector3 = Field(None, description="pole: its foot")
+    path: Text = Field(None, description="file: an OBJ, PLY or STL mesh")
+
+    @model_validator(mode="after")
+    def _shape_parameters(self):
+        shape_parameters(self, SHAPES, "shape")
+        return self
+
+
+class TargetsTable(Table):
+    layout: choice(LAYOUTS) = Field("grid", description="how the targets are placed")
+    diameter: Positive = Field(description="target diameter, object units")
+    spacing: Positive = Field(None, description="grid: spacing on every planar face")
+    margin: NonNegative = Field(None, description="grid: kept inside the face edges (default: the diameter)")
+    facing: Directions = Field(None, description="grid: only faces whose normal is near one of these")
+    max_angle_deg: number(0, 180, hi_open=False) = Field(None, description="grid: how near (30)")
+    size: Positive = Field(None, description="cube_array: side of Marshall's 21-target cube")
+    centre: Vector3 = Field(None, description="cube_array: its centre ([0, 0, 0])")
+    with_centre: Bool = Field(None, description="cube_array: with the centre target (true)")
+    count: whole(1, most=1_000_000) = Field(None, description="random: how many")
+    file: Text = Field(None, description="file: CSV of id, X, Y, Z, nx, ny, nz")
+
+    @model_validator(mode="after")
+    def _layout_parameters(self):
+        shape_parameters(self, LAYOUTS, "layout", common=("diameter",))
+        return self
+
+
+class ControlTable(Table):
+    points: IdList = Field(None, description="control targets by id")
+    count: PositiveInt = Field(None, description="or this many, spread over the array")
+    fixed: Bool = Field(False, description="held fixed; false: weighted with sigma")
+    sigma: Positive = Field(None, description="object units (weighted control)")
+
+    @model_validator(mode="after")
+    def _one_choice_and_a_weight(self):
+        if self.points is not None and self.count is not None:
+            raise field_problem(("count",), "give 'points' or 'count', not both")
+        chosen = bool(self.points) or self.count is not None
+        if self.fixed and self.sigma is not None:
+            raise field_problem(("sigma",), "held control (fixed = true) takes no sigma")
+        if chosen and not self.fixed and self.sigma is None:
+            raise field_problem((), "field 'sigma' is missing (weighted control; or fixed = true)")
+        return self
+
+
+class MarkerTable(Table):
+    id: whole(0, 586) = Field(description="AprilTag 36h11 id")
+    centre: Vector3 = Field(description="object coordinates")
+    normal: Direction = Field(description="the side it faces")
+    up: Direction = Field([0.0, 0.0, 1.0], description="the marker's up direction")
+    size: Positive = Field(description="side of the black square, object units")
+
+    @model_validator(mode="after")
+    def _not_parallel(self):
+        n, up = np.asarray(self.normal), np.asarray(self.up)
+        if np.linalg.norm(np.cross(n, up)) < 1e-6 * np.linalg.norm(n) * np.linalg.norm(up):
+            raise field_problem(("normal",), "must not be parallel to 'up'")
+        return self
+
+
+class ScaleBarTable(Table):
+    from_: Id = Field(alias="from", description="target id")
+    to: Id = Field(description="target id")
+    sigma: Positive = Field(description="object units")
+
+
+class RingTable(Table):
+    n: Stations = Field(description="stations on the ring")
+    convergence_deg: number(0.0, 180.0) = Field(description="apex angle of the cone through the stations")
+    distance: Positive = Field(description="from the centre, object units")
+    centre: Vector3 = Field(None, description="default: the centroid of the targets")
+    axis: Direction = Field([0.0, -1.0, 0.0], description="cone axis, from the centre towards the stations")
+    start_deg: Number = Field(0.0, description="azimuth of the first station about the axis")
+    kappa_deg: NumberList = Field([], description="cycled over the stations")
+    camera: Id = Field(None, description="camera id (default: the first camera)")
+
+
+class NormalTable(Table):
+    n: Stations = Field(2, description="stations of the strip")
+    base_distance_ratio: Positive = Field(description="base over distance")
+    distance: Positive = Field(description="object units")
+    centre: Vector3 = Field(None, description="default: the centroid of the targets")
+    axis: Direction = Field([0.0, -1.0, 0.0], description="the cameras look along -axis")
+    direction: Direction = Field(None, description="the baseline direction (default: across the axis)")
+    kappa_deg: NumberList = Field([], description="cycled over the stations")
+    camera: Id = Field(None, description="camera id (default: the first camera)")
+
+
+class AerialTable(Table):
+    flying_height: Positive = Field(description="above the centre, object units")
+    overlap: number(0, 1) = Field(0.6, description="forward overlap")
+    sidelap: number(-1, 1) = Field(0.2, description="side overlap")
+    centre: Vector3 = Field(None, description="default: the centroid of the targets")
+    ground_size: vector(2) = Field(None, description="[length, width] (default: the XY extent of the targets)")
+    kappa_deg: NumberList = Field([], description="cycled over the stations")
+    camera: Id = Field(None, description="camera id (default: the first camera)")
+
+    @field_validator("ground_size")
+    @classmethod
+    def _ground(cls, v):
+        if v is not None and not (v[0] > 0 and v[1] >= 0):
+            raise problem("must be [length > 0, width >= 0]", v)
+        return v
+
+
+class StationTable(Table):
+    position: Vector3 = Field(description="projection centre")
+    atk_deg: Vector3 = Field(None, description="azimuth, tilt, kappa (Marshall eq. 2.5-2.9)")
+    opk_deg: Vector3 = Field(None, description="or omega, phi, kappa")
+    look_at: Vector3 = Field(None, description="or a point to aim at")
+    kappa_deg: Number = Field(None, description="with look_at: the swing (0)")
+    label: Text = Field(None, description="the image id (default S1, S2, ...)")
+    camera: Id = Field(None, description="camera id (default: the first camera)")
+
+    @model_validator(mode="after")
+    def _one_aim(self):
+        aims = [k for k in ("atk_deg", "opk_deg", "look_at") if k in self.given()]
+        if not aims:
+            raise field_problem((), "give 'atk_deg', 'opk_deg' or 'look_at'")
+        if len(aims) > 1:
+            raise field_problem((aims[1],), f"give only one of 'atk_deg', 'opk_deg' and 'look_at' "
+                                            f"(also given: '{aims[0]}')")
+        if self.kappa_deg is not None and aims[0] != "look_at":
+            raise field_problem(("kappa_deg",), f"is for look_at ({aims[0]} holds its own kappa)")
+        return self
+
+
+class VisibilityTable(Table):
+    margin_px: NonNegative = Field(10.0, description="keep this far inside the format")
+    max_incidence_deg: number(0.0, 180.0) = Field(75.0, description="angle between target normal and sight line")
+    min_diameter_px: NonNegative = Field(0.0, description="smallest target image (minor axis)")
+    all_visible: Bool = Field(False, description="SIMPAC's every target on every photograph")
+
+
+def _subsets(v):
+    if not (isinstance(v, dict) and all(isinstance(ids, list) and ids and all(
+            isinstance(x, (str, int)) and not isinstance(x, bool) for x in ids) for ids in v.values())):
+        raise problem("must be a table of name = [target ids]", v)
+    return {name: [str(x) for x in ids] for name, ids in v.items()}
+
+
+class AnalysisTable(Table):
+    datum: choice(("free", "minimal", "control")) = Field(None, description="default: control if there is any")
+    self_calibration: names_from(IO_NAMES, "parameter") = Field([], description="free interior parameters")
+    fixed: held_coordinates("target id") = Field([], description="held coordinates (minimal, control)")
+    inner_points: IdList = Field(None, description="free network over a subset")
+    subsets: value_type(dict, _subsets, "table of name = [target ids]") = Field(
+        {}, description="measures of subsets of targets")
+    diameter: Positive = Field(None, description="D of the proportional precision (default: largest distance)")
+    noise: Bool = Field(True, description="simulate observations with noise")
+
+
+class OptimiseTable(Table):
+    measure: choice(("sigma_c_mm", "worst_point_mm", "lambda_max")) = Field(
+        "sigma_c_mm", description="the criterion")
+    target: Positive = Field(None, description="default: the hand-made network's value")
+    candidate_ring: list[RingTable] = Field([], description="candidate stations")
+
+
+class DesignFile(Table):
+    """A design file (or the design part of a study file): the top-level tables."""
+
+    SECTIONS = True
+    design: DesignTable = DesignTable()
+    camera: list[CameraTable] = Field(min_length=1)
+    object: ObjectTable
+    obstruction: list[ObjectTable] = []
+    targets: TargetsTable
+    control: ControlTable = ControlTable()
+    marker: list[MarkerTable] = []
+    scale_bar: list[ScaleBarTable] = []
+    ring: list[RingTable] = []
+    normal: list[NormalTable] = []
+    aerial: AerialTable = None
+    station: list[StationTable] = []
+    visibility: VisibilityTable = VisibilityTable()
+    analysis: AnalysisTable = AnalysisTable()
+    optimise: OptimiseTable = OptimiseTable()
+    render: Elsewhere = Field(None, description="docs/render.md")
+    measure: Elsewhere = Field(None, description="docs/study.md")
+    study: Elsewhere = Field(None, description="docs/study.md")
+
+    @field_validator("camera", mode="before")
+    @classmethod
+    def _one_or_many(cls, v):
+        return [v] if isinstance(v, dict) else v
+
+    @model_validator(mode="after")
+    def _cameras_exist(self):
+        ids = [c.camera_id for c in self.camera]
+        again = next((k for k, i in enumerate(ids) if i in ids[:k]), None)
+        if again is not None:
+            raise field_problem(("camera", again, "id"), f"camera id '{ids[again]}' is given twice")
+        users = [("ring", k, t) for k, t in enumerate(self.ring)] + [
+            ("normal", k, t) for k, t in enumerate(self.normal)] + [
+            ("station", k, t) for k, t in enumerate(self.station)] + [
+            ("optimise", "candidate_ring", k, t) for k, t in enumerate(self.optimise.candidate_ring)]
+        users += [("aerial", self.aerial)] if self.aerial is not None else []
+        for *at, t in users:
+            if t.camera is not None and t.camera not in ids:
+                raise field_problem((*at, "camera"), f"unknown camera '{t.camera}' (known: {', '.join(ids)})")
+        return self

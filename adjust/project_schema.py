@@ -1,0 +1,237 @@
+"""The schema of the project file of ``kembla adjust`` (docs/project-file.md): every
+table, every key, what it accepts, and the checks between keys that need no data file
+(camera ids, one way to give the pixel size, the datum's keys for its type). What needs
+the data files (points that exist, images that are observed) is checked by the builders
+in ``adjust.project_file``."""
+
+from __future__ import annotations
+
+from pydantic import Field, model_validator
+
+from .camera import IO_NAMES
+from .schema import (Bool, Count, Id, IdList, IdPairs, Label, Number, PixelCount, Positive, PositiveInt, Table,
+                     Text, choice, field_problem, held_coordinates, names_from, number, problem, value_type,
+                     whole)
+from .units import UNITS
+from .variance_components import GROUPINGS
+
+IoName = choice(IO_NAMES, "named", "parameter")
+
+
+def _pixel_pitch(v):
+    """One positive number (square pixels) or [px, py]; returned as (px, py)."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        v = [v, v]
+    if not (isinstance(v, list) and len(v) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x < float("inf") for x in v)):
+        raise problem("must be a positive number or [px, py]", v)
+    return (float(v[0]), float(v[1]))
+
+
+PixelPitch = value_type(tuple, _pixel_pitch, "positive number or [px, py], mm")
+
+
+def _sensor_mm(v):
+    if not (isinstance(v, list) and len(v) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x < float("inf") for x in v)):
+        raise problem("must be [width, height] in mm", v)
+    return (float(v[0]), float(v[1]))
+
+
+SensorSize = value_type(tuple, _sensor_mm, "[width, height], mm")
+
+
+def _groupings(v):
+    """``by``: one grouping or a list of distinct ones."""
+    v = [v] if isinstance(v, str) else v
+    if not (isinstance(v, list) and v and all(isinstance(g, str) for g in v)):
+        raise problem(f"must be a list of groupings ({', '.join(GROUPINGS)})", v)
+    for g in v:
+        if g not in GROUPINGS:
+            raise problem(f"unknown grouping '{g}' (known: {', '.join(GROUPINGS)})", v)
+    if len(set(v)) < len(v):
+        raise problem("a grouping is named twice", v)
+    return tuple(v)
+
+
+Groupings = value_type(tuple, _groupings, "list of " + ", ".join(GROUPINGS))
+
+
+class ProjectTable(Table):
+    units: choice(UNITS) = Field("m", description="object-space unit")
+
+
+class CameraTable(Table):
+    id: Id = Field(None, description="camera id (default camera1, camera2, ...)")
+    name: Label = Field("", description="a description")
+    width_px: PixelCount = Field(description="format width in pixels")
+    height_px: PixelCount = Field(description="format height in pixels")
+    pixel_pitch_mm: PixelPitch = Field(None, description="pixel size (or give sensor_mm)")
+    sensor_mm: SensorSize = Field(None, description="the format in mm (or give pixel_pitch_mm)")
+    c: Positive = Field(description="principal distance, mm")
+    xp: Number = Field(0.0, description="principal point x, mm from the format centre")
+    yp: Number = Field(0.0, description="principal point y, mm (y up)")
+    K1: Number = Field(0.0, description="radial distortion, mm^-2 (start or prior value)")
+    K2: Number = Field(0.0, description="radial distortion, mm^-4")
+    K3: Number = Field(0.0, description="radial distortion, mm^-6")
+    P1: Number = Field(0.0, description="decentring distortion, mm^-1")
+    P2: Number = Field(0.0, description="decentring distortion, mm^-1")
+    B1: Number = Field(0.0, description="affinity")
+    B2: Number = Field(0.0, description="shear")
+    free: names_from(IO_NAMES, "parameter") = Field([], description="interior parameters estimated freely")
+    weighted: dict[IoName, Positive] = Field({}, description="name -> sigma: parameters with a prior",
+                                             json_schema_extra={"accepts": "table of parameter = sigma > 0"})
+    per_image: Bool = Field(False, description="interior orientation free per image")
+
+    @model_validator(mode="after")
+    def _one_pixel_size(self):
+        given = self.given()
+        if "pixel_pitch_mm" in given and "sensor_mm" in given:
+            raise field_problem(("sensor_mm",), "give 'pixel_pitch_mm' or 'sensor_mm', not both")
+        if not given & {"pixel_pitch_mm", "sensor_mm"}:
+            raise field_problem((), "give 'pixel_pitch_mm' or 'sensor_mm'")
+        both = [n for n in self.free if n in self.weighted]
+        if both:
+            raise field_problem(("weighted",), f"'{both[0]}' is also in 'free': a parameter is free or weighted")
+        return self
+
+    @property
+    def pitch_mm(self) -> tuple[float, float]:
+        """(px, py) from pixel_pitch_mm or from sensor_mm and the pixel counts."""
+        if self.pixel_pitch_mm is not None:
+            return self.pixel_pitch_mm
+        return (self.sensor_mm[0] / self.width_px, self.sensor_mm[1] / self.height_px)
+
+
+class ImagesTable(Table):
+    file: Text = Field(None, description="table of id, path [, camera]; default: the observed images")
+    camera: Id = Field(None, description="camera of images that name none (default: the first)")
+
+
+class ObservationsTable(Table):
+    file: Text = Field(description="table of image, point, x_px, y_px [, sigma_px]")
+    sigma_px: Positive = Field(None, description="sigma of every coordinate when the file has none")
+    space: choice(("image", "corrected")) = Field("image", description="residuals in the image (rigorous) "
+                                                  "or in corrected coordinates (DBAT's form)")
+
+
+class ControlTable(Table):
+    file: Text = Field(description="table of id [, label], X, Y, Z [, sigma]")
+    fixed: Bool = Field(None, description="hold the coordinates (default: when there is no sigma)")
+    sigma: Positive = Field(None, description="sigma in object units when the file has none")
+
+    @model_validator(mode="after")
+    def _fixed_or_weighted(self):
+        if self.fixed and self.sigma is not None:
+            raise field_problem(("sigma",), "held control (fixed = true) takes no sigma")
+        return self
+
+
+class PointsTable(Table):
+    file: Text = Field(description="table of id, X, Y, Z: approximate coordinates")
+
+
+class ExteriorTable(Table):
+    file: Text = Field(description="table of image, X0, Y0, Z0, three angles [, sigma_xyz, sigma_deg]")
+    angles: choice(("omega_phi_kappa", "azimuth_tilt_kappa")) = Field(
+        "omega_phi_kappa", description="the angle columns' convention")
+    observed: Bool = Field(False, description="the sigmas make them weighted observations")
+
+
+class DistanceTable(Table):
+    from_: Id = Field(alias="from", description="point id")
+    to: Id = Field(description="point id")
+    length: Positive = Field(description="object units")
+    sigma: Positive = Field(description="object units")
+
+
+class DatumTable(Table):
+    type: choice(("free", "minimal", "control")) = Field(
+        None, description="default: control when there is a [control] table, else free")
+    points: IdList = Field(None, description="free: inner constraints over these points only")
+    fixed: held_coordinates() = Field(None, description="minimal: held coordinates (default: chosen)")
+
+
+class SolverTable(Table):
+    max_iterations: PositiveInt = Field(30, description="iteration limit")
+    tolerance: Positive = Field(1e-5, description="converged when the step is below this fraction of the sigmas")
+
+
+class OutputTable(Table):
+    covariance: choice(("a_posteriori", "a_priori")) = Field(
+        "a_posteriori", description="scale covariances by sigma0 squared, or not")
+    joint_points: IdList = Field([], description="write the joint covariance of these points")
+    distances: IdPairs = Field([], description="adjusted distances and their standard errors")
+
+
+class ReliabilityTable(Table):
+    test: choice(("baarda", "pope", "none")) = Field("baarda", description="the data-snooping test")
+    alpha: number(0, 0.5) = Field(0.001, description="level of each coordinate's test")
+    power: number(0.5, 1, lo_open=False) = Field(0.8, description="beta0 of the minimal detectable biases")
+    reject: Bool = Field(False, description="data snooping with automatic rejection")
+    max_rejections: Count = Field(None, description="default 5 % of the image observations")
+    robust: Bool = Field(False, description="a Huber reweighting pass before the tests")
+
+    @model_validator(mode="after")
+    def _rejection_needs_a_test(self):
+        if self.reject and self.test == "none":
+            raise field_problem(("reject",), "rejection needs a test ('baarda' or 'pope')")
+        return self
+
+
+class VarianceComponentsTable(Table):
+    by: Groupings = Field(("point", "image"), description="the groupings whose variance factors are estimated")
+    min_redundancy: Positive = Field(5.0, description="groups with less redundancy keep factor 1")
+    tolerance: number(0, 1) = Field(0.01, description="convergence of the factors")
+    max_iterations: whole(1) = Field(30, description="iteration limit")
+
+
+class ProjectFile(Table):
+    """A project file: the top-level tables."""
+
+    SECTIONS = True
+    project: ProjectTable = ProjectTable()
+    camera: list[CameraTable] = Field(min_length=1)
+    images: ImagesTable = ImagesTable()
+    observations: ObservationsTable
+    control: ControlTable = None
+    points: PointsTable = None
+    exterior: ExteriorTable = None
+    distance: list[DistanceTable] = []
+    datum: DatumTable = DatumTable()
+    solver: SolverTable = SolverTable()
+    output: OutputTable = OutputTable()
+    reliability: ReliabilityTable = ReliabilityTable()
+    variance_components: VarianceComponentsTable = None
+
+    @model_validator(mode="after")
+    def _cameras_and_datum(self):
+        ids = self.camera_ids
+        again = next((k for k, i in enumerate(ids) if i in ids[:k]), None)
+        if again is not None:
+            raise field_problem(("camera", again, "id"), f"camera id '{ids[again]}' is given twice: ids must be unique")
+        if self.images.camera is not None and self.images.camera not in ids:
+            raise field_problem(("images", "camera"),
+                                f"unknown camera '{self.images.camera}' (known: {', '.join(ids)})")
+        self._check_datum()
+        return self
+
+    def _check_datum(self):
+        kind = self.datum_type
+        if self.datum.points is not None and kind != "free":
+            raise field_problem(("datum", "points"), f"inner constraints over points need type 'free', not '{kind}'")
+        if self.datum.fixed is not None and kind != "minimal":
+            raise field_problem(("datum", "fixed"), f"held coordinates need type 'minimal', not '{kind}'")
+
+    @property
+    def camera_ids(self) -> list[str]:
+        """Each camera's id, camera1, camera2, ... where none is given."""
+        return [c.id if c.id is not None else f"camera{k + 1}" for k, c in enumerate(self.camera)]
+
+    @property
+    def datum_type(self) -> str:
+        """[datum] type, or its default: control with a [control] table, else free."""
+        if self.datum.type is not None:
+            return self.datum.type
+        return "control" if self.control is not None else "free"
+

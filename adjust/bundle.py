@@ -50,6 +50,9 @@ from .unknowns import UnknownIndex, build_unknown_index
 
 @dataclass
 class SolverOptions:
+    """The iteration's limits: ``max_iterations``, the convergence ``tolerance`` (a step
+    below this fraction of the standard deviations) and Marquardt ``damping``."""
+
     max_iterations: int = 30
     tolerance: float = 1e-5
     damping: bool = True
@@ -57,7 +60,11 @@ class SolverOptions:
 
 @dataclass
 class Solution:
-    """The adjusted network: the state, the final linearisation and its factorisation."""
+    """The adjusted network: the state, the final linearisation and its factorisation.
+
+    The reduced normals and their Cholesky factor (``_red``, ``_cho``, ``_scale``) are
+    the solver's own; read the precision through :attr:`covariance_a_posteriori`
+    (σ0² Q), :attr:`covariance_a_priori` (Q) or the blockwise :attr:`cofactors`."""
 
     net: Network
     state: State
@@ -65,9 +72,9 @@ class Solution:
     ix: UnknownIndex
     datum: DatumSpec
     lin: Linearisation
-    red: Reduced
-    cho: tuple
-    scale: np.ndarray
+    _red: Reduced
+    _cho: tuple
+    _scale: np.ndarray
     iterations: int
     converged: bool
     cost: float
@@ -78,11 +85,34 @@ class Solution:
     history: list = field(default_factory=list)
     lin_state: State | None = None   # the state ``lin`` was formed at (computational frame)
     frame: np.ndarray = field(default_factory=lambda: np.eye(3))  # s·R: lin_state -> state
+    _cofactors: object = field(default=None, repr=False, compare=False)
 
     @property
     def sigma0(self) -> float:
-        """A posteriori standard deviation of unit weight."""
+        """A posteriori standard deviation of unit weight, sqrt(v'Pv / r)."""
         return float(np.sqrt(self.cost / self.redundancy)) if self.redundancy > 0 else float("nan")
+
+    @property
+    def cofactors(self):
+        """The blockwise cofactors Q of the unknowns (``adjust.covariance.Cofactors``),
+        formed once, in the datum and frame of the solution."""
+        if self._cofactors is None:
+            from .covariance import Cofactors
+            self._cofactors = Cofactors(self)
+        return self._cofactors
+
+    @property
+    def covariance_a_posteriori(self):
+        """σ0² Q: the covariance scaled by the a posteriori variance factor
+        (``adjust.covariance.Covariance``)."""
+        from .covariance import Covariance
+        return Covariance(self.cofactors, self.sigma0 ** 2, "a_posteriori")
+
+    @property
+    def covariance_a_priori(self):
+        """Q: the covariance with the a priori variance factor 1."""
+        from .covariance import Covariance
+        return Covariance(self.cofactors, 1.0, "a_priori")
 
 
 def count_observations(net: Network) -> int:
@@ -141,9 +171,11 @@ def _solve(lin: Linearisation, ix, net, damping: float, what: str):
     return red, cho, d, dx1, dx2
 
 
-def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
-           options: SolverOptions | None = None, progress=None) -> Solution:
-    """Adjust ``net`` from the approximations ``initial``.
+def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
+                 options: SolverOptions | None = None, progress=None) -> Solution:
+    """Adjust ``net`` from the approximations ``initial``: the solver alone, without
+    reliability, variance components or precision measures (``adjust.run.run_adjustment``
+    chooses and adds them).
 
     ``datum``: free network (inner constraints, default) or "control" (control, fixed coordinates etc.).
     ``progress``: optional callable(iteration, cost, step) for reporting.
@@ -225,3 +257,4 @@ def adjust(net: Network, initial: State, datum: DatumSpec | None = None,
     return Solution(net, st, initial, ix, datum, lin, red, cho, d, iterations, converged,
                     lin.cost, n_obs - n_unknowns + defect, n_obs, n_unknowns, defect, history,
                     lin_state, frame)
+

@@ -29,15 +29,15 @@ from .unknowns import build_unknown_index
 
 
 class Cofactors:
-    """Cofactor blocks of a :class:`~adjust.bundle.Solution` (multiply by σ0² for
-    covariances)."""
+    """Cofactor blocks of a :class:`~adjust.bundle.Solution`, the a priori covariance Q
+    (:class:`Covariance` scales them by a variance factor)."""
 
     def __init__(self, sol: Solution):
         net = sol.net
         st = sol.lin_state if sol.lin_state is not None else sol.state
         self.sol = sol
         n1c = sol.ix.n1
-        Qc = sla.cho_solve(sol.cho, np.eye(n1c), check_finite=False) / sol.scale[:, None] / sol.scale[None, :]
+        Qc = sla.cho_solve(sol._cho, np.eye(n1c), check_finite=False) / sol._scale[:, None] / sol._scale[None, :]
         free = sol.datum.kind == "free"
         ix = build_unknown_index(net, None) if free else sol.ix
         self.ix = ix
@@ -51,10 +51,10 @@ class Cofactors:
         Mp = np.zeros((npts, 3, 3))
         slots = ix.slot_points
         E_unc = np.zeros((len(slots), 3, n1))
-        E_unc[:, :, m] = -sol.red.B
+        E_unc[:, :, m] = -sol._red.B
         E[slots] = E_unc
         free_mask = ~ix.point_fixed[slots]
-        Mp[slots] = sol.red.M * free_mask[:, :, None] * free_mask[:, None, :]
+        Mp[slots] = sol._red.M * free_mask[:, :, None] * free_mask[:, None, :]
         sel = ix.point_x1 >= 0
         pi, ai = np.nonzero(sel)
         E[pi, ai, ix.point_x1[sel]] = 1.0
@@ -157,3 +157,41 @@ class Cofactors:
             G1, Gk, Uk = self.G1, self.Gp[point], self.U[point]
             Q = Q - G1 @ Uk - self.U1.T @ Gk.T + G1 @ self.V @ Gk.T
         return self.T1 @ Q @ self.F.T
+
+
+class Covariance:
+    """The covariance of a solution: its cofactors times a variance factor, σ0² Q with
+    the a posteriori σ0 (``scaled_by = "a_posteriori"``) or Q with the a priori σ0 = 1
+    (``"a_priori"``). Every block is returned already scaled."""
+
+    def __init__(self, cofactors: Cofactors, variance_factor: float, scaled_by: str):
+        self.cofactors = cofactors
+        self.variance_factor = float(variance_factor)
+        self.scaled_by = scaled_by
+
+    @property
+    def parameter_labels(self) -> list:
+        """The X1 unknowns in the order of :meth:`parameters` (``adjust.unknowns`` labels)."""
+        return list(self.cofactors.ix.labels)
+
+    def parameters(self) -> np.ndarray:
+        """(n1, n1) covariance of the X1 unknowns (interior, exterior, coupled points)."""
+        return self.cofactors.params() * self.variance_factor
+
+    def points(self) -> np.ndarray:
+        """(n_points, 3, 3) covariance of every object point by total error propagation
+        (Marshall 1989 eq. 4.13)."""
+        return self.cofactors.point_blocks() * self.variance_factor
+
+    def limiting_points(self) -> np.ndarray:
+        """(n_points, 3, 3) covariance by limiting error propagation, σ² N2_j⁻¹
+        (Marshall 1989 eq. 4.20)."""
+        return self.cofactors.limiting_point_blocks() * self.variance_factor
+
+    def joint(self, points) -> np.ndarray:
+        """(3k, 3k) joint covariance of the chosen points (indices), in order."""
+        return self.cofactors.joint(points) * self.variance_factor
+
+    def point_parameters(self, point: int) -> np.ndarray:
+        """(n1, 3) covariance between the X1 unknowns and one object point."""
+        return self.cofactors.point_param_cross(point) * self.variance_factor

@@ -242,8 +242,7 @@ def reliability(sol, cf=None, alpha0: float = 0.001, beta0: float = 0.8, estimat
     observation of the solution ``sol`` (module docstring). ``estimated_sigma0``: the
     MDBs and their effects scaled by σ̂0 (with Pope's test)."""
     from .collinearity import whitening
-    from .covariance import Cofactors
-    cf = cf or Cofactors(sol)
+    cf = cf or sol.cofactors
     net = sol.net
     R, QJt = residual_cofactor_blocks(sol, cf)
     Lt = whitening(net.observations_mm()[1])  # e = Lt v, P = Ltᵀ Lt

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .bundle import SolverOptions, adjust
+from .bundle import SolverOptions, solve_bundle
 from .errors import AdjustmentError
 
 
@@ -97,7 +97,7 @@ def robust_reweighting(net, initial, datum, solver, k: float = 1.5, iterations: 
     st, cov = initial, net.obs_cov_px.copy()
     sol = None
     for _ in range(iterations):  # a few reweighting passes
-        sol = adjust(replace(net, obs_cov_px=cov), st, datum, solver)
+        sol = solve_bundle(replace(net, obs_cov_px=cov), st, datum, solver)
         e = np.linalg.norm(sol.lin.image["e"], axis=1) * np.sqrt(np.einsum("kii->k", cov) /
                                                                 np.einsum("kii->k", net.obs_cov_px))
         factor = np.maximum(e / k, 1.0)
@@ -120,7 +120,7 @@ def snoop(net, initial, datum=None, solver: SolverOptions | None = None, alpha0:
     start = initial
     if robust:
         start = robust_reweighting(net, initial, datum, solver).state
-    sol = adjust(net, start, datum, solver)
+    sol = solve_bundle(net, start, datum, solver)
     rejected, removed_points = [], []
     stopped = "no observation above the boundary"
     for it in range(limit + 1):  # one rejection per adjustment
@@ -165,7 +165,7 @@ def snoop(net, initial, datum=None, solver: SolverOptions | None = None, alpha0:
         net2, st2, datum2, _ = without_observations_and_datum(cur, sol.state, datum, drop)
         progress(it + 1, rejected[-1 - len(last)])
         try:
-            sol = adjust(net2, st2, datum2, solver)
+            sol = solve_bundle(net2, st2, datum2, solver)
         except AdjustmentError as exc:
             stopped = f"the adjustment failed after rejecting {len(rejected)} observations: {exc}"
             break

@@ -190,7 +190,7 @@ def estimate_components(net, initial, datum=None, solver=None, by=("point", "ima
     factors to begin from (default all 1); groups of ``start`` absent from ``net`` keep
     their value. ``clip`` and ``censored``: see ``update_factors`` (None: Förstner's
     plain sums). Returns (VarianceComponents, the adjustment with the final factors)."""
-    from .bundle import adjust
+    from .bundle import solve_bundle
     from .reliability import reliability
 
     for g in by:
@@ -201,7 +201,7 @@ def estimate_components(net, initial, datum=None, solver=None, by=("point", "ima
     state = initial
     done = comp.iterations
     for it in range(1, max_iterations + 1):
-        sol = adjust(scaled(net, comp.observation_factors(net)), state, datum, solver)
+        sol = solve_bundle(scaled(net, comp.observation_factors(net)), state, datum, solver)
         state = sol.state
         rel = reliability(sol)
         change = update_factors(comp, net, sol.lin.image["e"], rel.redundancy, min_redundancy, clip, censored)
@@ -210,7 +210,7 @@ def estimate_components(net, initial, datum=None, solver=None, by=("point", "ima
         if change < tolerance:
             comp.converged = True
             break
-    sol = adjust(scaled(net, comp.observation_factors(net)), state, datum, solver)
+    sol = solve_bundle(scaled(net, comp.observation_factors(net)), state, datum, solver)
     return comp, sol
 
 
@@ -282,11 +282,11 @@ def weight_sensitivity(sol, comp: VarianceComponents, solver=None, cf=None) -> d
     that the weights choose between observations that disagree for a reason the model
     does not contain (docs/variance-components.md: the DBAT principal point moves by 9).
     ``cf``: the cofactors of ``sol`` when already formed."""
-    from .bundle import adjust
+    from .bundle import solve_bundle
     from .camera import IO_NAMES
     from .covariance import Cofactors
 
-    uniform = adjust(scaled(sol.net, 1.0 / comp.observation_factors(sol.net)), sol.state, sol.datum, solver)
+    uniform = solve_bundle(scaled(sol.net, 1.0 / comp.observation_factors(sol.net)), sol.state, sol.datum, solver)
     cw, cu = cf or Cofactors(sol), Cofactors(uniform)
     sw = np.sqrt(np.maximum(np.diag(cw.params()), 0.0)) * sol.sigma0
     su = np.sqrt(np.maximum(np.diag(cu.params()), 0.0)) * uniform.sigma0

@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from kembla.adjust.bundle import adjust
 from kembla.adjust.results_files import build_results
+from kembla.adjust.run import ReliabilityOptions, run_adjustment
 from kembla.adjust.simulate import convergent_network
 
 
@@ -70,10 +70,10 @@ def run(label, net, initial, repeat):
     best, totals = None, []
     for r in range(repeat):
         t0 = time.perf_counter()
-        sol = adjust(net, initial)
-        t1 = time.perf_counter()
-        build_results(sol, elapsed=t1 - t0, reliability_options={"test": RELIABILITY})
+        result = run_adjustment(net, initial=initial, reliability=ReliabilityOptions(test=RELIABILITY))
+        build_results(result)
         t2 = time.perf_counter()
+        sol, t1 = result.solution, t0 + result.timing_s["adjustment"]
         row = (t1 - t0, t2 - t1, t2 - t0, sol.iterations)
         best = row if best is None or row[2] < best[2] else best
         totals.append(row[2])

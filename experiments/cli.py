@@ -17,68 +17,20 @@ from pathlib import Path
 
 
 def _adjust(args) -> int:
-    from kembla.adjust.bundle import adjust
-    from kembla.adjust.project_file import initial_state, load_project
+    from kembla.adjust.project_file import load_project
     from kembla.adjust.results_files import build_results, write_results
+    from kembla.adjust.run import adjust_project, describe_sigma_factors
 
     project = load_project(args.project)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
     say(f"kembla adjust: {project.net.n_images} images, {project.net.n_points} points, "
         f"{len(project.net.obs_point)} image observations")
-    t0 = time.perf_counter()
-    state = initial_state(project)
-    say(f"  approximate values: {time.perf_counter() - t0:.2f} s")
-
-    def progress(i, cost, step):
-        say(f"  iteration {i:2d}: v'Pv = {cost:.6g}, step = {step:.2e} sigma")
-
-    t1 = time.perf_counter()
-    ro = project.reliability
-    vc = project.variance_components
-    rejected, stopped, comp = [], None, None
-
-    def ranges(c):
-        return "; ".join(f"{g} sigma factors {lo:.2f}-{hi:.2f}" for g in c.by
-                         for lo, hi in [c.as_dict()["groups"][g]["sigma_factor_range"] or (1.0, 1.0)])
-    if vc:
-        say(f"  variance components by {' x '.join(vc['by'])} (groups with redundancy >= {vc['min_redundancy']:g})")
-    if vc and ro.get("reject"):
-        from kembla.adjust.variance_components import snoop_with_components
-        say(f"  data snooping: {ro['test']}, alpha {ro['alpha']} per coordinate, power {ro['power']}, "
-            "alternated with the variance components")
-        result, comp = snoop_with_components(
-            project.net, state, project.datum, project.solver, vc["by"], ro["alpha"], ro["power"], ro["test"],
-            ro["max_rejections"], ro["robust"], vc["min_redundancy"], vc["tolerance"], vc["max_iterations"],
-            progress=lambda k, n, c: say(f"  round {k}: {n} observation(s) rejected with {ranges(c)}"))
-        sol, rejected, stopped, rel = result.solution, result.rejected, result.stopped, result.reliability
-        say(f"  {len(rejected)} observation(s) rejected; stopped: {stopped}")
-    elif vc:
-        from kembla.adjust.variance_components import estimate_components
-        comp, sol = estimate_components(
-            project.net, state, project.datum, project.solver, vc["by"], None, vc["min_redundancy"],
-            vc["tolerance"], vc["max_iterations"],
-            progress=lambda k, change: say(f"  variance components, iteration {k}: largest change {change:.3f}"))
-        rel = None
-    elif ro.get("reject"):
-        from kembla.adjust.snooping import snoop
-
-        def rejecting(k, r):
-            say(f"  rejected {r.image}/{r.point}: {'tau' if ro['test'] == 'pope' else 'w'} = {r.w:.2f} "
-                f"> {r.critical:.2f} (MDB {r.mdb_px:.3f} px)")
-        say(f"  data snooping: {ro['test']}, alpha {ro['alpha']} per coordinate, power {ro['power']}"
-            + (", after a robust (Huber) pass" if ro["robust"] else ""))
-        result = snoop(project.net, state, project.datum, project.solver, ro["alpha"], ro["power"], ro["test"],
-                       ro["max_rejections"], ro["robust"], rejecting)
-        sol, rejected, stopped, rel = result.solution, result.rejected, result.stopped, result.reliability
-        say(f"  {len(rejected)} observation(s) rejected; stopped: {stopped}")
-    else:
-        sol, rel = adjust(project.net, state, project.datum, project.solver, progress=progress), None
-    elapsed = time.perf_counter() - t1
-    res = build_results(sol, project.covariance, project.units, project.joint_points, elapsed,
-                        project.distance_pairs, ro, rejected, stopped, rel, comp)
+    result = adjust_project(project, log=lambda line: say(f"  {line}"))
+    res = build_results(result)
+    sol, comp = result.solution, result.variance_components
     if args.pictures:   # before the files: summary.json comes last, when everything is there
         from kembla.experiments.adjust_plots import draw_all
-        pics = draw_all(sol, args.out, res.reliability, rejected, comp)
+        pics = draw_all(sol, args.out, result.reliability, result.rejected, comp)
         say(f"  pictures: {', '.join(p.name for p in pics)}")
     write_results(res, args.out)
     s = res.summary
@@ -87,16 +39,10 @@ def _adjust(args) -> int:
     for cam in s["cameras"]:
         p, sg = cam["parameters"], cam["sigmas"]
         say(f"  camera {cam['id']}: " + ", ".join(f"{n} = {p[n]:.6g} ± {sg[n]:.2g}" for n in sg))
-    for bad in s.get("reliability", {}).get("control", {}).get("above_boundary", []):
-        say(f"  warning: control point {bad['point']} fails the test ({bad['statistic']:.2f} > "
-            f"{s['reliability']['boundary']:.2f}); control is tested, not rejected: check its coordinates")
-    for name, grp in s.get("reliability", {}).get("auxiliary", {}).items():
-        for bad in grp["above_boundary"]:
-            say(f"  warning: {name} observation {bad['id']} fails the test ({bad['statistic']:.2f} > "
-                f"{s['reliability']['boundary']:.2f}); it is tested, not rejected: check it")
+    _warn_failed_tests(s, say)
     if comp is not None:
         say(f"  variance components ({'converged' if comp.converged else 'NOT converged'}, "
-            f"{comp.iterations} iterations): {ranges(comp)}")
+            f"{comp.iterations} iterations): {describe_sigma_factors(comp)}")
         big = s["variance_components"]["against_a_priori_weights"]["largest_interior"]
         if big and abs(big["shift_sigma"]) > 3:
             say(f"  warning: the estimated weights move {big['parameter']} of camera {big['camera']} by "
@@ -104,6 +50,18 @@ def _adjust(args) -> int:
                 "misses something these data contain (docs/variance-components.md)")
     say(f"  wrote {args.out}/summary.json and tables")
     return 0 if sol.converged else 1
+
+
+def _warn_failed_tests(s: dict, say):
+    """Control points and auxiliary observations are tested, never rejected: say which fail."""
+    rel = s.get("reliability", {})
+    for bad in rel.get("control", {}).get("above_boundary", []):
+        say(f"  warning: control point {bad['point']} fails the test ({bad['statistic']:.2f} > "
+            f"{rel['boundary']:.2f}); control is tested, not rejected: check its coordinates")
+    for name, grp in rel.get("auxiliary", {}).items():
+        for bad in grp["above_boundary"]:
+            say(f"  warning: {name} observation {bad['id']} fails the test ({bad['statistic']:.2f} > "
+                f"{rel['boundary']:.2f}); it is tested, not rejected: check it")
 
 
 def _design(args) -> int:

@@ -33,7 +33,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Polygon, Rectangle, Wedge
 
 from kembla.adjust.design.visibility import VISIBLE
-from kembla.adjust.results_files import MM_PER_UNIT
+from kembla.adjust.units import mm_per_unit
 
 #: Stations with a picture of their own (SIMPAC drew one per station; a block of
 #: aerial photographs would give far too many).
@@ -338,7 +338,7 @@ def draw_ellipses(design, result) -> Figure:
     scale = min(8.5 / xr, 8.5 / (yr["XY"] + yr["XZ"]))
     fig = _new_figure((max(scale * xr + 1.6, 7.0), scale * (yr["XY"] + yr["XZ"]) + 1.9))
     axes = fig.subplots(2, 1, sharex=True, height_ratios=[yr["XY"], yr["XZ"]])
-    mm = MM_PER_UNIT.get(design.units)
+    mm = mm_per_unit(design.units)
     for ax, (plane, idx) in zip(axes, (("XY", (0, 1)), ("XZ", (0, 2)))):
         semi, angle = ell[plane]
         _draw_outline(ax, design, idx)

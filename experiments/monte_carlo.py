@@ -2,12 +2,13 @@
 docs/study.md).
 
 Each draw renders the study's images again with its own sampler seed
-(``render.study.render_seed``), so that the renderer's sampling noise is a random error
+(``render.photographs.render_seed``), so that the renderer's sampling noise is a random error
 like any other and not the same in every draw (frozen, it showed as a significant mean
 error at most points), and exposes them with its own seeded sensor noise and its own
 fixed-pattern maps (PRNU, DSNU: fixed for one camera, random over cameras); then
 measures, adjusts and compares with truth, exactly as the main run does
-(``experiments.study.measure_and_adjust``). ``[study] redraw_render = false`` keeps the
+(``experiments.measure_adjust.measure_and_adjust``: the network in memory, no file
+written). ``[study] redraw_render = false`` keeps the
 study's one render for every draw (faster; the sampling noise is then frozen, and the
 summary says so). What a draw keeps (its aligned point errors, predicted covariances and
 NEES) is written to ``DIR/draws/draw-NNNN.npz`` as soon as it arrives, atomically, so an
@@ -34,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .measure_adjust import measure_and_adjust
 
 _WORKER_RENDERERS: dict = {}
 
@@ -73,7 +75,6 @@ def one_draw(ctx, radiance: dict, sensor, draw: int, plan, redraw: bool = True) 
     on a worker)."""
     from dataclasses import replace
     from kembla.render.photographs import noise_seed
-    from .study import measure_and_adjust
     render_noise = np.nan
     if redraw:
         radiance, render_noise = draw_radiance(plan, radiance, ctx, draw)

@@ -11,11 +11,12 @@ SLOW_FILES = {
     "test_printed_targets.py", "test_blunders.py", "test_blunders_dbat.py", "test_variance_components.py",
     "test_bad_input_pipeline.py", "test_install.py",
 }
+SLOW_TESTS = {"test_the_rendered_study_example_runs", "test_a_rendered_study_with_a_scale_bar_and_held_control"}
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if Path(str(item.fspath)).name in SLOW_FILES:
+        if Path(str(item.fspath)).name in SLOW_FILES or item.originalname in SLOW_TESTS:
             item.add_marker(pytest.mark.slow)
 
 

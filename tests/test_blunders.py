@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kembla.adjust.bundle import SolverOptions, adjust
+from kembla.adjust.bundle import SolverOptions, solve_bundle
 from kembla.adjust.covariance import Cofactors
 from kembla.adjust.datum import DatumSpec, helmert_fit
 from kembla.adjust.reliability import reliability
@@ -26,7 +26,7 @@ SOLVER = SolverOptions(tolerance=1e-8)
 
 def _network(k, n_points=50):
     sim = convergent_network(np.random.default_rng([31, k]), n_points=n_points)
-    sol = adjust(sim.net, sim.initial, FREE, SOLVER)
+    sol = solve_bundle(sim.net, sim.initial, FREE, SOLVER)
     return sim, sol
 
 

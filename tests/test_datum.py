@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from kembla.adjust.bundle import SolverOptions, adjust
+from kembla.adjust.bundle import SolverOptions, solve_bundle
 from kembla.adjust.covariance import Cofactors
 from kembla.adjust.datum import DatumSpec, similarity_basis
 from kembla.adjust.errors import AdjustmentError
@@ -36,9 +36,9 @@ def _minimal(net, st, scale_defined):
 def test_invariants_free_versus_minimal_constraints(rng, scale_bar):
     sim = convergent_network(rng, n_points=50)
     net = _with_scale_bar(sim, rng) if scale_bar else sim.net
-    free = adjust(net, sim.initial, DatumSpec("free"), TIGHT)
+    free = solve_bundle(net, sim.initial, DatumSpec("free"), TIGHT)
     mini_net = _minimal(net, sim.initial, scale_bar)
-    mini = adjust(mini_net, sim.initial, DatumSpec("control"), TIGHT)
+    mini = solve_bundle(mini_net, sim.initial, DatumSpec("control"), TIGHT)
     assert int(mini_net.fixed_coordinates.sum()) == (6 if scale_bar else 7)
     assert free.datum_defect == (6 if scale_bar else 7) and mini.datum_defect == 0
     assert free.redundancy == mini.redundancy
@@ -72,7 +72,7 @@ def test_similarity_basis_is_null_space_of_image_observations(rng):
 @pytest.mark.parametrize("subset", [None, np.arange(0, 20)])
 def test_inner_constraint_cofactors_equal_dense_bordered_inverse(rng, subset):
     sim = convergent_network(rng, n_points=25, n_images=6)
-    sol = adjust(sim.net, sim.initial, DatumSpec("free", subset), TIGHT)
+    sol = solve_bundle(sim.net, sim.initial, DatumSpec("free", subset), TIGHT)
     cf = Cofactors(sol)
     st, ix = sol.state, cf.ix  # ix: every exterior parameter an unknown
     xy, cov = sim.net.observations_mm()
@@ -101,7 +101,7 @@ def test_inner_constraint_cofactors_equal_dense_bordered_inverse(rng, subset):
 def test_absolute_datum_cofactors_equal_dense_inverse(rng):
     from networks import kitchen_sink
     net, truth, initial, _ = kitchen_sink(rng, n_points=18)
-    sol = adjust(net, initial, DatumSpec("control"), TIGHT)
+    sol = solve_bundle(net, initial, DatumSpec("control"), TIGHT)
     cf = Cofactors(sol)
     xy, cov = net.observations_mm()
     J = analytic_jacobian(net, sol.state, cf.ix, xy, cov)
@@ -125,10 +125,10 @@ def test_absolute_datum_cofactors_equal_dense_inverse(rng):
 def test_datum_defect_is_named(rng):
     sim = convergent_network(rng, n_points=20)
     with pytest.raises(AdjustmentError, match="datum defect of 7"):
-        adjust(sim.net, sim.initial, DatumSpec("control"))
+        solve_bundle(sim.net, sim.initial, DatumSpec("control"))
     with pytest.raises(AdjustmentError, match="datum defect of 6"):
-        adjust(_with_scale_bar(sim, rng), sim.initial, DatumSpec("control"))
+        solve_bundle(_with_scale_bar(sim, rng), sim.initial, DatumSpec("control"))
     one = replace(sim.net, control_point=np.array([0]), control_xyz=sim.truth.xyz[:1],
                   control_cov=np.eye(3)[None] * 1e-6)
     with pytest.raises(AdjustmentError, match="datum defect of 4 .*rotation"):
-        adjust(one, sim.initial, DatumSpec("control"))
+        solve_bundle(one, sim.initial, DatumSpec("control"))

@@ -64,3 +64,14 @@ def test_version_and_demo_from_outside_the_checkout(installed):
     assert r.returncode == 0, r.stderr
     s = json.loads((outside / "demo" / "summary.json").read_text())
     assert s["verdict"].startswith("predicted precision is consistent"), s["verdict"]
+
+
+def test_the_api_examples_run_against_the_installed_package(installed):
+    python, outside = installed
+    import re
+    page = (ROOT / "docs" / "api.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"^```python\n(.*?)^```", page, flags=re.S | re.M)
+    script = outside / "api_examples.py"
+    script.write_text("\n".join(b for b in blocks if not b.startswith("# rendered")), encoding="utf-8")
+    r = run(python, outside, str(script))
+    assert r.returncode == 0, r.stderr

@@ -4,7 +4,7 @@ observation)."""
 
 import numpy as np
 
-from kembla.adjust.bundle import SolverOptions, adjust
+from kembla.adjust.bundle import SolverOptions, solve_bundle
 from kembla.adjust.covariance import Cofactors
 from kembla.adjust.datum import DatumSpec
 from kembla.adjust.simulate import convergent_network, simulate_observations
@@ -18,7 +18,7 @@ def _monte_carlo(net0, truth, initial, cams, datum, sigma_px, rng, draws):
     errors, Q = [], None
     for _ in range(draws):
         net, _ = simulate_observations(net0, truth, cams, sigma_px, rng)
-        sol = adjust(net, initial, datum, SolverOptions(tolerance=1e-8))
+        sol = solve_bundle(net, initial, datum, SolverOptions(tolerance=1e-8))
         if Q is None:
             Q = Cofactors(sol).point_blocks()  # a priori sigma0 = 1: the prediction
         errors.append(sol.state.xyz - truth.xyz)
@@ -27,7 +27,7 @@ def _monte_carlo(net0, truth, initial, cams, datum, sigma_px, rng, draws):
 
 def test_free_network_truth_recovered(rng):
     sim = convergent_network(rng, n_images=8, n_points=60, sigma_px=0.1)
-    sol = adjust(sim.net, sim.initial)
+    sol = solve_bundle(sim.net, sim.initial)
     assert sol.converged
     assert 0.9 < sol.sigma0 < 1.1
     Q = Cofactors(sol).point_blocks() * sol.sigma0**2
@@ -63,7 +63,7 @@ def test_absolute_datum_with_all_observation_kinds_matches_monte_carlo(rng):
     errors, Q = [], None
     for _ in range(DRAWS):
         net = redraw_all(net0, truth, cams, 0.1, rng)
-        sol = adjust(net, truth, DatumSpec("control"), SolverOptions(tolerance=1e-8))
+        sol = solve_bundle(net, truth, DatumSpec("control"), SolverOptions(tolerance=1e-8))
         if Q is None:
             cf = Cofactors(sol)
             Q = cf.point_blocks()

@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from kembla.adjust.bundle import SolverOptions, adjust, factor
+from kembla.adjust.bundle import SolverOptions, solve_bundle, factor
 from kembla.adjust.covariance import Cofactors
 from kembla.adjust.datum import DatumSpec
 from kembla.adjust.errors import AdjustmentError
@@ -43,7 +43,7 @@ def test_two_cameras_and_per_image_interior_orientation(rng):
     assert net.n_blocks == 5  # camera A, and one block per image of camera B
     initial = truth.copy()
     initial.io[:, 0] *= 1.001
-    sol = adjust(net, initial, DatumSpec("control"), SolverOptions(tolerance=1e-10))
+    sol = solve_bundle(net, initial, DatumSpec("control"), SolverOptions(tolerance=1e-10))
     assert sol.converged
     cf = Cofactors(sol)
     Q = cf.params()
@@ -63,7 +63,7 @@ def test_camera_without_images_is_named(rng):
     extra = CameraSetup.self_calibrating(replace(default_camera(), id="spare"))
     net = replace(sim.net, cameras=sim.net.cameras + [extra])
     with pytest.raises(AdjustmentError, match="camera spare has free interior parameters but no images"):
-        adjust(net, replace(sim.initial, io=np.vstack([sim.initial.io, sim.initial.io])))
+        solve_bundle(net, replace(sim.initial, io=np.vstack([sim.initial.io, sim.initial.io])))
 
 
 def test_parallel_rays_are_named(rng):
@@ -81,7 +81,7 @@ def test_parallel_rays_are_named(rng):
                   obs_image=np.searchsorted(keep_images, net.obs_image))
     st = replace(st, R=st.R[keep_images], X0=st.X0[keep_images])
     with pytest.raises(AdjustmentError, match="parallel rays.*same place"):
-        adjust(net, st)
+        solve_bundle(net, st)
 
 
 def test_singular_reduced_normals_name_the_unknowns(rng):

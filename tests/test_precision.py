@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from kembla.adjust.bundle import adjust
+from kembla.adjust.bundle import solve_bundle
 from kembla.adjust.covariance import Cofactors
 from kembla.adjust.precision import (distance_sigma, ellipsoids, global_measures, lambda_max,
                               object_diameter, variance_factor_test)
@@ -50,7 +50,7 @@ def test_distance_sigma_against_monte_carlo(rng):
 
 def test_lambda_max_equals_dense_eigenvalue(rng):
     sim = convergent_network(rng, n_points=120, n_images=6)  # 360 unknowns: Lanczos
-    sol = adjust(sim.net, sim.initial)
+    sol = solve_bundle(sim.net, sim.initial)
     cf = Cofactors(sol)
     Q = cf.joint(np.arange(sim.net.n_points))
     assert lambda_max(cf, 2.0) == pytest.approx(2.0 * np.linalg.eigvalsh(Q).max(), rel=1e-6)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kembla.adjust.bundle import SolverOptions, adjust
+from kembla.adjust.bundle import SolverOptions, solve_bundle
 from kembla.adjust.covariance import Cofactors
 from kembla.adjust.datum import DatumSpec
 from kembla.adjust.reliability import reliability, residual_cofactor_blocks
@@ -40,7 +40,7 @@ def test_residual_cofactor_blocks_equal_the_dense_ones(kind):
     else:
         net, truth, initial, _ = kitchen_sink(rng, n_points=30)
         datum = DatumSpec("control")
-    sol = adjust(net, initial, datum, SolverOptions(tolerance=1e-9))
+    sol = solve_bundle(net, initial, datum, SolverOptions(tolerance=1e-9))
     R, _ = residual_cofactor_blocks(sol, Cofactors(sol))
     Rd, full = _dense_R(sol)
     assert np.abs(R - Rd).max() < 1e-7
@@ -57,7 +57,7 @@ def test_w_test_is_standard_normal_on_clean_data():
     ws = []
     for k in range(6):
         sim = convergent_network(np.random.default_rng([7, k]), n_points=60)
-        sol = adjust(sim.net, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-9))
+        sol = solve_bundle(sim.net, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-9))
         ws.append(reliability(sol).w.ravel())
     w = np.concatenate(ws)
     assert abs(w.mean()) < 0.05 and w.var() == pytest.approx(1.0, abs=0.06)
@@ -69,7 +69,7 @@ def test_mdb_sized_blunder_is_detected_with_the_stated_power():
     hits, n = 0, 0
     for k in range(20):
         sim = convergent_network(np.random.default_rng([8, k]), n_points=60)
-        sol = adjust(sim.net, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-9))
+        sol = solve_bundle(sim.net, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-9))
         rel = reliability(sol)
         rng = np.random.default_rng([9, k])
         for i in rng.choice(len(sim.net.obs_point), 5, replace=False):  # five single blunders per network
@@ -77,7 +77,7 @@ def test_mdb_sized_blunder_is_detected_with_the_stated_power():
             uv = sim.net.obs_uv.copy()
             pitch = sim.net.pixel_pitch()[sim.net.obs_image[i]]
             uv[i, a] += rel.mdb_mm[i, a] / pitch[a] * (1 if a == 0 else -1)  # y up in mm, v down in px
-            bad = adjust(replace(sim.net, obs_uv=uv), sol.state, DatumSpec("free"), SolverOptions(tolerance=1e-9))
+            bad = solve_bundle(replace(sim.net, obs_uv=uv), sol.state, DatumSpec("free"), SolverOptions(tolerance=1e-9))
             r2 = reliability(bad)
             hits += abs(r2.w[i, a]) > r2.w_critical
             n += 1
@@ -90,12 +90,12 @@ def test_external_reliability_is_the_effect_of_the_mdb_on_the_point():
     function of the unknowns by more than δ̄ of its sigma."""
     net, truth, initial, _ = kitchen_sink(np.random.default_rng(12), n_points=30)
     datum = DatumSpec("control")
-    sol = adjust(net, initial, datum, SolverOptions(tolerance=1e-10))
+    sol = solve_bundle(net, initial, datum, SolverOptions(tolerance=1e-10))
     rel = reliability(sol)
     i, a = 17, 0
     uv = net.obs_uv.copy()
     uv[i, a] += rel.mdb_mm[i, a] / net.pixel_pitch()[net.obs_image[i], a]
-    moved = adjust(replace(net, obs_uv=uv), sol.state, datum, SolverOptions(tolerance=1e-10))
+    moved = solve_bundle(replace(net, obs_uv=uv), sol.state, datum, SolverOptions(tolerance=1e-10))
     k = net.obs_point[i]
     shift = moved.state.xyz[k] - sol.state.xyz[k]
     assert np.allclose(shift, rel.effect[i, a], rtol=0.02, atol=1e-3 * np.abs(rel.effect[i, a]).max())
@@ -121,7 +121,7 @@ def test_control_redundancy_numbers_close_the_redundancy():
     """Image and control observations only: their redundancy numbers sum to the
     redundancy, each between 0 and 1."""
     net, initial = _controlled(40)
-    sol = adjust(net, initial, DatumSpec("control"), SolverOptions(tolerance=1e-10))
+    sol = solve_bundle(net, initial, DatumSpec("control"), SolverOptions(tolerance=1e-10))
     rel = reliability(sol)
     c = rel.control
     assert c is not None and c.redundancy.shape == (8, 3)
@@ -134,12 +134,12 @@ def test_control_mdb_moves_its_w_test_by_delta0():
     non-centrality the MDB is defined by), to first order."""
     net, initial = _controlled(41)
     datum, solver = DatumSpec("control"), SolverOptions(tolerance=1e-11)
-    sol = adjust(net, initial, datum, solver)
+    sol = solve_bundle(net, initial, datum, solver)
     rel = reliability(sol)
     for k, a in [(2, 0), (5, 2)]:
         xyz = net.control_xyz.copy()
         xyz[k, a] -= rel.control.mdb[k, a]     # the residual is adjusted minus given: w rises
-        moved = reliability(adjust(replace(net, control_xyz=xyz), sol.state, datum, solver))
+        moved = reliability(solve_bundle(replace(net, control_xyz=xyz), sol.state, datum, solver))
         assert moved.control.w[k, a] - rel.control.w[k, a] == pytest.approx(rel.delta0, rel=0.01)
 
 
@@ -149,13 +149,16 @@ def test_a_wrong_control_coordinate_is_named_not_rejected():
     it to others), control_residuals.csv carries its w, and the control stays in. On the
     clean control none is listed."""
     from kembla.adjust.results_files import build_results
+    from kembla.adjust.run import run_adjustment
     net, initial = _controlled(42)
-    clean = build_results(adjust(net, initial, DatumSpec("control"), SolverOptions(tolerance=1e-10)))
+    clean = build_results(run_adjustment(net, initial=initial, datum=DatumSpec("control"),
+                                         solver=SolverOptions(tolerance=1e-10)))
     assert clean.summary["reliability"]["control"]["above_boundary"] == []
     xyz = net.control_xyz.copy()
     xyz[3, 2] += 10 * np.sqrt(net.control_cov[3, 2, 2])
-    sol = adjust(replace(net, control_xyz=xyz), initial, DatumSpec("control"), SolverOptions(tolerance=1e-10))
-    res = build_results(sol)
+    result = run_adjustment(replace(net, control_xyz=xyz), initial=initial, datum=DatumSpec("control"),
+                            solver=SolverOptions(tolerance=1e-10))
+    sol, res = result.solution, build_results(result)
     c = res.summary["reliability"]["control"]
     worst = max(c["above_boundary"], key=lambda b: b["statistic"])
     assert worst["point"] == net.point_ids[3] and worst["statistic"] == pytest.approx(c["max_statistic"])
@@ -177,7 +180,7 @@ def test_every_observation_kind_closes_the_redundancy():
     numbers together sum to the redundancy. Also in a free network with scale bars,
     where the cofactors carry an index of their own."""
     net, truth, initial, _ = kitchen_sink(np.random.default_rng(12), n_points=30)
-    sol = adjust(net, initial, DatumSpec("control"), SolverOptions(tolerance=1e-10))
+    sol = solve_bundle(net, initial, DatumSpec("control"), SolverOptions(tolerance=1e-10))
     rel = reliability(sol)
     assert {g.name for g in rel.auxiliary} == {"position", "attitude", "distance", "interior"}
     assert _all_redundancy(rel) == pytest.approx(sol.redundancy, abs=1e-6)
@@ -188,26 +191,27 @@ def test_every_observation_kind_closes_the_redundancy():
     d = np.array([[0, 1], [2, 3]])
     val = np.linalg.norm(sim.truth.xyz[d[:, 0]] - sim.truth.xyz[d[:, 1]], axis=1) + rng.normal(0, 1e-4, 2)
     free = replace(sim.net, distance_points=d, distance_value=val, distance_sigma=np.full(2, 1e-4))
-    sol = adjust(free, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-10))
+    sol = solve_bundle(free, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-10))
     rel = reliability(sol)
     assert _all_redundancy(rel) == pytest.approx(sol.redundancy, abs=1e-6)
 
 
 def test_scale_bar_mdb_moves_its_w_test_by_delta0_and_a_wrong_centre_is_named():
     from kembla.adjust.results_files import build_results
+    from kembla.adjust.run import run_adjustment
     net, truth, initial, _ = kitchen_sink(np.random.default_rng(12), n_points=30)
     datum, solver = DatumSpec("control"), SolverOptions(tolerance=1e-11)
-    sol = adjust(net, initial, datum, solver)
+    sol = solve_bundle(net, initial, datum, solver)
     rel = reliability(sol)
     dist = next(g for g in rel.auxiliary if g.name == "distance")
     value = net.distance_value.copy()
     value[0] -= dist.mdb[0, 0]          # residual = adjusted − observed: w rises
-    moved = reliability(adjust(replace(net, distance_value=value), sol.state, datum, solver))
+    moved = reliability(solve_bundle(replace(net, distance_value=value), sol.state, datum, solver))
     w2 = next(g for g in moved.auxiliary if g.name == "distance").w[0, 0]
     assert w2 - dist.w[0, 0] == pytest.approx(rel.delta0, rel=0.02)
     pos = net.position_xyz.copy()
     pos[1, 2] += 10 * np.sqrt(net.position_cov[1, 2, 2])
-    res = build_results(adjust(replace(net, position_xyz=pos), sol.state, datum, solver))
+    res = build_results(run_adjustment(replace(net, position_xyz=pos), initial=sol.state, datum=datum, solver=solver))
     bad = res.summary["reliability"]["auxiliary"]["position"]["above_boundary"]
     assert [b["id"] for b in bad] == [net.image_ids[net.position_image[1]]]
     assert "auxiliary_reliability.csv" in res.tables

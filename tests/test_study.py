@@ -110,7 +110,7 @@ def test_bad_study_file_gives_one_line(tmp_path):
     bad.write_text(text)
     r = kembla("study", bad, "--out", tmp_path / "o")
     assert r.returncode == 2
-    assert r.stderr.strip().count("\n") == 0 and "[study] field 'draw'" in r.stderr
+    assert r.stderr.strip().count("\n") == 0 and "[study]: unknown field 'draw' (did you mean 'draws'?)" in r.stderr
     r = kembla("study", tmp_path / "missing.toml", "--out", tmp_path / "o")
     assert r.returncode == 2 and "missing.toml" in r.stderr
 
@@ -173,10 +173,10 @@ def test_bad_identification_and_draw_fields(tmp_path, line, message):
 
 
 @pytest.mark.parametrize("line, message", [
-    ('background = "plane"', "[centre] field 'background': must be one of median, flat_field"),
-    ("gain_dn_per_e = 0", "[centre] field 'gain_dn_per_e': must be positive"),
-    ("read_noise_dn = -1", "[centre] field 'read_noise_dn': must be non-negative"),
-    ("flash_shading = 0", "[centre] field 'flash_shading': must be positive"),
+    ('background = "plane"', "[measure.centre] field 'background': must be one of median, flat_field"),
+    ("gain_dn_per_e = 0", "[measure.centre] field 'gain_dn_per_e': must be positive"),
+    ("read_noise_dn = -1", "[measure.centre] field 'read_noise_dn': must not be negative"),
+    ("flash_shading = 0", "[measure.centre] field 'flash_shading': must be positive"),
 ])
 def test_bad_measurement_model_fields(tmp_path, line, message):
     text = (STUDIES / "cube-ring.toml").read_text().replace("flash_shading = 3.6", "")

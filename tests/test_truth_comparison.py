@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from kembla.adjust.bundle import SolverOptions, adjust
+from kembla.adjust.bundle import SolverOptions, solve_bundle
 from kembla.adjust.covariance import Cofactors
 from kembla.adjust.datum import DatumSpec
 from kembla.adjust.rotation import rotation_from_vector
@@ -16,7 +16,7 @@ from kembla.experiments.truth_comparison import align_to_truth, compare_points, 
 
 def _solve(k, n_points=60):
     sim = convergent_network(np.random.default_rng([5, k]), n_points=n_points)
-    sol = adjust(sim.net, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-8))
+    sol = solve_bundle(sim.net, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-8))
     return sim, sol, Cofactors(sol)
 
 
@@ -114,7 +114,7 @@ def correlated_draws():
     out = []
     for k in range(40):
         net, _ = simulate_observations(sim.net, sim.truth, [default_camera()], 0.1, np.random.default_rng([8, k]))
-        sol = adjust(net, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-8))
+        sol = solve_bundle(net, sim.initial, DatumSpec("free"), SolverOptions(tolerance=1e-8))
         cf, vf = Cofactors(sol), sol.sigma0 ** 2
         J = cf.joint(np.arange(sol.net.n_points)) * vf
         out.append(compare_points(sol.state.xyz, cf.point_blocks() * vf, sim.truth.xyz, True, 1000.0, J,

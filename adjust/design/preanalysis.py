@@ -3,7 +3,9 @@
 
 The designed stations see the targets the visibility check lets through; image
 observations are the exact projections plus seeded noise of the camera's image
-precision; the adjustment uses the design's datum and self-calibration, and the
+precision, put into the design's network by the builder a study uses too
+(``adjust.design.design_network``); ``adjust.run.run_adjustment`` adjusts it with the
+design's datum and self-calibration, and the
 precision is propagated with the a priori variance factor (design precision, not the
 scatter of one noise draw). Total and limiting error propagation (Marshall eq. 4.13,
 4.20) are both reported, and datum-invariant measures from the free network besides.
@@ -15,17 +17,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..bundle import SolverOptions, adjust
+from ..bundle import SolverOptions
 from ..covariance import Cofactors
-from ..datum import DatumSpec
 from ..errors import InputError
-from ..network import CameraSetup, Network, State
-from ..precision import distance_sigma, global_measures, lambda_max
-from ..project_file import auto_minimal_constraints
-from ..simulate import simulate_observations
-from ..results_files import MM_PER_UNIT
+from ..network import Network, State
+from ..precision import distance_sigma, global_measures
+from ..run import run_adjustment
+from ..simulate import project_state
+from ..units import mm_per_unit
+from .design_network import TargetObservations, design_network
 from .targets import spread_subset
 from .visibility import REASONS, Visibility, visibility
+
+PREANALYSIS_SOLVER = SolverOptions(tolerance=1e-8)
 
 
 @dataclass
@@ -37,72 +41,29 @@ class Analysis:
     solution: object
     cofactors: Cofactors
     summary: dict
+    adjustment: object = None      # adjust.run.AdjustmentResult
 
 
-def _network(design, stations, vis, keep, rng):
+def simulated_observations(design, stations, vis: Visibility, keep: np.ndarray,
+                           rng: np.random.Generator) -> tuple[TargetObservations, State]:
+    """The exact projections of the visible targets ``keep`` through the design's true
+    cameras plus seeded noise of each camera's image precision (Marshall 1989 ch. 7),
+    and the true state."""
     cam_ids = list(design.cameras)
-    setups = [CameraSetup.self_calibrating(design.cameras[c].camera, free=design.self_calibration)
-              for c in cam_ids]
-    image_camera = np.array([cam_ids.index(s.camera) for s in stations])
-    remap = np.full(len(design.targets.ids), -1)
-    remap[keep] = np.arange(len(keep))
     img, tgt = np.nonzero(vis.visible[:, keep])
-    pid = [design.targets.ids[k] for k in keep]
-    sig = np.array([design.cameras[cam_ids[c]].sigma_px for c in image_camera])[img]
-    tmpl = Network(setups, [s.label for s in stations], image_camera, pid, img, tgt,
-                   np.zeros((len(img), 2)), sig)
-    R = np.array([s.R for s in stations])
-    X0 = np.array([s.X0 for s in stations])
-    truth = State.from_network(tmpl, R, X0, design.targets.xyz[keep])
-    cams = [st.camera for st in setups]
-    net, _ = simulate_observations(tmpl, truth, cams, sig if design.noise else 0.0, rng)
-    net.obs_cov_px = sig[:, None, None] ** 2 * np.eye(2)
-    return net, truth, remap
+    sig = np.array([design.cameras[s.camera].sigma_px for s in stations])[img]
+    exact = TargetObservations(img, keep[tgt], np.zeros((len(img), 2)), sig)
+    template = design_network(design, exact, stations=stations, datum="free", scale_bars=False).network
+    truth = State.from_network(template, np.array([s.R for s in stations]), np.array([s.X0 for s in stations]),
+                               design.targets.xyz[keep])
+    uv, _ = project_state(template, truth, [design.cameras[c].camera for c in cam_ids])
+    noise = rng.normal(0.0, 1.0, size=uv.shape) * sig[:, None] if design.noise else 0.0
+    return TargetObservations(img, keep[tgt], uv + noise, sig), truth
 
 
-def _with_datum(design, net, truth, remap, datum):
-    from dataclasses import replace
-    if datum == "free":
-        inner = None
-        if design.inner_points is not None:
-            inner = remap[design.inner_points]
-            inner = inner[inner >= 0]
-        return net, DatumSpec("free", inner)
-    held = np.zeros((net.n_points, 3), bool)
-    for k, axes in design.fixed:
-        if remap[k] >= 0:
-            for ax in axes:
-                held[remap[k], "XYZ".index(ax)] = True
-    if datum == "minimal":
-        if not held.any():
-            held = auto_minimal_constraints(truth.xyz, np.ones(net.n_points, bool), net.obs_point,
-                                            bool(design.scale_bars))
-        return _bars(design, replace(net, fixed_coordinates=held), truth, remap), DatumSpec("control")
-    cp = remap[design.control]
-    cp = cp[cp >= 0]
-    if design.control_sigma is None:
-        fixed = held.copy()
-        fixed[cp] = True
-        out = replace(net, fixed_coordinates=fixed)
-    else:
-        out = replace(net, fixed_coordinates=held, control_point=cp, control_xyz=truth.xyz[cp],
-                      control_cov=np.repeat((design.control_sigma ** 2 * np.eye(3))[None], len(cp), 0))
-    return _bars(design, out, truth, remap), DatumSpec("control")
-
-
-def _bars(design, net, truth, remap):
-    from dataclasses import replace
-    pairs = [(remap[a], remap[b], s) for a, b, s in design.scale_bars if remap[a] >= 0 and remap[b] >= 0]
-    if not pairs:
-        return net
-    p = np.array([(a, b) for a, b, _ in pairs])
-    d = np.linalg.norm(truth.xyz[p[:, 0]] - truth.xyz[p[:, 1]], axis=1)
-    return replace(net, distance_points=p, distance_value=d, distance_sigma=np.array([s for *_, s in pairs]))
-
-
-def _measures(sol, cf, net, mm, sigma_image_mm, diameter=None, free=None):
-    Q = cf.point_blocks()
-    lep = cf.limiting_point_blocks()
+def _measures(sol, Q, lep, net, mm, sigma_image_mm, diameter=None, free=None):
+    """Marshall's global measures by total and limiting error propagation, with the
+    scale number S = mean(|Zc| / c) and the design's image precision (eq. 6.24–6.29)."""
     free = ~net.fixed_coordinates if free is None else free
     zc = np.abs(sol.lin.image["zc"])
     c = sol.state.io[net.image_block[net.obs_image], 0]
@@ -113,7 +74,7 @@ def _measures(sol, cf, net, mm, sigma_image_mm, diameter=None, free=None):
         for m in (tep_m, lep_m):
             m["diameter"] = diameter
             m["proportional_precision"] = diameter / m["sigma_c"]
-    return Q, lep, tep_m, lep_m, S
+    return tep_m, lep_m, S
 
 
 def _mm(m: dict, mm: float) -> dict:
@@ -139,14 +100,20 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
     if len(keep) < 4:
         raise InputError(f"{design.path}: no target is visible in two images (only {len(keep)} are): "
                          f"check stations, camera and visibility limits")
-    net0, truth, remap = _network(design, stations, vis, keep, rng)
+    observations, truth = simulated_observations(design, stations, vis, keep, rng)
     datum = datum or design.datum
-    net, spec = _with_datum(design, net0, truth, remap, datum)
-    sol = adjust(net, truth, spec, SolverOptions(tolerance=1e-8))
-    cf = Cofactors(sol)
-    mm = MM_PER_UNIT.get(design.units, 1000.0)
+    built = design_network(design, observations, stations=stations, datum=datum)
+    net = built.network
+    # design precision: the a priori variance factor, not the scatter of one noise draw
+    result = run_adjustment(net, initial=truth, datum=built.datum, solver=PREANALYSIS_SOLVER, reliability=None,
+                            covariance="a_priori", units=design.units)
+    sol, cf = result.solution, result.solution.cofactors
+    remap = np.full(len(t.ids), -1)
+    remap[built.targets] = np.arange(len(built.targets))
+    mm = mm_per_unit(design.units)
     sig_img = float(np.mean([design.cameras[s.camera].sigma_image_mm for s in stations]))
-    Q, lep, tep_m, lep_m, S = _measures(sol, cf, net, mm, sig_img, design.diameter)
+    Q, lep = result.precision.points.covariance, result.precision.points.limiting_covariance
+    tep_m, lep_m, S = _measures(sol, Q, lep, net, mm, sig_img, design.diameter)
     sd = np.sqrt(np.maximum(np.einsum("kii->ki", Q), 0)) * mm
     sl = np.sqrt(np.maximum(np.einsum("kii->ki", lep), 0)) * mm
     counts = {REASONS[k]: int((vis.reason == k).sum()) for k in range(len(REASONS))}
@@ -167,7 +134,7 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
         "range_z_mm": tep_m["range_z"] * mm,
         "q": tep_m["q"],
         "proportional_precision": tep_m["proportional_precision"],
-        "lambda_max_mm2": lambda_max(cf, 1.0) * mm * mm,
+        "lambda_max_mm2": result.precision.global_measures["lambda_max"] * mm * mm,
         "limiting": _mm(lep_m, mm),
         "sigma0_simulated": sol.sigma0,
         "visibility": {"reasons": counts,
@@ -178,9 +145,14 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
                     "rays": int(r)} for i, r in enumerate(net.rays_per_point())],
     }
     # datum-invariant measures (Marshall §11.2): the free network, and distances
-    free_sol = sol if datum == "free" else adjust(net0, truth, DatumSpec("free"), SolverOptions(tolerance=1e-8))
-    free_cf = cf if datum == "free" else Cofactors(free_sol)
-    Qf = free_cf.point_blocks()
+    if datum == "free":
+        free_sol = sol
+    else:
+        image_only = design_network(design, observations, stations=stations, datum="free", scale_bars=False)
+        free_sol = run_adjustment(image_only.network, initial=truth, datum=image_only.datum,
+                                  solver=PREANALYSIS_SOLVER, reliability=None, covariance="a_priori",
+                                  units=design.units).solution
+    Qf = free_sol.covariance_a_priori.points()
     fm = global_measures(Qf, free_sol.state.xyz, None, S, sig_img / mm)
     if design.diameter:
         fm["proportional_precision"] = design.diameter / fm["sigma_c"]
@@ -195,7 +167,7 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
     if net.fixed_coordinates.any():
         # Marshall's tables count held coordinates, at zero variance, in their means
         allc = np.ones_like(net.fixed_coordinates)
-        _, _, t_all, l_all, _ = _measures(sol, cf, net, mm, sig_img, design.diameter, allc)
+        t_all, l_all, _ = _measures(sol, Q, lep, net, mm, sig_img, design.diameter, allc)
         summary["with_held_coordinates"] = {"total": _mm(t_all, mm), "limiting": _mm(l_all, mm)}
     summary["subsets"] = {}
     for name, idx in design.subsets.items():
@@ -209,4 +181,4 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
                                     "max_sigma_mm": sk.max(axis=0).tolist() if len(k) else []}
     summary["free_network"] = _mm(fm, mm)
     summary["distances"] = dist
-    return Analysis(net, truth, vis, keep, sol, cf, summary)
+    return Analysis(net, truth, vis, keep, sol, cf, summary, result)

@@ -1,0 +1,55 @@
+"""The public API of kembla (docs/api.md): the names a script needs, re-exported from
+the packages that define them. Everything else is internal and may change.
+
+Networks and their adjustment (``kembla.adjust``):
+
+- :class:`Camera`, :class:`CameraSetup`, :class:`Network`, :class:`State`,
+  :class:`DatumSpec`, :class:`SolverOptions`, ``IO_NAMES``: the data model;
+- :func:`look_at`: a rotation R_cam_world from a station and a point it looks at;
+- :func:`approximate_values`: approximations by resection and intersection;
+- :func:`run_adjustment` with :class:`ReliabilityOptions` and
+  :class:`VarianceComponentOptions`, giving an :class:`AdjustmentResult` (its
+  ``covariance`` already scaled, ``precision``, ``residuals``, ``reliability``);
+- project files: :func:`load_project`, :func:`adjust_project`, :func:`write_project`;
+  the files of ``kembla adjust``: :func:`build_results`, :func:`write_results`.
+
+Design and study:
+
+- :func:`load_design`, :func:`analyse_design` (the pre-analysis of ``kembla design``),
+  :func:`design_network` with :class:`TargetObservations` (a design's network with any
+  observations of its targets);
+- :func:`run_study` (``kembla study``); :func:`shipped_path` (the shipped studies and
+  examples).
+"""
+
+from __future__ import annotations
+
+from kembla.adjust.bundle import SolverOptions
+from kembla.adjust.camera import IO_NAMES, Camera
+from kembla.adjust.datum import DatumSpec
+from kembla.adjust.design.design_file import load_design
+from kembla.adjust.design.design_network import TargetObservations, design_network
+from kembla.adjust.design.preanalysis import analyse as analyse_design
+from kembla.adjust.network import CameraSetup, Network, State
+from kembla.adjust.project_file import load_project
+from kembla.adjust.project_writer import write_project
+from kembla.adjust.results_files import build_results, write_results
+from kembla.adjust.run import (AdjustmentResult, ReliabilityOptions, VarianceComponentOptions, adjust_project,
+                               approximate_values, run_adjustment)
+from kembla.adjust.simulate import look_at
+from kembla.shipped import shipped_path
+
+
+def run_study(study_path, out, *, draws: int | None = None, report: bool = True, say=None) -> dict:
+    """``kembla study STUDY.toml --out OUT`` from Python: render (cached), measure,
+    adjust, compare with truth; ``draws`` Monte Carlo draws on a local Dask cluster;
+    ``report`` writes ``OUT/report.html``; ``say`` a callable for progress lines.
+    Returns the summary written to ``OUT/summary.json`` (docs/study.md)."""
+    from kembla.experiments.study import run_study as run
+    return run(study_path, out, draws, say=say or (lambda *a: None), report=report)
+
+
+__all__ = ["AdjustmentResult", "Camera", "CameraSetup", "DatumSpec", "IO_NAMES", "Network", "ReliabilityOptions",
+           "SolverOptions", "State", "TargetObservations", "VarianceComponentOptions", "adjust_project",
+           "analyse_design", "approximate_values", "build_results", "design_network", "load_design", "load_project",
+           "look_at", "run_adjustment", "run_study", "shipped_path", "write_project", "write_results"]

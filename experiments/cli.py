@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from .console import Console
+
 
 def _adjust(args) -> int:
     from kembla.adjust.project_file import load_project
@@ -22,7 +24,8 @@ def _adjust(args) -> int:
     from kembla.adjust.run import adjust_project, describe_sigma_factors
 
     project = load_project(args.project)
-    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    console = Console(args.quiet)
+    say = console.info
     say(f"kembla adjust: {project.net.n_images} images, {project.net.n_points} points, "
         f"{len(project.net.obs_point)} image observations")
     result = adjust_project(project, log=lambda line: say(f"  {line}"))
@@ -34,18 +37,19 @@ def _adjust(args) -> int:
         say(f"  pictures: {', '.join(p.name for p in pics)}")
     write_results(res, args.out)
     s = res.summary
-    say(f"  {'converged' if sol.converged else 'NOT converged'} in {sol.iterations} iterations; "
-        f"sigma0 = {s['sigma0']:.4f} ({s['sigma0_px']:.4f} px), redundancy {s['redundancy']}")
+    line = (f"  {'converged' if sol.converged else 'NOT converged'} in {sol.iterations} iterations; "
+            f"sigma0 = {s['sigma0']:.4f} ({s['sigma0_px']:.4f} px), redundancy {s['redundancy']}")
+    (console.result if sol.converged else console.warn)(line)
     for cam in s["cameras"]:
         p, sg = cam["parameters"], cam["sigmas"]
-        say(f"  camera {cam['id']}: " + ", ".join(f"{n} = {p[n]:.6g} ± {sg[n]:.2g}" for n in sg))
-    _warn_failed_tests(s, say)
+        console.result(f"  camera {cam['id']}: " + ", ".join(f"{n} = {p[n]:.6g} ± {sg[n]:.2g}" for n in sg))
+    _warn_failed_tests(s, console.warn)
     if comp is not None:
-        say(f"  variance components ({'converged' if comp.converged else 'NOT converged'}, "
+        console.result(f"  variance components ({'converged' if comp.converged else 'NOT converged'}, "
             f"{comp.iterations} iterations): {describe_sigma_factors(comp)}")
         big = s["variance_components"]["against_a_priori_weights"]["largest_interior"]
         if big and abs(big["shift_sigma"]) > 3:
-            say(f"  warning: the estimated weights move {big['parameter']} of camera {big['camera']} by "
+            console.warn(f"  warning: the estimated weights move {big['parameter']} of camera {big['camera']} by "
                 f"{big['shift_sigma']:+.1f} sigma from its value with the a priori weights: the functional model "
                 "misses something these data contain (docs/variance-components.md)")
     say(f"  wrote {args.out}/summary.json and tables")
@@ -71,7 +75,8 @@ def _design(args) -> int:
     from kembla.adjust.design.preanalysis import analyse
     from kembla.adjust.tables import atomic_write_json
 
-    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    console = Console(args.quiet)
+    say = console.info
     design = load_design(args.design)
     say(f"kembla design: {design.name}: {len(design.targets.ids)} targets, {len(design.stations)} stations")
     t0 = time.perf_counter()
@@ -80,7 +85,7 @@ def _design(args) -> int:
     say("  visibility: " + ", ".join(f"{k} {v}" for k, v in s["visibility"]["reasons"].items() if v))
     say(f"  {s['n_targets_adjusted']} targets in two or more images, {s['n_observations']} observations; "
         f"datum {s['datum']}")
-    say(f"  sigma_c = {s['sigma_c_mm']:.4g} mm (XY {s['sigma_xy_mm']:.4g}, Z {s['sigma_z_mm']:.4g}), "
+    console.result(f"  sigma_c = {s['sigma_c_mm']:.4g} mm (XY {s['sigma_xy_mm']:.4g}, Z {s['sigma_z_mm']:.4g}), "
         f"q = {s['q']:.2f}, 1 : {s['proportional_precision']:,.0f}; limiting error propagation "
         f"sigma_c = {s['limiting']['sigma_c_mm']:.4g} mm")
     out = Path(args.out)
@@ -98,37 +103,23 @@ def _design(args) -> int:
     return 0
 
 
-def _progress_bar(quiet: bool):
-    """A progress bar over images on stderr: progress(k, n, label, what)."""
-    def progress(k, n, label, how):
-        if not quiet:
-            bar = "#" * int(30 * k / n)
-            print(f"\r  [{bar:<30}] {k}/{n} {label}: {how}" + " " * 10, end="" if k < n else "\n",
-                  file=sys.stderr, flush=True)
-    return progress
-
-
 def _render(args) -> int:
     from kembla.render.photographs import render_study
 
-    progress = _progress_bar(args.quiet)
-
+    console = Console(args.quiet)
     t0 = time.perf_counter()
-    info = render_study(args.study, args.out, args.noiseless, progress)
-    if not args.quiet:
-        print(f"kembla render: {info['images']} images with {info['variant']} in "
-              f"{time.perf_counter() - t0:.1f} s; wrote {args.out}/images, truth/", file=sys.stderr)
+    info = render_study(args.study, args.out, args.noiseless, console.progress)
+    console.result(f"kembla render: {info['images']} images with {info['variant']} in "
+                   f"{time.perf_counter() - t0:.1f} s; wrote {args.out}/images, truth/")
     return 0
 
 
 def _measure(args) -> int:
     from kembla.measure.run import run_measure
 
-    progress = _progress_bar(args.quiet)
-
-    failures = run_measure(args.measure, args.out, progress, lambda *a: print(*a, file=sys.stderr))
-    if not args.quiet:
-        print(f"kembla measure: wrote {args.out}/observations.csv and summary.json", file=sys.stderr)
+    console = Console(args.quiet)
+    failures = run_measure(args.measure, args.out, console.progress, console.warn)
+    console.result(f"kembla measure: wrote {args.out}/observations.csv and summary.json")
     return 2 if failures else 0
 
 
@@ -139,13 +130,14 @@ def demo_study() -> Path:
 
 def _study(args) -> int:
     from kembla.experiments.study import run_study
-    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    console = Console(args.quiet)
     study = getattr(args, "study", None) or demo_study()
     if not Path(study).exists():
         from kembla.adjust.errors import InputError
         raise InputError(f"{study}: study file not found")
-    s = run_study(study, args.out, args.draws, args.scheduler, args.workers, _progress_bar(args.quiet), say)
-    say(f"  wrote {args.out}/report.html and summary.json in {s['timing_s']['total'] + s['timing_s'].get('report', 0):.1f} s")
+    s = run_study(study, args.out, args.draws, args.scheduler, args.workers, console.progress, console.info,
+                  result=console.result)
+    console.info(f"  wrote {args.out}/report.html and summary.json in {s['timing_s']['total'] + s['timing_s'].get('report', 0):.1f} s")
     return 0
 
 
@@ -164,7 +156,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--pictures", action="store_true",
                    help="also draw residuals.png (and variance_components.png) into DIR")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr (results, warnings and failures are still printed)")
     p.set_defaults(func=_adjust)
     p = sub.add_parser("design", help="network design and pre-analysis of a design file",
                        description="Plan a network from DESIGN.toml (docs/design-file.md): visibility, "
@@ -174,7 +166,7 @@ def main(argv=None) -> int:
     p.add_argument("--optimise", action="store_true",
                    help="choose the fewest candidate stations that meet the precision criterion")
     p.add_argument("--no-pictures", action="store_true", help="skip the plots")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr (results, warnings and failures are still printed)")
     p.set_defaults(func=_design)
     p = sub.add_parser("render", help="render the photographs and truth of a study",
                        description="Render STUDY.toml (a design file with a [render] section, docs/render.md): "
@@ -182,14 +174,14 @@ def main(argv=None) -> int:
     p.add_argument("study", metavar="STUDY.toml")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--noiseless", action="store_true", help="no sensor noise")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr (results, warnings and failures are still printed)")
     p.set_defaults(func=_render)
     p = sub.add_parser("measure", help="find, centre and identify targets in images",
                        description="Measure the images named by MEASURE.toml (docs/measure.md): "
                                    "observations.csv and summary.json.")
     p.add_argument("measure", metavar="MEASURE.toml")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr (results, warnings and failures are still printed)")
     p.set_defaults(func=_measure)
     for name in ("study", "demo"):
         if name == "study":
@@ -208,7 +200,7 @@ def main(argv=None) -> int:
         p.add_argument("--scheduler", metavar="ADDRESS", help="run the draws on this Dask scheduler "
                                                               "(default: a local cluster)")
         p.add_argument("--workers", type=int, metavar="N", help="workers of the local cluster (default: one per core)")
-        p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+        p.add_argument("--quiet", action="store_true", help="no progress on stderr (results, warnings and failures are still printed)")
         p.set_defaults(func=_study)
     args = parser.parse_args(argv)
     if getattr(args, "draws", None) is not None and args.draws < 0:

@@ -176,8 +176,9 @@ def summarise(results: list) -> dict:
 
 
 def run_draws(ctx, radiance_files: dict, folder: Path, n: int, scheduler: str | None = None,
-              workers: int | None = None, progress=lambda *a: None, say=lambda *a: None) -> dict:
-    """Run the draws still missing in ``folder``; returns the summary and the results."""
+              workers: int | None = None, progress=lambda *a: None, say=lambda *a: None, result=None) -> dict:
+    """Run the draws still missing in ``folder``; returns the summary and the results
+    (``say``: progress and notes; ``result``: the summary line, default ``say``)."""
     from kembla.render.sensor_model import SensorModel
     from kembla.render.photographs import RenderPlan, load_settings
     folder = Path(folder)
@@ -223,7 +224,7 @@ def run_draws(ctx, radiance_files: dict, folder: Path, n: int, scheduler: str | 
     results = [_load(path_of[k]) for k in range(n)]
     s = summarise(results)
     s["render_redrawn"] = redraw
-    say("  Monte Carlo: empirical / predicted variance x/y/z = "
+    (result or say)("  Monte Carlo: empirical / predicted variance x/y/z = "
         + "/".join(f"{s['variance_ratio'][a]:.3f}" for a in "xyz") + f", mean NEES {s['mean_nees']:.2f}, "
         f"{s['significant_mean_errors']['points']} of {s['significant_mean_errors']['of']} points with a significant "
         f"mean error (5 % expected), false alarms {100 * s['false_alarm_rate']:.0f} % (nominal "

@@ -32,11 +32,13 @@ def load_images(folder: Path, ctx: StudyContext) -> dict:
 
 
 def run_study(study_path, out, draws: int | None = None, scheduler: str | None = None, workers: int | None = None,
-              progress=lambda *a: None, say=lambda *a: None, report: bool = True) -> dict:
-    """The whole loop; returns the summary written to ``DIR/summary.json``."""
+              progress=lambda *a: None, say=lambda *a: None, report: bool = True, result=None) -> dict:
+    """The whole loop; returns the summary written to ``DIR/summary.json``. ``say``
+    gets progress and notes, ``result`` the summary lines (default: ``say``)."""
     import time
     from kembla.adjust.results_files import build_results, write_results
     from kembla.measure.run import observations_csv
+    result = result or say
     from kembla.render.photographs import render_study
     t0 = time.perf_counter()
     out = Path(out)
@@ -61,9 +63,9 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
     s = res.summary
     s["timing_s"] = {"render": t_render, "measure_adjust_compare": time.perf_counter() - t1}
     s["render"] = {k: v for k, v in info.items() if k != "radiance_files"}
-    say(f"  {s['n_observations']} observations of {s['n_points']} points in {s['n_images']} images; "
+    result(f"  {s['n_observations']} observations of {s['n_points']} points in {s['n_images']} images; "
         f"sigma0 = {s['sigma0']:.3f} ({s['sigma0_px']:.4f} px)")
-    say("  RMSE x/y/z = " + "/".join(f"{s['rmse_mm'][a]:.4f}" for a in "xyz") + " mm against sigma "
+    result("  RMSE x/y/z = " + "/".join(f"{s['rmse_mm'][a]:.4f}" for a in "xyz") + " mm against sigma "
         + "/".join(f"{s['mean_sigma_mm'][a]:.4f}" for a in "xyz") + f" mm; mean NEES {s['mean_nees']:.2f} "
         f"[{s['mean_nees_interval'][0]:.2f}, {s['mean_nees_interval'][1]:.2f}], coverage {100 * s['coverage_95']:.1f} %")
     variants = {}
@@ -74,11 +76,11 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
         variants[tag] = {k: alt.summary[k] for k in ("sigma0", "rmse_mm", "mean_sigma_mm", "mean_nees",
                                                      "coverage_95", "verdict", "error_budget", "io_z_scores")}
         s["variants"] = variants
-        say(f"  {tag.replace('_', ' ')}: RMSE x/y/z = " + "/".join(f"{alt.summary['rmse_mm'][a]:.4f}" for a in "xyz")
+        result(f"  {tag.replace('_', ' ')}: RMSE x/y/z = " + "/".join(f"{alt.summary['rmse_mm'][a]:.4f}" for a in "xyz")
             + f" mm, mean NEES {alt.summary['mean_nees']:.2f}")
     mc = None
     if draws:
-        mc = run_draws(ctx, info["radiance_files"], out / "draws", draws, scheduler, workers, progress, say)
+        mc = run_draws(ctx, info["radiance_files"], out / "draws", draws, scheduler, workers, progress, say, result)
         s["monte_carlo"] = mc["summary"]
     s["timing_s"]["total"] = time.perf_counter() - t0
     if report:
@@ -87,5 +89,5 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
         write_report(out / "report.html", ctx, res, mc, out)
         s["timing_s"]["report"] = time.perf_counter() - t2
     atomic_write_json(out / "summary.json", s)
-    say(f"  verdict: {s['verdict']}")
+    result(f"  verdict: {s['verdict']}")
     return s

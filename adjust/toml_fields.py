@@ -10,8 +10,11 @@ from .errors import InputError
 
 
 def load_toml(path) -> dict:
-    """Parse a TOML file; a missing or malformed file is one InputError line."""
+    """Parse a TOML file; a missing, special (a FIFO would block for ever, a folder) or
+    malformed file is one InputError line."""
     path = Path(path)
+    if path.exists() and not path.is_file():
+        raise InputError(f"{path}: not a regular file")
     try:
         return tomllib.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:

@@ -141,6 +141,18 @@ def _study(args) -> int:
     return 0
 
 
+def _argument_problem(args) -> str | None:
+    """What is wrong with the command-line arguments, in one line, or None."""
+    if getattr(args, "draws", None) is not None and args.draws < 0:
+        return "--draws must be >= 0"
+    if getattr(args, "workers", None) is not None and args.workers < 1:
+        return f"--workers must be at least 1, got {args.workers}"
+    out = getattr(args, "out", None)
+    if out is not None and Path(out).exists() and not Path(out).is_dir():
+        return f"--out {out}: exists and is not a folder"
+    return None
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="kembla",
@@ -196,24 +208,29 @@ def main(argv=None) -> int:
                                            "cube, eight convergent stations, self-calibration, free network.")
             p.add_argument("--out", default="out/demo", metavar="DIR", help="default: out/demo")
         p.add_argument("--draws", type=int, default=None, metavar="N",
-                       help="Monte Carlo: N sensor-noise draws on the same render (default: the study's [study] draws)")
+                       help="Monte Carlo: N draws, each rendered anew with its own sensor noise (default: the study's [study] draws)")
         p.add_argument("--scheduler", metavar="ADDRESS", help="run the draws on this Dask scheduler "
                                                               "(default: a local cluster)")
         p.add_argument("--workers", type=int, metavar="N", help="workers of the local cluster (default: one per core)")
         p.add_argument("--quiet", action="store_true", help="no progress on stderr (results, warnings and failures are still printed)")
         p.set_defaults(func=_study)
     args = parser.parse_args(argv)
-    if getattr(args, "draws", None) is not None and args.draws < 0:
-        print(f"kembla {args.command}: error: --draws must be >= 0", file=sys.stderr)
-        return 2
     if not getattr(args, "func", None):
         parser.print_help()
+        return 2
+    problem = _argument_problem(args)
+    if problem:
+        print(f"kembla {args.command}: error: {problem}", file=sys.stderr)
         return 2
     from kembla.adjust.errors import AdjustmentError, InputError
     try:
         return args.func(args)
     except (InputError, AdjustmentError) as exc:
         print(f"kembla {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # the file system refused: a read-only folder, a full disk, ...
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"kembla {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"kembla {args.command}: interrupted", file=sys.stderr)

@@ -138,7 +138,10 @@ def inject_blunders(ctx: StudyContext, observations: TargetObservations, rng: np
     if not n:
         return observations, []
     m = len(observations)
-    rows = np.sort(rng.choice(np.arange(m), min(n, m), replace=False))
+    if n > m // 2:  # refused, not clamped: snooping finds blunders among a majority of good observations
+        raise InputError(f"{ctx.path}: [study] field 'inject_blunders': {n} is more than half of the {m} "
+                         f"observations measured")
+    rows = np.sort(rng.choice(np.arange(m), n, replace=False))
     lo, hi = ctx.options["blunder_px"]
     size = rng.uniform(lo, hi, len(rows))
     ang = rng.uniform(0, 2 * np.pi, len(rows))

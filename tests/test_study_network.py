@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from kembla.adjust.datum import DatumSpec
+from kembla.adjust.errors import InputError
 from kembla.adjust.design.design_file import load_design
 from kembla.adjust.design.design_network import TargetObservations
 from kembla.adjust.design.preanalysis import analyse
@@ -277,3 +278,11 @@ def test_a_rendered_study_with_a_scale_bar_and_held_control(tmp_path):
     design = load_design(study)
     assert (d["from"], d["to"]) == BAR and float(d["observed"]) == pytest.approx(_true_length(design), abs=1e-9)
     assert abs(float(d["adjusted"]) - _true_length(design)) < 3 * float(d["sigma_adjusted"])
+
+
+def test_more_blunders_than_half_the_observations_are_refused_not_clamped(tmp_path):
+    design = _design(tmp_path, "weighted control")
+    observations, _ = _measured(design)
+    ctx = _context(design, inject_blunders=len(observations), blunder_px=[1.5, 2.0], reject_blunders=True)
+    with pytest.raises(InputError, match="inject_blunders.*more than half"):
+        inject_blunders(ctx, observations, np.random.default_rng(7))

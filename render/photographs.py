@@ -36,7 +36,11 @@ def load_settings(path: Path) -> RenderSettings:
     their schema (``render.settings_schema``: unknown keys, types, ranges)."""
     from kembla.adjust.schema import validate
     from .settings_schema import RenderSection
-    raw = load_toml(path).get("render", {})
+    doc = load_toml(path)
+    if "render" not in doc:
+        raise InputError(f"{path}: no [render] table: a study or render file needs one, even if empty "
+                         f"(its fields and defaults: docs/render.md)")
+    raw = doc["render"]
     return validate(RenderSection, {"render": raw}, str(path)).render.settings(raw)
 
 

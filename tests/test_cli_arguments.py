@@ -51,3 +51,12 @@ def test_a_folder_as_project_file_is_refused(tmp_path, capsys):
 def test_an_output_folder_the_file_system_refuses_is_one_line(tmp_path, capsys):
     line = one_error_line(capsys, ["adjust", PROJECT, "--out", "/proc/kembla-cannot-write-here", "--quiet"])
     assert "/proc/kembla-cannot-write-here" in line
+
+
+def test_a_file_without_a_render_table_is_not_rendered_with_defaults(tmp_path, capsys):
+    text = STUDY.read_text(encoding="utf-8")
+    design = tmp_path / "design.toml"
+    design.write_text(text[:text.index("[render")], encoding="utf-8")
+    line = one_error_line(capsys, ["render", design, "--out", tmp_path / "o"])
+    assert "no [render] table" in line
+    assert not (tmp_path / "o").exists()

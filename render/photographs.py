@@ -153,6 +153,8 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
     centres = t.xyz  # targets are drawn on the surface (render.target_surface)
     stations = design.stations
     cams, R, X0, vis, truths, size = plan.cams, plan.R, plan.X0, plan.vis, plan.truths, plan.size
+    from .variant import choose_variant
+    choose_variant(settings.variant)  # a bad variant or environment fails before any folder is made
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "truth").mkdir(parents=True, exist_ok=True)
     (out / "cache").mkdir(parents=True, exist_ok=True)

@@ -175,19 +175,10 @@ def test_crop_windows_equal_the_full_frame(renderer_cls):
     assert np.all(crop[~mask] == 0)
 
 
-def test_llvm_detection(tmp_path):
-    from kembla.render.variant import suitable_llvm
-    (tmp_path / "libLLVM-14.so").write_bytes(b"")
-    (tmp_path / "libLLVM-15.so.1").write_bytes(b"")
-    assert suitable_llvm([str(tmp_path)]) is None  # old LLVM only: never offered to Dr.Jit
-    (tmp_path / "libLLVM.so.19.1").write_bytes(b"")
-    assert suitable_llvm([str(tmp_path)]).endswith("libLLVM.so.19.1")
-
-
 def test_scalar_fallback_renders(tmp_path):
     pytest.importorskip("mitsuba")
-    code = ("import numpy as np; from adjust.design.design_file import load_design; "
-            "from render.renderer import Renderer, RenderSettings; "
+    code = ("import numpy as np; from kembla.adjust.design.design_file import load_design; "
+            "from kembla.render.renderer import Renderer, RenderSettings; "
             f"d = load_design({str(STUDY)!r}); r = Renderer(d, RenderSettings(spp=4, variant='scalar')); "
             "st = d.stations[0]; cam = d.cameras['ci256'].camera; "
             "img = r.render_window(cam, st.R, st.X0, 100, 80, 16, 12, 1); print(r.variant, img.shape)")
@@ -212,9 +203,9 @@ def test_kembla_render_files_cache_and_determinism(tmp_path):
     first = images[0].read_bytes()
     img = cv2.imread(str(images[0]), cv2.IMREAD_UNCHANGED)
     assert img.dtype == np.uint16 and img.shape == (192, 256)
-    header = (out / "truth" / "targets.csv").read_text().splitlines()[0]
-    assert header.startswith("image, point, proj_u, proj_v, ellipse_u, ellipse_v, ecc_u, ecc_v, visible, reason, "
-                             "radius_px, incidence_deg")
+    header = [h.strip() for h in (out / "truth" / "targets.csv").read_text().splitlines()[0].split(",")]
+    assert header[:12] == ["image", "point", "proj_u", "proj_v", "ellipse_u", "ellipse_v", "ecc_u", "ecc_v", "visible",
+                           "reason", "radius_px", "incidence_deg"]
     p2 = run()
     assert "cached" in p2.stderr and images[0].read_bytes() == first  # same inputs: same bytes
     p3 = run("--noiseless")

@@ -270,6 +270,18 @@ def observations_csv(rows: list) -> str:
     return format_csv(COLUMNS, [table[c].astype(str) if table[c].dtype == object else table[c] for c in COLUMNS])
 
 
+def _nothing_measured(ipath, img, image_summary: dict) -> str | None:
+    """Why an image gave no observation, in one line, or None when it gave some."""
+    if image_summary.get("matched", 0):
+        return None
+    if not image_summary.get("found", 0):
+        g = grey(img)
+        return (f"{ipath}: no target found (pixel values {float(g.min()):.0f} to {float(g.max()):.0f}): check the "
+                f"exposure, [detection] polarity and sizes")
+    return (f"{ipath}: {image_summary['found']} blob(s) found, none identified: check the approximate "
+            f"orientation and [identification]")
+
+
 def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int:
     """Measure every image; returns the number of images that could not be measured."""
     path = Path(path)
@@ -303,6 +315,11 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
         r, summary[image_id] = measure_image(img, ap, image_id, opts, str(path))
         if r is not None:
             rows.append(r)
+        empty = _nothing_measured(ipath, img, summary[image_id])
+        if empty:  # an image that gives no observation is a failure, not "0 of 0 identified"
+            say(f"kembla measure: error: {empty}")
+            summary[image_id]["error"] = empty
+            failures += 1
         progress(k + 1, len(images), image_id,
                  f"{summary[image_id]['matched']} of {summary[image_id]['found']} identified")
     out = Path(out)

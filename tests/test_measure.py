@@ -112,6 +112,7 @@ def test_kembla_measure_on_a_render_with_one_bad_image(tmp_path):
     (out / "images" / "R1.3.png").write_bytes(b"not a png")
     import cv2
     cv2.imwrite(str(out / "images" / "R1.5.png"), np.zeros((100, 120), np.uint16))  # wrong size
+    cv2.imwrite(str(out / "images" / "R1.6.png"), np.zeros((192, 256), np.uint16))  # black: nothing to measure
     m = tmp_path / "measure.toml"
     m.write_text(f"""
 [images]
@@ -127,12 +128,13 @@ gate_px = 4
     p = subprocess.run([sys.executable, "-m", "kembla.experiments.cli", "measure", str(m), "--out", str(tmp_path / "m"),
                         "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=300)
     errors = [ln for ln in p.stderr.splitlines() if "error" in ln]
-    assert p.returncode == 2 and len(errors) == 2, p.stderr  # one line per bad image
+    assert p.returncode == 2 and len(errors) == 3, p.stderr  # one line per bad image
     assert "R1.3.png: cannot read the image" in errors[0]
     assert "R1.5.png: image is 120 x 100 px, the camera 256 x 192" in errors[1]
+    assert "R1.6.png: no target found (pixel values 0 to 0)" in errors[2]
     s = json.loads((tmp_path / "m" / "summary.json").read_text())
-    assert "error" in s["images"]["R1.3"] and "error" in s["images"]["R1.5"]
-    good = [k for k in s["images"] if k not in ("R1.3", "R1.5")]
+    assert all("error" in s["images"][k] for k in ("R1.3", "R1.5", "R1.6"))
+    good = [k for k in s["images"] if k not in ("R1.3", "R1.5", "R1.6")]
     assert all(s["images"][k]["polarity"] == "bright" for k in good)  # detected: bright targets
     assert all(s["images"][k]["matched"] >= 0.9 * s["images"][k]["found"] for k in good)
     truth = {}
@@ -140,7 +142,7 @@ gate_px = 4
         f = [x.strip() for x in line.split(",")]
         truth[(f[0], f[1])] = (float(f[4]), float(f[5]))
     rows = [ln.split(",") for ln in (tmp_path / "m" / "observations.csv").read_text().splitlines()[1:]]
-    assert len(rows) > 90 and not any(r[0].strip() in ("R1.3", "R1.5") for r in rows)
+    assert len(rows) > 80 and not any(r[0].strip() in ("R1.3", "R1.5", "R1.6") for r in rows)
     d = np.array([[float(r[2]) - truth[(r[0].strip(), r[1].strip())][0],
                    float(r[3]) - truth[(r[0].strip(), r[1].strip())][1]] for r in rows])
     assert np.sqrt(np.mean(d**2)) < 0.1  # noisy 16-bit images, 16 spp: well within a tenth of a pixel

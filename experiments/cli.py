@@ -52,7 +52,7 @@ def _adjust(args) -> int:
             console.warn(f"  warning: the estimated weights move {big['parameter']} of camera {big['camera']} by "
                 f"{big['shift_sigma']:+.1f} sigma from its value with the a priori weights: the functional model "
                 "misses something these data contain (docs/variance-components.md)")
-    say(f"  wrote {args.out}/summary.json and tables")
+    say(f"  wrote {args.shown_out}/summary.json and tables")
     return 0 if sol.converged else 1
 
 
@@ -99,7 +99,7 @@ def _design(args) -> int:
     s["pictures"] = [str(p.name) for p in pictures]
     s["timing_s"] = time.perf_counter() - t0
     atomic_write_json(out / "summary.json", s)
-    say(f"  wrote {out}/summary.json" + (f" and {len(pictures)} pictures" if pictures else ""))
+    say(f"  wrote {args.shown_out}/summary.json" + (f" and {len(pictures)} pictures" if pictures else ""))
     return 0
 
 
@@ -110,7 +110,7 @@ def _render(args) -> int:
     t0 = time.perf_counter()
     info = render_study(args.study, args.out, args.noiseless, console.progress)
     console.result(f"kembla render: {info['images']} images with {info['variant']} in "
-                   f"{time.perf_counter() - t0:.1f} s; wrote {args.out}/images, truth/")
+                   f"{time.perf_counter() - t0:.1f} s; wrote {args.shown_out}/images, truth/")
     return 0
 
 
@@ -119,7 +119,7 @@ def _measure(args) -> int:
 
     console = Console(args.quiet)
     failures = run_measure(args.measure, args.out, console.progress, console.warn)
-    console.result(f"kembla measure: wrote {args.out}/observations.csv and summary.json")
+    console.result(f"kembla measure: wrote {args.shown_out}/observations.csv and summary.json")
     return 2 if failures else 0
 
 
@@ -137,8 +137,22 @@ def _study(args) -> int:
         raise InputError(f"{study}: study file not found")
     s = run_study(study, args.out, args.draws, args.scheduler, args.workers, console.progress, console.info,
                   result=console.result)
-    console.info(f"  wrote {args.out}/report.html and summary.json in {s['timing_s']['total'] + s['timing_s'].get('report', 0):.1f} s")
+    console.info(f"  wrote {args.shown_out}/report.html and summary.json in {s['timing_s']['total'] + s['timing_s'].get('report', 0):.1f} s")
     return 0
+
+
+# caches a rerun into the same --out reuses: the noiseless renders and the Monte Carlo draws
+CACHES = {"render": ("cache",), "study": ("render/cache", "draws"), "demo": ("render/cache", "draws")}
+
+
+def _run_staged(args) -> int:
+    """Run the command into a staging folder that replaces --out only when it succeeds
+    (``experiments.output_folder``)."""
+    from .output_folder import staged_output
+    args.shown_out = args.out
+    with staged_output(args.out, CACHES.get(args.command, ())) as stage:
+        args.out = str(stage)
+        return args.func(args)
 
 
 def _argument_problem(args) -> str | None:
@@ -224,7 +238,7 @@ def main(argv=None) -> int:
         return 2
     from kembla.adjust.errors import AdjustmentError, InputError
     try:
-        return args.func(args)
+        return _run_staged(args)
     except (InputError, AdjustmentError) as exc:
         print(f"kembla {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -60,3 +60,43 @@ def test_a_file_without_a_render_table_is_not_rendered_with_defaults(tmp_path, c
     line = one_error_line(capsys, ["render", design, "--out", tmp_path / "o"])
     assert "no [render] table" in line
     assert not (tmp_path / "o").exists()
+
+
+def _no_staging_left(folder: Path):
+    return not [p for p in folder.iterdir() if ".staging-" in p.name or ".old-" in p.name]
+
+
+def test_a_failed_run_leaves_the_earlier_results_as_they_were(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["design", str(STUDY), "--out", str(out), "--no-pictures", "--quiet"]) == 0
+    before = (out / "summary.json").read_bytes()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(STUDY.read_text(encoding="utf-8").replace("[visibility]", "[visibility]\nmargin_px = -5\n#", 1))
+    one_error_line(capsys, ["design", bad, "--out", out, "--no-pictures", "--quiet"])
+    assert (out / "summary.json").read_bytes() == before
+    assert _no_staging_left(tmp_path)
+
+
+def test_a_rerun_leaves_no_file_of_the_earlier_run(tmp_path):
+    out = tmp_path / "o"
+    assert main(["design", str(STUDY), "--out", str(out), "--no-pictures", "--quiet"]) == 0
+    (out / "from-an-earlier-run.png").write_bytes(b"stale")
+    assert main(["design", str(STUDY), "--out", str(out), "--no-pictures", "--quiet"]) == 0
+    assert not (out / "from-an-earlier-run.png").exists() and (out / "summary.json").exists()
+    assert _no_staging_left(tmp_path)
+    assert oct((out / "summary.json").stat().st_mode & 0o777) == oct(0o666 & ~_umask())
+
+
+def test_a_folder_of_the_users_own_files_is_never_replaced(tmp_path, capsys):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    line = one_error_line(capsys, ["design", STUDY, "--out", mine, "--no-pictures"])
+    assert "holds files kembla did not write" in line
+    assert (mine / "notes.txt").read_text() == "keep" and _no_staging_left(tmp_path)
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

@@ -25,6 +25,7 @@ from .bundle import SolverOptions
 from .camera import IO_NAMES
 from .datum import DatumSpec
 from .network import FREE, WEIGHTED, Network
+from .tables import format_csv
 from .rotation import opk_from_rotation
 from .run import ReliabilityOptions
 from .tables import atomic_write_text
@@ -49,10 +50,7 @@ def toml_value(v) -> str:
 def csv_text(header: list, columns: list) -> str:
     """Comma-separated text with a header, laid out like every other table of kembla
     (``adjust.tables.format_csv``), floats in shortest round-trip form."""
-    cols = [np.asarray(c) for c in columns]
-    fmt = ", ".join("%r" if c.dtype.kind == "f" else "%s" for c in cols)
-    rows = zip(*(c.tolist() for c in cols))
-    return ", ".join(header) + "\n" + "".join(fmt % r + "\n" for r in rows)
+    return format_csv(header, [np.asarray(c) for c in columns], float_format="%r")
 
 
 @dataclass

@@ -7,8 +7,13 @@ read as the header and columns are taken by name (in any order, extra columns
 ignored); otherwise columns are taken by position. This reads DBAT's ``markpts.txt``
 (``image, point, x_px, y_px, sigma_px`` without a header) as it is.
 
+Spaces around fields are stripped, so DBAT's padded tables (``1,    2, 1429.1871``) and
+CSV that a person wrote with ``, `` read as well as kembla's own output, which is plain
+comma separated without padding (:func:`format_csv`).
+
 Every problem raises :class:`~adjust.errors.InputError` naming file, line and field.
-Output is written atomically (a temporary file in the same folder, then renamed).
+Output is written atomically (a temporary file in the same folder, then renamed), with
+the mode of any newly created file: 0o666 less the umask (0644 under umask 022).
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import json
 import math
 import os
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -134,14 +140,39 @@ def first_row(path) -> list[str]:
 
 
 # -- atomic output --------------------------------------------------------------------
-def atomic_write_text(path, text: str):
-    """Write text to path atomically (temporary file in the same folder, then rename)."""
+def _umask() -> int:
+    """The process umask, read without changing it where the system tells it
+    (Linux's /proc/self/status); else by setting and restoring it."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def new_file_mode() -> int:
+    """The mode ``open(path, "w")`` gives a new file: 0o666 less the umask (0644 under
+    the usual umask 022)."""
+    return 0o666 & ~_umask()
+
+
+@contextmanager
+def atomic_file(path, mode: str = "wb", encoding: str | None = None):
+    """Open a temporary file beside ``path`` for writing; on leaving the block without
+    an exception it gets the mode of a newly created file (0o666 less the umask) and is
+    renamed onto ``path``; on an exception it is removed and ``path`` left as it was."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
+        os.fchmod(fd, new_file_mode())  # mkstemp makes 0600
+        with os.fdopen(fd, mode, encoding=encoding) as f:
+            yield f
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -149,14 +180,33 @@ def atomic_write_text(path, text: str):
         raise
 
 
+def atomic_write_bytes(path, data: bytes):
+    """Write bytes to path atomically (temporary file in the same folder, then rename)."""
+    with atomic_file(path, "wb") as f:
+        f.write(data)
+
+
+def atomic_write_text(path, text: str):
+    """Write UTF-8 text to path atomically (temporary file in the same folder, then
+    rename); the file gets mode 0o666 less the umask, like any newly created file."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
 def atomic_write_json(path, obj):
     atomic_write_text(path, json.dumps(obj, indent=2, allow_nan=True) + "\n")
 
 
-def format_csv(header: list[str], columns: list) -> str:
-    """CSV text from a header and equal-length columns (floats with 12 significant
-    digits). One %-format per row: the fastest way Python has to print a table."""
+#: The one CSV dialect kembla writes (docs/files.md): comma separated, no padding, one
+#: header row, '.' as decimal mark, "\n" line ends, no quoting (no field holds a comma).
+CSV_SEPARATOR = ","
+
+
+def format_csv(header: list[str], columns: list, float_format: str = "%.12g") -> str:
+    """CSV text from a header and equal-length columns: plain commas, no padding, so
+    ``csv.DictReader`` and ``pandas.read_csv`` read it without options. Floats with
+    ``float_format`` (12 significant digits; ``"%r"`` for shortest round trip), never
+    locale-dependent. One %-format per row: the fastest way Python has to print a table."""
     cols = [np.asarray(c) for c in columns]
-    fmt = ", ".join("%.12g" if c.dtype.kind == "f" else "%s" for c in cols)
+    fmt = CSV_SEPARATOR.join(float_format if c.dtype.kind == "f" else "%s" for c in cols)
     rows = zip(*(c.tolist() for c in cols))
-    return ", ".join(header) + "\n" + "".join(fmt % r + "\n" for r in rows)
+    return CSV_SEPARATOR.join(header) + "\n" + "".join(fmt % r + "\n" for r in rows)

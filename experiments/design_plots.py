@@ -19,9 +19,7 @@ place with ``os.replace``.
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -33,6 +31,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Polygon, Rectangle, Wedge
 
 from kembla.adjust.design.visibility import VISIBLE
+from kembla.adjust.tables import atomic_file
 from kembla.adjust.units import mm_per_unit
 
 #: Stations with a picture of their own (SIMPAC drew one per station; a block of
@@ -175,18 +174,12 @@ def _units(design) -> str:
 
 
 def _save(fig, path: Path) -> Path:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png.tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with atomic_file(path) as fh:
             # one layout pass more: constrained layout with equal-aspect axes settles on
             # the second pass (on the first, an x label can fall off the bottom)
             fig.draw_without_rendering()
             fig.savefig(fh, format="png", dpi=DPI)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     finally:
         fig.clear()
     return path

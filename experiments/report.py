@@ -11,8 +11,6 @@ from __future__ import annotations
 import base64
 import html
 import io
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -21,6 +19,7 @@ import numpy as np
 from scipy import stats
 
 from kembla.adjust.camera import IO_NAMES, IO_UNITS
+from kembla.adjust.tables import atomic_file
 
 from . import report_figures as rf
 from . import report_plots as rp
@@ -591,8 +590,6 @@ def write_report(path, ctx, res, mc=None, out=None):
         analysis = None
     text = build_html(ctx, res, mc, design, analysis, out, started)
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=".report.", suffix=".html.tmp", dir=path.parent)
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+    with atomic_file(path, "w", encoding="utf-8") as fh:
         fh.write(text)
-    os.replace(tmp, path)
     return path

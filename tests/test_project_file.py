@@ -70,7 +70,7 @@ def test_observed_orientations_define_the_datum(tmp_path, rng, angles):
     assert np.all(np.abs(err) < 5 * sig[order])  # the observed orientations fix the datum
     assert (out / "exterior_residuals.csv").exists()
     dist = (out / "distances.csv").read_text().splitlines()
-    assert len(dist) == 3 and dist[2].startswith("3, 4, nan")
+    assert len(dist) == 3 and [f.strip() for f in dist[2].split(",")][:3] == ["3", "4", "nan"]
 
 
 def test_a_text_only_table_with_a_header(tmp_path):

@@ -69,7 +69,7 @@ def demo(tmp_path_factory):
     original = report.write_report
 
     def keep(path, ctx, res, mc=None, out_dir=None):
-        kept.update(ctx=ctx, res=res, mc=mc, out=out_dir)
+        kept.update(ctx=ctx, res=res, mc=mc, out_dir=out_dir)  # the staging folder; "out" is the final one
         return original(path, ctx, res, mc, out_dir)
     err = io.StringIO()
     with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stderr(err):

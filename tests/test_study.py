@@ -128,15 +128,15 @@ def test_blunders_injected_into_a_rendered_study_are_rejected(demo, tmp_path):
     lines = (work / "input" / "observations.csv").read_text().splitlines()
     picked = [5, 100, 250, 400, 600]
     for k in picked:
-        f = lines[k + 1].split(", ")
+        f = [x.strip() for x in lines[k + 1].split(",")]
         f[2] = f"{float(f[2]) + 0.5:.6f}"
-        lines[k + 1] = ", ".join(f)
+        lines[k + 1] = ",".join(f)
     (work / "input" / "observations.csv").write_text("\n".join(lines) + "\n")
     r = kembla("adjust", work / "project.toml", "--out", tmp_path / "out", "--quiet")
     assert r.returncode == 0, r.stderr
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     got = {(x["image"], x["point"]) for x in s["rejected"]}
-    want = {tuple(lines[k + 1].split(", ")[:2]) for k in picked}
+    want = {tuple(x.strip() for x in lines[k + 1].split(",")[:2]) for k in picked}
     assert want <= got
     assert len(got - want) <= 2 * 0.001 * s["n_observations"] + 1  # n_observations counts coordinates
 

@@ -89,6 +89,7 @@ def load_project(path) -> Project:
     control = read_control(ctx, doc)
     approx = read_points(ctx, doc, control, ofile, obs)
     seen = index_observations(ofile, obs, cov_px, image_ids, img_cams, doc.camera_ids)
+    observations_inside_formats(ofile, obs, seen, setups)
     known, known_xyz = known_coordinates(seen, approx, control)
     held = control_constraints(ctx, doc, control, seen, known_xyz)
     initial_eo, pos, att = exterior_orientation(ctx, doc, seen.image_ids)
@@ -143,7 +144,29 @@ def read_observations(ctx: TomlFields, doc: ProjectFile):
     if len(bad):
         raise InputError(f"{ofile}:{obs['_line'][bad[0]]}: field 'sigma_px': must be positive, "
                          f"got {obs['sigma_px'][bad[0]]:g}")
+    lo, hi = SIGMA_PX_RANGE
+    bad = np.flatnonzero((obs["sigma_px"] < lo) | (obs["sigma_px"] > hi))
+    if len(bad):
+        raise InputError(f"{ofile}:{obs['_line'][bad[0]]}: field 'sigma_px': {obs['sigma_px'][bad[0]]:g} px is not "
+                         f"the precision of a measurement (between {lo:g} and {hi:g} px)")
     return ofile, obs, cov_px
+
+
+SIGMA_PX_RANGE = (1e-6, 1e4)   # image sigmas beyond these are typing errors, not precisions
+
+
+def observations_inside_formats(ofile, obs, seen, setups) -> None:
+    """Every image observation within one format of its image (a measured point lies on
+    the photograph: 0 <= u <= width; a format beside it is allowed for extrapolated marks)."""
+    formats = np.array([[s.camera.width_px, s.camera.height_px] for s in setups], float)
+    size = formats[np.asarray(seen.image_camera)[seen.obs_image]]
+    uv = np.stack([obs["x_px"], obs["y_px"]], 1)
+    outside = (uv < -size) | (uv > 2 * size)
+    if outside.any():
+        r, a = np.argwhere(outside)[0]
+        field = ("x_px", "y_px")[a]
+        raise InputError(f"{ofile}:{obs['_line'][r]}: field '{field}': {uv[r, a]:g} px lies outside image "
+                         f"'{seen.image_ids[seen.obs_image[r]]}' (its format is {size[r, 0]:g} x {size[r, 1]:g} px)")
 
 
 def observation_covariances(ofile: Path, obs: dict) -> np.ndarray:

@@ -68,7 +68,7 @@ class CameraTable(Table):
     height_px: PixelCount = Field(description="format height in pixels")
     pixel_pitch_mm: PixelPitch = Field(None, description="pixel size (or give sensor_mm)")
     sensor_mm: SensorSize = Field(None, description="the format in mm (or give pixel_pitch_mm)")
-    c: Positive = Field(description="principal distance, mm")
+    c: number(0, 1e5) = Field(description="principal distance, mm (below 100 m)")
     xp: Number = Field(0.0, description="principal point x, mm from the format centre")
     yp: Number = Field(0.0, description="principal point y, mm (y up)")
     K1: Number = Field(0.0, description="radial distortion, mm^-2 (start or prior value)")

@@ -110,6 +110,8 @@ def number(lo=None, hi=None, lo_open: bool = True, hi_open: bool = True):
         if not _is_number(v):
             raise problem("must be a finite number", v)
         if not _inside(v, lo, hi, lo_open, hi_open):
+            if lo == 0 and lo_open and v <= 0:  # the common case, said plainly
+                raise problem("must be positive", v)
             raise problem(words, v)
         return float(v)
     return value_type(float, check, _interval(lo, hi, lo_open, hi_open))

@@ -242,6 +242,9 @@ def main(argv=None) -> int:
     except (InputError, AdjustmentError) as exc:
         print(f"kembla {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # stdout closed early (| head): stop quietly, as command-line tools do
+        sys.stderr.close()
+        return 0
     except OSError as exc:  # the file system refused: a read-only folder, a full disk, ...
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"kembla {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)

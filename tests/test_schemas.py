@@ -167,7 +167,7 @@ DESIGN_CASES = [
      "machine_vision_2mp)", "camera"),
     ("convergence_deg = 100", "convergence_deg = 180", "[[ring]] #1 field 'convergence_deg': must lie between 0.0 "
      "and 180.0 (exclusive), got 180", "convergence_deg"),
-    ("max_incidence_deg = 75", "max_incidence_deg = -75", "[visibility] field 'max_incidence_deg': must lie between",
+    ("max_incidence_deg = 75", "max_incidence_deg = -75", "[visibility] field 'max_incidence_deg': must be positive",
      "max_incidence_deg"),
     ('datum = "free"', 'datum = "loose"', "[analysis] field 'datum': must be 'free', 'minimal' or 'control'", "datum"),
     ('self_calibration = ["c"', 'self_calibration = ["K4"', "[analysis] field 'self_calibration': unknown parameter "

@@ -100,3 +100,43 @@ def _umask():
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def _dbat_copy(tmp_path, edit_project=None, edit_marks=None):
+    import shutil
+    work = tmp_path / "p"
+    shutil.copytree(PROJECT.parent, work, ignore=shutil.ignore_patterns("images"))
+    if edit_project:
+        (work / "project.toml").write_text(edit_project((work / "project.toml").read_text()))
+    if edit_marks:
+        (work / "markpts.txt").write_text(edit_marks((work / "markpts.txt").read_text()))
+    return work / "project.toml"
+
+
+def _replace_first_mark(column, value):
+    def edit(text):
+        lines = text.splitlines()
+        k = next(i for i, ln in enumerate(lines) if ln.strip() and not ln.startswith("#"))
+        fields = [f.strip() for f in lines[k].split(",")]
+        fields[column] = value
+        lines[k] = ", ".join(fields)
+        return "\n".join(lines) + "\n"
+    return edit
+
+
+def test_an_absurd_principal_distance_is_refused(tmp_path, capsys):
+    project = _dbat_copy(tmp_path, edit_project=lambda t: t.replace("c = 7.5", "c = 1e300", 1))
+    assert "field 'c': must lie between 0 and 100000" in one_error_line(capsys, ["adjust", project, "--out",
+                                                                                 tmp_path / "o", "--quiet"])
+
+
+def test_an_observation_far_outside_its_image_is_refused(tmp_path, capsys):
+    project = _dbat_copy(tmp_path, edit_marks=_replace_first_mark(2, "1e300"))
+    line = one_error_line(capsys, ["adjust", project, "--out", tmp_path / "o", "--quiet"])
+    assert "field 'x_px': 1e+300 px lies outside image" in line
+
+
+def test_an_image_sigma_that_is_no_precision_is_refused(tmp_path, capsys):
+    project = _dbat_copy(tmp_path, edit_marks=_replace_first_mark(4, "1e-300"))
+    line = one_error_line(capsys, ["adjust", project, "--out", tmp_path / "o", "--quiet"])
+    assert "field 'sigma_px': 1e-300 px is not the precision of a measurement" in line

@@ -135,6 +135,9 @@ def _study(args) -> int:
     if not Path(study).exists():
         from kembla.adjust.errors import InputError
         raise InputError(f"{study}: study file not found")
+    if args.scheduler:
+        from kembla.experiments.monte_carlo import check_scheduler
+        check_scheduler(args.scheduler)
     s = run_study(study, args.out, args.draws, args.scheduler, args.workers, console.progress, console.info,
                   result=console.result)
     console.info(f"  wrote {args.shown_out}/report.html and summary.json in {s['timing_s']['total'] + s['timing_s'].get('report', 0):.1f} s")

@@ -175,6 +175,27 @@ def summarise(results: list) -> dict:
             "ratio_within_0.8_1.25": bool(np.all((ratio > 0.8) & (ratio < 1.25)))}
 
 
+def check_scheduler(address: str, timeout_s: float = 5.0) -> None:
+    """Refuse a Dask scheduler address that cannot be reached, before any work is done
+    (Dask itself found out only after the study's own run, after a 30 s wait)."""
+    import socket
+    from urllib.parse import urlsplit
+    from kembla.adjust.errors import InputError
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    if parts.scheme not in ("tcp", "tls"):  # other transports (inproc, ucx): Dask checks them itself
+        return
+    try:
+        host, port = parts.hostname, parts.port or 8786
+    except ValueError:
+        raise InputError(f"--scheduler {address}: not an address (tcp://host:port)") from None
+    if not host:
+        raise InputError(f"--scheduler {address}: not an address (tcp://host:port)")
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except OSError as exc:
+        raise InputError(f"--scheduler {address}: cannot connect ({exc.strerror or exc})") from None
+
+
 def run_draws(ctx, radiance_files: dict, folder: Path, n: int, scheduler: str | None = None,
               workers: int | None = None, progress=lambda *a: None, say=lambda *a: None, result=None) -> dict:
     """Run the draws still missing in ``folder``; returns the summary and the results

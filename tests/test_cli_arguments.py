@@ -140,3 +140,14 @@ def test_an_image_sigma_that_is_no_precision_is_refused(tmp_path, capsys):
     project = _dbat_copy(tmp_path, edit_marks=_replace_first_mark(4, "1e-300"))
     line = one_error_line(capsys, ["adjust", project, "--out", tmp_path / "o", "--quiet"])
     assert "field 'sigma_px': 1e-300 px is not the precision of a measurement" in line
+
+
+def test_an_unreachable_scheduler_is_refused_before_any_work(tmp_path, capsys):
+    import socket
+    with socket.socket() as s:  # a port nobody listens on: bound, then closed
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    line = one_error_line(capsys, ["study", STUDY, "--out", tmp_path / "o", "--draws", 2,
+                                   "--scheduler", f"tcp://127.0.0.1:{port}", "--quiet"])
+    assert f"--scheduler tcp://127.0.0.1:{port}: cannot connect" in line
+    assert not (tmp_path / "o").exists()

@@ -74,7 +74,7 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
         # a header: a non-number where a number belongs, or (tables of text only) every
         # required column named
         named = all(n.lower() in low for n in names if n not in optional)
-        if named or any(not is_number(first[i]) for i in numeric_pos):
+        if named or any(first[i] and not is_number(first[i]) for i in numeric_pos):  # "" is a missing value
             header = low
             order = []
             for name in names:
@@ -92,7 +92,7 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
     out: dict[str, list] = {name: [] for name in names}
     present = {name: order[i] is not None for i, name in enumerate(names)}
     if order == list(range(len(names))):
-        width = len(rows[0])
+        width = _common_width(path, rows, lines)
         for i, name in enumerate(names):
             present[name] = i < width and name not in by_name_only
     for row, n in zip(rows, lines):
@@ -110,7 +110,9 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
                 try:
                     x = float(val)
                 except ValueError:
-                    raise InputError(f"{path}:{n}: field '{name}': '{val}' is not a number") from None
+                    what = "is empty" if not val else f"'{val}' is not a number"
+                    raise InputError(f"{path}:{n}: field '{name}' {what}" if not val
+                                     else f"{path}:{n}: field '{name}': {what}") from None
                 if not math.isfinite(x):
                     raise InputError(f"{path}:{n}: field '{name}': {val} is not finite")
                 out[name].append(x)
@@ -125,6 +127,21 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
         result[name] = np.array(out[name], dtype=float if kinds[name] == "float" else str)
     result["_line"] = np.array(lines)
     return result
+
+
+def _common_width(path, rows, lines) -> int:
+    """The number of fields of a table without a header: every row must have the same
+    (an extra or a missing column on one row is reported on that row, not later as a
+    missing field on another)."""
+    widths = np.array([len(r) for r in rows])
+    values, counts = np.unique(widths, return_counts=True)
+    width = int(values[np.argmax(counts)])
+    odd = np.flatnonzero(widths != width)
+    if len(odd):
+        k = int(odd[0])
+        raise InputError(f"{path}:{lines[k]}: {widths[k]} fields where the other rows have {width}: "
+                         f"{'an extra' if widths[k] > width else 'a missing'} column?")
+    return width
 
 
 def first_row(path) -> list[str]:

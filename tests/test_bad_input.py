@@ -53,7 +53,7 @@ def test_malformed_csv(project):
 
 def test_truncated_csv_row(project):
     edit(project / "markpts.txt", " 1,    3, 1217.8557, 1456.1798, 0.1", " 1,    3, 1217.8557")
-    assert "markpts.txt:4: expected at least 4 fields" in run(project)
+    assert "markpts.txt:4: 3 fields where the other rows have 5: a missing column?" in run(project)
 
 
 def test_unknown_image(project):
@@ -119,3 +119,16 @@ def test_unknown_variance_component_grouping(project):
 def test_unknown_variance_component_field(project):
     edit(project / "project.toml", "[datum]", '[variance_components]\nby = ["image"]\nmin_redundncy = 3\n\n[datum]')
     assert "[variance_components]: unknown field 'min_redundncy' (did you mean 'min_redundancy'?)" in run(project)
+
+
+def test_an_extra_column_on_one_row_is_reported_on_that_row(project):
+    text = (project / "images.txt").read_text().splitlines()
+    k = next(i for i, ln in enumerate(text) if ln.strip() and not ln.startswith("#"))
+    text[k] += ", C4040Z"
+    (project / "images.txt").write_text("\n".join(text) + "\n")
+    assert f"images.txt:{k + 1}: 3 fields where the other rows have 2: an extra column?" in run(project)
+
+
+def test_an_empty_number_field_is_named_as_empty(project):
+    edit(project / "markpts.txt", " 1,    3, 1217.8557", " 1,    3, ")
+    assert "markpts.txt:4: field 'x_px' is empty" in run(project)

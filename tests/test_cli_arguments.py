@@ -151,3 +151,15 @@ def test_an_unreachable_scheduler_is_refused_before_any_work(tmp_path, capsys):
                                    "--scheduler", f"tcp://127.0.0.1:{port}", "--quiet"])
     assert f"--scheduler tcp://127.0.0.1:{port}: cannot connect" in line
     assert not (tmp_path / "o").exists()
+
+
+def test_a_folder_named_like_an_image_is_refused_as_not_a_file(tmp_path):
+    from kembla.adjust.camera import Camera
+    from kembla.adjust.errors import InputError
+    from kembla.measure.run import read_image
+    (tmp_path / "R1.1.png").mkdir()
+    camera = Camera(c=12.0, width_px=64, height_px=48, pixel_pitch_mm=(0.005, 0.005))
+    with pytest.raises(InputError, match="R1.1.png: not a regular file"):
+        read_image(tmp_path / "R1.1.png", camera)
+    with pytest.raises(InputError, match="R1.2.png: file not found"):
+        read_image(tmp_path / "R1.2.png", camera)

@@ -178,6 +178,11 @@ def new_file_mode() -> int:
     return 0o666 & ~_umask()
 
 
+def new_folder_mode() -> int:
+    """The mode ``mkdir`` gives a new folder: 0o777 less the umask (0755 under 022)."""
+    return 0o777 & ~_umask()
+
+
 @contextmanager
 def atomic_file(path, mode: str = "wb", encoding: str | None = None):
     """Open a temporary file beside ``path`` for writing; on leaving the block without

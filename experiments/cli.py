@@ -164,9 +164,6 @@ def _argument_problem(args) -> str | None:
         return "--draws must be >= 0"
     if getattr(args, "workers", None) is not None and args.workers < 1:
         return f"--workers must be at least 1, got {args.workers}"
-    out = getattr(args, "out", None)
-    if out is not None and Path(out).exists() and not Path(out).is_dir():
-        return f"--out {out}: exists and is not a folder"
     return None
 
 

@@ -16,6 +16,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from kembla.adjust.errors import InputError
+from kembla.adjust.tables import new_folder_mode
 
 MARKER = ".kembla-output"   # written into every output folder
 
@@ -58,7 +59,7 @@ def staged_output(out, keep=()):
         shutil.rmtree(stage, ignore_errors=True)
         raise
     (stage / MARKER).write_text("written by kembla; replaced whole by the next run into this folder\n")
-    os.chmod(stage, 0o777 & ~_umask())
+    os.chmod(stage, new_folder_mode())  # mkdtemp makes 0700
     if out.exists():
         old = out.parent / f".{out.name}.old-{stage.name.rsplit('-', 1)[-1]}"
         os.replace(out, old)
@@ -67,8 +68,3 @@ def staged_output(out, keep=()):
     else:
         os.replace(stage, out)
 
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask

@@ -1,11 +1,13 @@
 """Simulated networks shared by the tests (truth known, seeded noise)."""
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
-from kembla.adjust.network import WEIGHTED, State
-from kembla.adjust.simulate import convergent_network, simulate_observations
+from kembla.adjust.network import WEIGHTED, CameraSetup, Network, State
+from kembla.adjust.simulate import (convergent_network, default_camera, look_at, simulate_observations,
+                                  visible_pairs)
 
 
 def free_network(rng, **kw):
@@ -101,3 +103,23 @@ file = "points.csv"
 type = "free"
 {extra}""")
     return folder / "p.toml"
+
+
+def write_project(folder: Path, X0, xyz, free, kappas=None, seed=1):
+    """A small simulated project: images at X0 looking at the origin, points xyz."""
+    rng = np.random.default_rng(seed)
+    cam = default_camera()
+    kappas = np.zeros(len(X0)) if kappas is None else np.radians(kappas)
+    R = np.stack([look_at(x, np.zeros(3), kappa=k) for x, k in zip(X0, kappas)])
+    img, pt = visible_pairs(cam, R, X0, xyz, 10)
+    setup = CameraSetup.self_calibrating(cam, free=tuple(free))
+    tmpl = Network([setup], [f"I{j + 1}" for j in range(len(X0))], np.zeros(len(X0), int),
+                   [str(i + 1) for i in range(len(xyz))], img, pt, np.zeros((len(img), 2)), np.full(len(img), 0.1))
+    net, _ = simulate_observations(tmpl, State.from_network(tmpl, R, X0, xyz), [cam], 0.1, rng)
+    return write_project_files(folder, net, xyz + rng.normal(0, 0.005, xyz.shape), free)
+
+
+def ring(n=6, distance=2.5, tilt_deg=35.0):
+    az = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    t = np.radians(tilt_deg)
+    return distance * np.stack([np.cos(az) * np.cos(t), np.sin(az) * np.cos(t), np.full(n, np.sin(t))], 1)

@@ -12,33 +12,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as hs
 
-from kembla.adjust.network import CameraSetup, Network, State
-from kembla.adjust.simulate import default_camera, look_at, simulate_observations, visible_pairs
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from networks import write_project_files  # noqa: E402
+from networks import ring, write_project  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def write_project(folder: Path, X0, xyz, free, kappas=None, seed=1):
-    """A small simulated project: images at X0 looking at the origin, points xyz."""
-    rng = np.random.default_rng(seed)
-    cam = default_camera()
-    kappas = np.zeros(len(X0)) if kappas is None else np.radians(kappas)
-    R = np.stack([look_at(x, np.zeros(3), kappa=k) for x, k in zip(X0, kappas)])
-    img, pt = visible_pairs(cam, R, X0, xyz, 10)
-    setup = CameraSetup.self_calibrating(cam, free=tuple(free))
-    tmpl = Network([setup], [f"I{j + 1}" for j in range(len(X0))], np.zeros(len(X0), int),
-                   [str(i + 1) for i in range(len(xyz))], img, pt, np.zeros((len(img), 2)), np.full(len(img), 0.1))
-    net, _ = simulate_observations(tmpl, State.from_network(tmpl, R, X0, xyz), [cam], 0.1, rng)
-    return write_project_files(folder, net, xyz + rng.normal(0, 0.005, xyz.shape), free)
-
-
-def ring(n=6, distance=2.5, tilt_deg=35.0):
-    az = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    t = np.radians(tilt_deg)
-    return distance * np.stack([np.cos(az) * np.cos(t), np.sin(az) * np.cos(t), np.full(n, np.sin(t))], 1)
 
 
 def run(*args):
@@ -57,28 +34,6 @@ def test_wrong_column_names(tmp_path):
     obs = p.parent / "obs.csv"
     obs.write_text(obs.read_text().replace("image, point, x_px", "img, pt, x_px", 1))
     assert "header has no column 'image'" in run("adjust", p, "--out", tmp_path / "out")
-
-
-def test_two_images_from_the_same_place(tmp_path):
-    X0 = np.array([[0.0, -3.0, 0.5], [0.0, -3.0, 0.5]])
-    p = write_project(tmp_path / "p", X0, np.random.default_rng(3).uniform(-0.5, 0.5, (30, 3)), [])
-    msg = run("adjust", p, "--out", tmp_path / "out")
-    assert "nearly parallel rays" in msg and "same place" in msg and "I1, I2" in msg
-
-
-def test_coplanar_points_self_calibrating_the_principal_point_without_kappa(tmp_path):
-    rng = np.random.default_rng(1)
-    xyz = np.c_[rng.uniform(-0.5, 0.5, (60, 2)), np.zeros(60)]
-    p = write_project(tmp_path / "p", ring(6, 2.0, 57.3), xyz, ["c", "xp", "yp", "K1", "K2", "P1", "P2"])
-    msg = run("adjust", p, "--out", tmp_path / "out")
-    assert "ill-conditioned" in msg and "coplanar" in msg and "kappa" in msg
-
-
-def test_a_render_with_no_target_visible(tmp_path):
-    pytest.importorskip("mitsuba")
-    text = (ROOT / "studies" / "cube-render.toml").read_text().replace("min_diameter_px = 3", "min_diameter_px = 300")
-    (tmp_path / "s.toml").write_text(text)
-    assert "no target is visible in any image" in run("render", tmp_path / "s.toml", "--out", tmp_path / "out")
 
 
 NASTY = ["", "0", "-1", "1e400", "nan", "inf", '"text"', "[]", "[1, 2]", "true", "{}", '"', "[[", "0.0000001",

@@ -29,10 +29,24 @@ class Results:
 
 
 def camera_entries(result: AdjustmentResult) -> list:
-    """summary.json's ``cameras``: one object per IO block."""
+    """summary.json's ``cameras``: one object per IO block, with the a posteriori sigma of
+    an image coordinate of unit weight (a priori 1 px) in mm on this camera's sensor."""
+    net, sigma0 = result.network, result.solution.sigma0
+    pitch = net.pixel_pitch()
+    first = {b: int(np.flatnonzero(net.image_block == b)[0]) for b in np.unique(net.image_block)}
     return [{"id": ip.label, "parameters": ip.values, "sigmas": ip.sigmas, "units": dict(IO_UNITS),
-             "status": ip.status, "correlations_above_0.95": ip.high_correlations, "significance": ip.significance}
-            for ip in result.precision.interior]
+             "status": ip.status, "correlations_above_0.95": ip.high_correlations, "significance": ip.significance,
+             "unit_weight_sigma_mm": [float(sigma0 * p) for p in pitch[first[b]]] if b in first else None}
+            for b, ip in enumerate(result.precision.interior)]
+
+
+def image_sigma_px(net, sigma0: float) -> dict:
+    """The RMS a priori sigma of an image coordinate (px) and its a posteriori value,
+    sigma0 times it: the a posteriori sigma of every image coordinate when all have the
+    same a priori sigma (DBAT's "sigma0 in px"); with mixed sigmas each coordinate's is
+    sigma0 times its own."""
+    rms = float(np.sqrt(np.mean(np.einsum("kii->k", net.obs_cov_px) / 2)))
+    return {"a_priori_rms": rms, "a_posteriori_rms": float(sigma0 * rms)}
 
 
 def interior_table(result: AdjustmentResult) -> str:
@@ -117,9 +131,11 @@ def rejected_table(rejected: list) -> str:
 
 
 def auxiliary_reliability_table(rel) -> str:
-    rows = [(g.name, lbl, comp, g.redundancy[k, a], g.w[k, a], g.tau[k, a], g.mdb[k, a])
+    rows = [(g.name, lbl, comp, g.redundancy[k, a], g.w[k, a], g.tau[k, a], g.mdb[k, a],
+             "true" if g.testable[k, a] else "false")
             for g in rel.auxiliary for k, lbl in enumerate(g.labels) for a, comp in enumerate(g.components)]
-    return format_csv(["group", "id", "component", "redundancy", "w", "tau", "mdb"], [np.array(c) for c in zip(*rows)])
+    return format_csv(["group", "id", "component", "redundancy", "w", "tau", "mdb", "testable"],
+                      [np.array(c) for c in zip(*rows)])
 
 
 def _above(labels, statistic, critical, key: str) -> list:
@@ -133,17 +149,20 @@ def reliability_summary(result: AdjustmentResult) -> dict:
     pitch = net.pixel_pitch()[net.obs_image]
     mdb_px = rel.mdb_mm / pitch
     crit = rel.tau_critical if ro.uses_tau else rel.w_critical
-    stat = np.abs(rel.tau if ro.uses_tau else rel.w).max(axis=1)
+    stat = rel.statistic(ro.uses_tau).max(axis=1)   # 0 where not testable (adjust.reliability)
+    tested = mdb_px[rel.testable]
     eff = np.linalg.norm(rel.effect, axis=2).max(axis=1) * mm_per_unit(result.units)
     out = {
         "test": ro.test, "alpha_per_coordinate": rel.alpha0, "power": rel.beta0, "delta0": rel.delta0,
         "boundary": crit, "above_boundary": int((stat > crit).sum()), "max_statistic": float(stat.max()),
         "image_redundancy": float(rel.redundancy.sum()), "mean_redundancy_number": float(rel.redundancy.mean()),
         "min_redundancy_number": float(rel.redundancy.min()),
-        "mdb_px": {"median": float(np.median(mdb_px)), "max": float(mdb_px.max())},
+        "mdb_px": {"median": float(np.median(tested)), "max": float(tested.max())} if tested.size else None,
+        "not_testable": int((~rel.testable).sum()),
         "mdb_effect_on_point_mm": None if not np.isfinite(eff).any() else {"median": float(np.nanmedian(eff)),
                                                                            "max": float(np.nanmax(eff))},
-        "bar_delta": {"median": float(np.median(rel.bar_delta)), "max": float(rel.bar_delta.max())},
+        "bar_delta": {"median": float(np.nanmedian(rel.bar_delta)), "max": float(np.nanmax(rel.bar_delta))}
+        if tested.size else None,
         "rejection": "on" if ro.reject else "off",
         # in px⁻²: tr(P Q_v P) max, tr(P Q_l̂ P) min
         "trace_PQvP_px-2": float((rel.pqvp * pitch ** 2).sum()),
@@ -162,6 +181,8 @@ def reliability_summary(result: AdjustmentResult) -> dict:
     if rel.auxiliary:
         out["auxiliary"] = {g.name: {"n": len(g.labels), "redundancy": float(g.redundancy.sum()),
                                      "max_statistic": float(g.statistic(ro.uses_tau).max()),
+                                     "not_testable": [lbl for lbl, ok in zip(g.labels, g.testable.all(axis=1))
+                                                      if not ok],
                                      "above_boundary": _above(g.labels, g.statistic(ro.uses_tau).max(axis=1), crit,
                                                               "id")}
                             for g in rel.auxiliary}
@@ -171,9 +192,9 @@ def reliability_summary(result: AdjustmentResult) -> dict:
 def summary_of(result: AdjustmentResult) -> dict:
     """summary.json (docs/files.md)."""
     sol, net, pm = result.solution, result.network, result.precision
-    sigma_px_rms = float(np.sqrt(np.mean(np.einsum("kii->k", net.obs_cov_px) / 2)))
     summary = {
-        "sigma0_px": sol.sigma0 * sigma_px_rms, "sigma0": sol.sigma0, "iterations": sol.iterations,
+        "sigma0": sol.sigma0, "unit_weight_sigma_px": sol.sigma0, "image_sigma_px": image_sigma_px(net, sol.sigma0),
+        "iterations": sol.iterations,
         "converged": sol.converged, "redundancy": sol.redundancy, "n_observations": sol.n_observations,
         "n_unknowns": sol.n_unknowns, "n_images": net.n_images, "n_points": net.n_points,
         "residual_space": net.residual_space, "object_units": result.units,

@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     print(f"{'variant':52s} {'obs':>5s} {'sigma0':>7s} {'sigma0 px':>9s} {'resid px':>8s} {'total px':>8s} verdict")
     for name, s in rows:
         b = s["error_budget"]
-        print(f"{name:52s} {s['n_observations']:5d} {s['sigma0']:7.3f} {s['sigma0_px']:9.4f} "
+        print(f"{name:52s} {s['n_observations']:5d} {s['sigma0']:7.3f} {s['image_sigma_px']['a_posteriori_rms']:9.4f} "
               f"{b['residual_rms_px']:8.4f} {b['total_rms_px']:8.4f} {s['verdict'][:60]}")
     print(f"{'the real photographs (kembla measure + adjust)':52s} {2072:5d} {'':>7s} {REAL_SIGMA0_PX:9.4f}")
     return 0

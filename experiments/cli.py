@@ -28,7 +28,7 @@ def _adjust(args) -> int:
     say = console.info
     say(f"kembla adjust: {project.net.n_images} images, {project.net.n_points} points, "
         f"{len(project.net.obs_point)} image observations")
-    result = adjust_project(project, log=lambda line: say(f"  {line}"))
+    result = adjust_project(project, log=lambda line: (console.warn if line.startswith("warning:") else say)(f"  {line}"))
     res = build_results(result)
     sol, comp = result.solution, result.variance_components
     if args.pictures:   # before the files: summary.json comes last, when everything is there
@@ -38,7 +38,8 @@ def _adjust(args) -> int:
     write_results(res, args.out)
     s = res.summary
     line = (f"  {'converged' if sol.converged else 'NOT converged'} in {sol.iterations} iterations; "
-            f"sigma0 = {s['sigma0']:.4f} ({s['sigma0_px']:.4f} px), redundancy {s['redundancy']}")
+            f"sigma0 = {s['sigma0']:.4f}, image sigma {s['image_sigma_px']['a_posteriori_rms']:.4f} px "
+            f"a posteriori ({s['image_sigma_px']['a_priori_rms']:.4g} px a priori, RMS), redundancy {s['redundancy']}")
     (console.result if sol.converged else console.warn)(line)
     for cam in s["cameras"]:
         p, sg = cam["parameters"], cam["sigmas"]

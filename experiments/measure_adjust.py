@@ -275,7 +275,9 @@ def compare_with_truth(ctx: StudyContext, adjustment: StudyAdjustment, correctio
     ok_eo = ix.eo >= 0
     eo_sigma[ok_eo] = np.sqrt(np.maximum(np.diag(Qp)[ix.eo[ok_eo]], 0.0))
     verdict_line, checks = verdict(pc.summary, sol.sigma0, sol.redundancy, io_z, budget)
-    s = {"name": ctx.name, "sigma0": sol.sigma0, "sigma0_px": float(sol.sigma0 * budget["sigma_rms_px"]),
+    s = {"name": ctx.name, "sigma0": sol.sigma0, "unit_weight_sigma_px": sol.sigma0,
+         "image_sigma_px": {"a_priori_rms": float(budget["sigma_rms_px"]),
+                            "a_posteriori_rms": float(sol.sigma0 * budget["sigma_rms_px"])},
          "iterations": sol.iterations, "converged": bool(sol.converged), "redundancy": int(sol.redundancy),
          "n_observations": int(len(net.obs_point)), "n_points": int(net.n_points), "n_images": int(net.n_images),
          "datum": sol.datum.kind, "distances": int(len(net.distance_value)), **pc.summary, "io_z_scores": io_z,

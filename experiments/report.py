@@ -245,7 +245,8 @@ def _precision(s, a, ctx, design, analysis):
     from kembla.adjust.precision import global_measures
     mm = ctx.mm
     rows = [["sigma0 (a posteriori standard deviation of unit weight)", s["sigma0"], "–"],
-            ["sigma0 in pixels (a posteriori image sigma)", s["sigma0_px"], "px"],
+            ["a posteriori sigma of an image coordinate (RMS: sigma0 × the RMS a priori sigma, "
+             f"{s['image_sigma_px']['a_priori_rms']:.3g} px)", s["image_sigma_px"]["a_posteriori_rms"], "px"],
             ["redundancy r", s["redundancy"], "–"],
             ["iterations", s["iterations"], "–"]]
     text = ""
@@ -259,8 +260,9 @@ def _precision(s, a, ctx, design, analysis):
         prior_px = pre["sigma_image_mm"] / float(np.mean(cam.pixel_pitch_mm))
         rows.append([f"σc of the design's pre-analysis (a priori image sigma of the design's camera, "
                      f"{prior_px:.3g} px)", pre["sigma_c_mm"], "mm"])
-        rows.append([f"the same, rescaled to this study's a posteriori image sigma (× {s['sigma0_px']:.3g} / "
-                     f"{prior_px:.3g})", pre["sigma_c_mm"] * s["sigma0_px"] / prior_px, "mm"])
+        post_px = s["image_sigma_px"]["a_posteriori_rms"]
+        rows.append([f"the same, rescaled to this study's a posteriori image sigma (× {post_px:.3g} / "
+                     f"{prior_px:.3g})", pre["sigma_c_mm"] * post_px / prior_px, "mm"])
         text = ("<p>The pre-analysis uses the <em>a priori</em> image sigma of the design's camera; the study's "
                 "sigmas are <em>a posteriori</em> (σ0² Q) from the measured images, whose own a priori sigmas come "
                 "from the centring. The pre-analysis σc scales with the image sigma, so only the rescaled value "

@@ -64,7 +64,7 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
     s["timing_s"] = {"render": t_render, "measure_adjust_compare": time.perf_counter() - t1}
     s["render"] = {k: v for k, v in info.items() if k != "radiance_files"}
     result(f"  {s['n_observations']} observations of {s['n_points']} points in {s['n_images']} images; "
-        f"sigma0 = {s['sigma0']:.3f} ({s['sigma0_px']:.4f} px)")
+        f"sigma0 = {s['sigma0']:.3f}, image sigma {s['image_sigma_px']['a_posteriori_rms']:.4f} px a posteriori (RMS)")
     result("  RMSE x/y/z = " + "/".join(f"{s['rmse_mm'][a]:.4f}" for a in "xyz") + " mm against sigma "
         + "/".join(f"{s['mean_sigma_mm'][a]:.4f}" for a in "xyz") + f" mm; mean NEES {s['mean_nees']:.2f} "
         f"[{s['mean_nees_interval'][0]:.2f}, {s['mean_nees_interval'][1]:.2f}], coverage {100 * s['coverage_95']:.1f} %")

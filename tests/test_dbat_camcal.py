@@ -26,7 +26,7 @@ def summary(tmp_path_factory):
 
 
 def test_sigma0_and_iterations(summary):
-    assert summary["sigma0_px"] == pytest.approx(DBAT_SIGMA0_PX, rel=0.01)
+    assert summary["image_sigma_px"]["a_posteriori_rms"] == pytest.approx(DBAT_SIGMA0_PX, rel=0.01)
     assert summary["iterations"] <= 12
     assert summary["redundancy"] == 3725 and summary["n_unknowns"] == 423
     assert summary["n_observations"] == 4148

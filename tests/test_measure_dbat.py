@@ -53,8 +53,8 @@ def test_our_measurements_adjusted_beside_dbat(measured, tmp_path):
     (tmp_path / "project.toml").write_text(text[:text.index("[output]")])
     assert main(["adjust", str(tmp_path / "project.toml"), "--out", str(tmp_path / "adj"), "--quiet"]) == 0
     s = json.loads((tmp_path / "adj" / "summary.json").read_text())
-    print(f"sigma0 from our measurements {s['sigma0_px']:.4f} px (DBAT from PhotoModeler's marks: 0.16148 px)")
-    assert s["sigma0_px"] == pytest.approx(0.16148, rel=0.15)
+    print(f"sigma0 from our measurements {s['image_sigma_px']['a_posteriori_rms']:.4f} px (DBAT from PhotoModeler's marks: 0.16148 px)")
+    assert s["image_sigma_px"]["a_posteriori_rms"] == pytest.approx(0.16148, rel=0.15)
     # the two measurements of the same photographs differ systematically (0.13 px RMS) and
     # the adjustment's sigma(c) assumes white noise: with uniform weights, our centres give
     # c = 7.4608 (3.6 sigma from DBAT's), and with each weighting c moves by 1-3 sigma

@@ -38,7 +38,7 @@ def demo(tmp_path_factory):
 
 def test_demo_is_consistent_and_reports(demo):
     s = json.loads((demo / "summary.json").read_text())
-    for key in ("sigma0_px", "rmse_mm", "mean_sigma_mm", "mean_nees", "coverage_95", "io_z_scores", "verdict"):
+    for key in ("image_sigma_px", "rmse_mm", "mean_sigma_mm", "mean_nees", "coverage_95", "io_z_scores", "verdict"):
         assert key in s
     assert s["verdict"] == "predicted precision is consistent with achieved accuracy"
     lo, hi = s["mean_nees_interval"]

@@ -199,3 +199,15 @@ CASES += [
     Case("an image of another size than the camera", "measure", _measure_one(_small_image), 'kembla measure: error: x.png: image is 120 x 100 px, the camera 2272 x 1704', partial=True),
     Case("an all-black image (\"0 of 0 identified\", exit 0)", "measure", _measure_one(_black_image), 'kembla measure: error: x.png: no target found (pixel values 0 to 0): check the exposure, [detection] polarity and sizes', partial=True),
 ]
+
+
+def _not_converging_quietly(d):
+    copy_example(d)
+    edit(d / "project.toml", "[datum]", "[solver]\nmax_iterations = 2\n\n[datum]")
+    return [*ADJUST, "--quiet"]
+
+
+CASES += [
+    Case("`--quiet` and an adjustment that does not converge (exit 1, nothing printed)", "adjust",
+         _not_converging_quietly, '  NOT converged in 2 iterations; sigma0 = 1.6127, image sigma 0.1613 px a posteriori (0.1 px a priori, RMS), redundancy 3725', exit=1),
+]

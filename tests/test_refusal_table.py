@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from kembla.experiments.cli import main
+from kembla.experiments.cli import CACHES, main
 from refusals import DOC, all_cases, with_table
 
 CASES = all_cases()
@@ -38,7 +38,8 @@ def _run(case, d: Path, capsys, monkeypatch) -> tuple[int, list[str]]:
     assert "Traceback" not in err, err
     if out is not None and case.exit == 2 and not case.partial:
         assert (out / "summary.json").read_text() == EARLIER, "a refused run changed the earlier results"
-        assert sorted(p.name for p in out.iterdir()) == [".kembla-output", "summary.json"]
+        caches = {Path(rel).parts[0] for rel in CACHES.get(case.command, ())}   # kept for a rerun
+        assert {p.name for p in out.iterdir()} - caches == {".kembla-output", "summary.json"}
     return rc, err.splitlines()
 
 

@@ -53,23 +53,63 @@ def structural_check(net: Network):
 #: a point whose rays all lie within this angle of each other is not intersected
 MIN_INTERSECTION_DEG = 0.2
 
+#: a point whose rays all lie within this angle of each other is intersected, but
+#: poorly: its depth along the rays is about 1 / (2 sin(γ/2)) ≈ 29 times less precise
+#: than its position across them at γ = 2° (a strong network intersects at 60°-90°,
+#: a factor of 1), and the observations that fix that depth are left with redundancy
+#: numbers near zero, so a blunder in them is not found (MDBs of 10⁵ px and more)
+WEAK_INTERSECTION_DEG = 2.0
+
+
+def held_points(net: Network) -> np.ndarray:
+    """(n_points,) bool: points held by more than their rays (control, a held
+    coordinate, a distance): they need no intersection, and are never dropped."""
+    held = np.zeros(net.n_points, bool)
+    held[net.control_point] = True
+    held |= net.fixed_coordinates.any(axis=1)
+    held[net.distance_points.ravel()] = True
+    return held
+
+
+def intersection_angle_deg(net: Network, st: State, keep: np.ndarray | None = None) -> np.ndarray:
+    """(n_points,) an upper bound of the largest angle between two rays of each point,
+    twice the largest angle between a ray and the mean ray direction (exact for two
+    rays; by the triangle inequality no two rays are farther apart). ``keep``: the
+    observations counted (bool, (m,); default all). NaN for a point without rays."""
+    keep = np.ones(len(net.obs_point), bool) if keep is None else np.asarray(keep, bool)
+    pt, img = net.obs_point[keep], net.obs_image[keep]
+    d = st.xyz[pt] - st.X0[img]
+    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    mean = np.zeros((net.n_points, 3))
+    np.add.at(mean, pt, u)
+    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
+    ang = np.degrees(np.arccos(np.clip((u * mean[pt]).sum(axis=1), -1.0, 1.0)))
+    spread = np.full(net.n_points, -np.inf)
+    np.maximum.at(spread, pt, ang)
+    return np.where(np.isfinite(spread), 2.0 * spread, np.nan)
+
+
+def weak_points(net: Network, st: State, below_deg: float = WEAK_INTERSECTION_DEG) -> np.ndarray:
+    """Indices of the points seen in two or more images whose rays all lie within
+    ``below_deg`` of each other (``intersection_angle_deg``), held points exempt."""
+    angle = intersection_angle_deg(net, st)
+    return np.flatnonzero((angle < below_deg) & ~held_points(net) & (net.rays_per_point() >= 2))
+
+
+def describe_points(net: Network, points: np.ndarray) -> str:
+    """"20069, 311" of the point indices ``points`` (the first five, and how many more)."""
+    return _ids(np.asarray(net.point_ids)[np.asarray(points, int)])
+
 
 def intersection_check(net: Network, st: State):
     """Points seen only along (nearly) parallel rays cannot be intersected: name them
     and the images involved (two images taken from the same place, say). Uses the
     approximate values; controlled and fixed points are exempt."""
-    d = st.xyz[net.obs_point] - st.X0[net.obs_image]
-    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
-    mean = np.zeros((net.n_points, 3))
-    np.add.at(mean, net.obs_point, u)
-    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
-    ang = np.degrees(np.arccos(np.clip((u * mean[net.obs_point]).sum(axis=1), -1.0, 1.0)))
-    spread = np.zeros(net.n_points)
-    np.maximum.at(spread, net.obs_point, ang)
+    angle = intersection_angle_deg(net, st)
     held = np.zeros(net.n_points, bool)
     held[net.control_point] = True
     held |= net.fixed_coordinates.all(axis=1)
-    bad = np.flatnonzero((spread < MIN_INTERSECTION_DEG) & ~held & (net.rays_per_point() >= 2))
+    bad = np.flatnonzero((angle < MIN_INTERSECTION_DEG) & ~held & (net.rays_per_point() >= 2))
     if len(bad):
         imgs = np.unique(net.obs_image[np.isin(net.obs_point, bad)])
         raise AdjustmentError(

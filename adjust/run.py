@@ -12,7 +12,10 @@ and a study (its measured observations put into the design's network).
 * data snooping with automatic rejection (``adjust.snooping.snoop``), or
 * one adjustment (``adjust.bundle.solve_bundle``),
 
-and computes, before anything is written, the reliability of every observation
+and names in a warning the points left on weakly intersecting rays
+(``adjust.diagnostics.weak_points``; with ``ReliabilityOptions.drop_weak_points`` they
+are left out before the adjustment instead), and computes, before anything is
+written, the reliability of every observation
 (``adjust.reliability``), the residuals and every precision measure
 (``adjust.precision.precision_measures``) with the covariance scaled as asked. The
 writers (``adjust.results_files``) only format the :class:`AdjustmentResult`.
@@ -21,7 +24,7 @@ writers (``adjust.results_files``) only format the :class:`AdjustmentResult`.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -40,7 +43,10 @@ class ReliabilityOptions:
     coordinate's test and ``power`` the β0 of the minimal detectable biases; ``reject``
     data snooping with automatic rejection of at most ``max_rejections`` observations
     (default 5 % of the image observations), after a robust (Huber) pass when
-    ``robust``."""
+    ``robust``; ``drop_weak_points``: points whose rays are all less than
+    ``adjust.diagnostics.WEAK_INTERSECTION_DEG`` apart are left out of the adjustment
+    (and data snooping drops those its rejections leave so) instead of being named in a
+    warning."""
 
     test: str = "baarda"
     alpha: float = 0.001
@@ -48,6 +54,7 @@ class ReliabilityOptions:
     reject: bool = False
     max_rejections: int | None = None
     robust: bool = False
+    drop_weak_points: bool = False
 
     def __post_init__(self):
         if self.test not in ("baarda", "pope", "none"):
@@ -110,8 +117,10 @@ class AdjustmentResult:
     """A solution with everything computed about it: the covariance as chosen (σ0² Q
     a posteriori, or Q a priori), the precision measures, the residuals, the
     reliability (None with test "none"), the observations rejected by data snooping
-    and why it stopped, the variance components and how far their weights moved the
-    solution, and the timings."""
+    and why it stopped, the points left out (``removed_points``: weak ones dropped
+    before the adjustment, and those data snooping dropped, ``adjust.snooping.RemovedPoint``),
+    the ids of the points left on weakly intersecting rays (``weak_points``), the variance
+    components and how far their weights moved the solution, and the timings."""
 
     solution: Solution
     covariance: Covariance
@@ -125,6 +134,8 @@ class AdjustmentResult:
     weight_sensitivity: dict | None
     units: str
     timing_s: dict
+    removed_points: list = field(default_factory=list)
+    weak_points: list = field(default_factory=list)
 
     @property
     def network(self) -> Network:
@@ -151,6 +162,7 @@ class _Estimate:
     rejected: tuple = ()
     stopped: str | None = None
     components: object | None = None
+    removed_points: tuple = ()
 
 
 def describe_sigma_factors(components) -> str:
@@ -170,9 +182,13 @@ def _snoop_with_components(network, initial, datum, solver, ro, vc, log) -> _Est
     result, comp = snoop_with_components(
         network, initial, datum, solver, vc.by, ro.alpha, ro.power, ro.test, ro.max_rejections, ro.robust,
         vc.min_redundancy, vc.tolerance, vc.max_iterations,
-        progress=lambda k, n, c: log(f"round {k}: {n} observation(s) rejected with {describe_sigma_factors(c)}"))
-    log(f"{len(result.rejected)} observation(s) rejected; stopped: {result.stopped}")
-    return _Estimate(result.solution, result.reliability, tuple(result.rejected), result.stopped, comp)
+        progress=lambda k, n, c: log(f"round {k}: {n} observation(s) rejected with {describe_sigma_factors(c)}"),
+        min_intersection_deg=_min_intersection_deg(ro))
+    for removed in result.removed_points:
+        log(removed.line())
+    log(_rejected_line(result))
+    return _Estimate(result.solution, result.reliability, tuple(result.rejected), result.stopped, comp,
+                     tuple(result.removed_points))
 
 
 def _components(network, initial, datum, solver, vc, log) -> _Estimate:
@@ -183,6 +199,22 @@ def _components(network, initial, datum, solver, vc, log) -> _Estimate:
     return _Estimate(sol, components=comp)
 
 
+def _min_intersection_deg(ro: ReliabilityOptions) -> float:
+    """Below which intersection angle data snooping drops a point its rejections leave."""
+    from .diagnostics import MIN_INTERSECTION_DEG, WEAK_INTERSECTION_DEG
+    return WEAK_INTERSECTION_DEG if ro.drop_weak_points else MIN_INTERSECTION_DEG
+
+
+def _rejected_line(result) -> str:
+    """"12 observation(s) rejected; 1 point(s) dropped with 2 more; stopped: ..." of a
+    ``adjust.snooping.SnoopingResult``."""
+    tested = sum(r.reason == "test" for r in result.rejected)
+    more = len(result.rejected) - tested
+    dropped = (f"; {len(result.removed_points)} point(s) dropped with their {more} other observation(s)"
+               if result.removed_points else "")
+    return f"{tested} observation(s) rejected{dropped}; stopped: {result.stopped}"
+
+
 def _snoop(network, initial, datum, solver, ro, log) -> _Estimate:
     from .snooping import snoop
 
@@ -191,9 +223,10 @@ def _snoop(network, initial, datum, solver, ro, log) -> _Estimate:
             f"(MDB {r.mdb_px:.3f} px)")
     log(_snooping_line(ro) + (", after a robust (Huber) pass" if ro.robust else ""))
     result = snoop(network, initial, datum, solver, ro.alpha, ro.power, ro.test, ro.max_rejections, ro.robust,
-                   rejecting)
-    log(f"{len(result.rejected)} observation(s) rejected; stopped: {result.stopped}")
-    return _Estimate(result.solution, result.reliability, tuple(result.rejected), result.stopped)
+                   rejecting, _min_intersection_deg(ro), lambda removed: log(removed.line()))
+    log(_rejected_line(result))
+    return _Estimate(result.solution, result.reliability, tuple(result.rejected), result.stopped,
+                     removed_points=tuple(result.removed_points))
 
 
 def _one_adjustment(network, initial, datum, solver, log) -> _Estimate:
@@ -265,6 +298,36 @@ def _pairs_in(solution_net: Network, network: Network, pairs) -> list:
     return [(where[a], where[b]) for a, b in ids if a in where and b in where]
 
 
+def drop_weak_points(network: Network, initial: State, datum: DatumSpec | None, log):
+    """The network, approximate values and datum without the points on weakly
+    intersecting rays (``adjust.diagnostics.weak_points``), said in one line; and the
+    points dropped (``adjust.snooping.RemovedPoint``)."""
+    from .diagnostics import WEAK_INTERSECTION_DEG, describe_points, weak_points
+    from .snooping import RemovedPoint, without_observations_and_datum
+    weak = weak_points(network, initial)
+    if not len(weak):
+        return network, initial, datum, []
+    log(f"dropped {len(weak)} point(s) on weakly intersecting rays (less than {WEAK_INTERSECTION_DEG:g}° apart): "
+        f"{describe_points(network, weak)} ([reliability] drop_weak_points)")
+    images = [[network.image_ids[j] for j in network.obs_image[network.obs_point == p]] for p in weak]
+    removed = [RemovedPoint(network.point_ids[p], f"its rays are less than {WEAK_INTERSECTION_DEG:g}° apart", imgs,
+                            "", 0) for p, imgs in zip(weak, images)]
+    net, st, datum, _ = without_observations_and_datum(network, initial, datum, np.isin(network.obs_point, weak))
+    return net, st, datum, removed
+
+
+def warn_weak_points(sol: Solution, ro: ReliabilityOptions, log) -> list:
+    """Name the points of the solution on weakly intersecting rays in a warning line;
+    their ids."""
+    from .diagnostics import WEAK_INTERSECTION_DEG, describe_points, weak_points
+    weak = weak_points(sol.net, sol.state)
+    if len(weak):
+        hint = "" if ro.drop_weak_points else "; [reliability] drop_weak_points = true drops them"
+        log(f"warning: {len(weak)} point(s) on weakly intersecting rays (less than {WEAK_INTERSECTION_DEG:g}° "
+            f"apart): {describe_points(sol.net, weak)}; their coordinates are poorly determined{hint}")
+    return [sol.net.point_ids[p] for p in weak]
+
+
 def run_adjustment(network: Network, *, initial: State, datum: DatumSpec | None = None,
                    solver: SolverOptions | None = None, reliability: ReliabilityOptions | None = ReliabilityOptions(),
                    variance_components: VarianceComponentOptions | None = None,
@@ -280,29 +343,35 @@ def run_adjustment(network: Network, *, initial: State, datum: DatumSpec | None 
     measures; ``units``: the object units (for the scale number and the measures in
     mm); ``distance_pairs``: extra (point index, point index) pairs whose adjusted
     distance and standard error are reported; ``joint_points``: point ids whose joint
-    covariance is kept; ``log``: a callable taking one line of progress."""
+    covariance is kept; ``log``: a callable taking one line of progress (a line
+    that starts with "warning:" is a warning, e.g. points on weakly intersecting rays)."""
     if covariance not in ("a_posteriori", "a_priori"):
         raise ValueError(f"covariance must be 'a_posteriori' or 'a_priori', got {covariance!r}")
     log = log or (lambda line: None)
     ro = reliability if reliability is not None else ReliabilityOptions(test="none")
     t0 = time.perf_counter()
+    given, removed = network, []
+    if ro.drop_weak_points:
+        network, initial, datum, removed = drop_weak_points(network, initial, datum, log)
     est = _estimate(network, initial, datum, solver or SolverOptions(), ro, variance_components, log)
     t1 = time.perf_counter()
     sol = est.solution
+    weak = warn_weak_points(sol, ro, log)
     rel = est.reliability
     if rel is None and ro.test != "none":
         from .reliability import reliability as compute_reliability
         rel = compute_reliability(sol, sol.cofactors, ro.alpha, ro.power, ro.uses_tau)
     cov = sol.covariance_a_posteriori if covariance == "a_posteriori" else sol.covariance_a_priori
-    measures = precision_measures(sol, cov, mm_per_unit(units),
-                                  _pairs_in(sol.net, network, distance_pairs), list(joint_points))
+    kept = set(sol.net.point_ids)
+    measures = precision_measures(sol, cov, mm_per_unit(units), _pairs_in(sol.net, given, distance_pairs),
+                                  [p for p in joint_points if p in kept])
     sensitivity = None
     if est.components is not None:
         from .variance_components import weight_sensitivity
         sensitivity = weight_sensitivity(sol, est.components, solver, cf=sol.cofactors)
     timing = {"adjustment": t1 - t0, "covariance_and_measures": time.perf_counter() - t1}
     return AdjustmentResult(sol, cov, measures, solution_residuals(sol), rel, ro, list(est.rejected), est.stopped,
-                            est.components, sensitivity, units, timing)
+                            est.components, sensitivity, units, timing, removed + list(est.removed_points), weak)
 
 
 def approximate_values(network: Network, known_xyz: np.ndarray, known: np.ndarray | None = None) -> State:

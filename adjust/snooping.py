@@ -5,17 +5,25 @@ Iterate: adjust, test every image observation (``adjust.reliability``: Baarda's 
 the a priori σ0, or Pope's τ with the estimated one), remove the single worst
 observation above the boundary, readjust from the last solution, until none is above it
 or the limit is reached. Only one observation goes per iteration because one blunder
-spreads into the residuals of its neighbours. A point left with fewer than two rays (and
-no control or distance holding it) goes with it, and so does its last ray; an image left
-with fewer than three points is not allowed to lose more (the rejection stops there, and
-says so).
+spreads into the residuals of its neighbours. A point the rejection leaves without an
+intersection — fewer than two rays, or rays all less than ``min_intersection_deg`` apart
+(``adjust.diagnostics.intersection_angle_deg``; default the refusal threshold
+``MIN_INTERSECTION_DEG``) — is dropped from the network with its remaining rays (unless
+control, a held coordinate or a distance holds it): it is recorded in
+``SnoopingResult.removed_points`` with the reason, its rays among the rejected
+observations, and the snooping goes on. An image left with fewer than three points is not
+allowed to lose more (the rejection stops there, and says so); so does a rejection after
+which the network cannot be adjusted (the observation is then kept, and the solution is
+the one before it).
 
 Optionally a first pass of robust reweighting (Huber's ψ on the whitened residuals,
 iteratively reweighted least squares) brings badly contaminated data near the right
 solution before the tests, which need a solution not already bent by the blunders.
 
 Rejected observations are never dropped silently: each is returned with its image,
-point, pixel coordinates, test value, boundary and MDB at the time it was rejected.
+point, pixel coordinates, test value, boundary and MDB at the time it was rejected. The
+rejected list is exactly the set of observations missing from the final solution's
+network.
 """
 
 from __future__ import annotations
@@ -38,7 +46,7 @@ class Rejection:
     critical: float
     mdb_px: float       # the larger coordinate's MDB at the time, px
     iteration: int
-    reason: str = "test"   # test | last ray of its point
+    reason: str = "test"   # test | point dropped (the rays of a point that could no longer be intersected)
     redundancy: float = float("nan")   # the deciding coordinate's redundancy number at the time
 
     def as_dict(self) -> dict:
@@ -48,11 +56,30 @@ class Rejection:
 
 
 @dataclass
+class RemovedPoint:
+    """A point dropped because a rejection left it without an intersection."""
+
+    point: str
+    why: str              # "fewer than two rays left" | "its rays are less than 0.2° apart"
+    images: list          # the images of its rays left out with it
+    after: str            # the rejected observation, image/point
+    iteration: int
+
+    def line(self) -> str:
+        rays = f"its ray(s) in image(s) {', '.join(self.images)} left out" if self.images else "no rays left"
+        return f"dropped point {self.point}: after rejecting {self.after} {self.why}; {rays}"
+
+    def as_dict(self) -> dict:
+        return {"point": self.point, "why": self.why, "images": list(self.images), "after": self.after,
+                "iteration": self.iteration}
+
+
+@dataclass
 class SnoopingResult:
     solution: object
     rejected: list = field(default_factory=list)
     stopped: str = ""        # why the iteration ended
-    removed_points: list = field(default_factory=list)
+    removed_points: list = field(default_factory=list)   # RemovedPoint
     reliability: object = None   # adjust.reliability.Reliability of ``solution``
 
 
@@ -106,16 +133,46 @@ def robust_reweighting(net, initial, datum, solver, k: float = 1.5, iterations: 
     return sol
 
 
+def unintersectable_points(net, st, drop: np.ndarray, min_intersection_deg: float) -> tuple[np.ndarray, list]:
+    """The points that the observations kept (``~drop``) no longer intersect: fewer than
+    two rays, or all rays less than ``min_intersection_deg`` apart; points held by
+    control, a held coordinate or a distance are exempt. Returns (indices, reasons)."""
+    from .diagnostics import held_points, intersection_angle_deg
+    keep = ~drop
+    rays = np.bincount(net.obs_point[keep], minlength=net.n_points)
+    lost_rays = np.bincount(net.obs_point[drop], minlength=net.n_points) > 0
+    angle = intersection_angle_deg(net, st, keep)
+    few, narrow = rays < 2, (rays >= 2) & (angle < min_intersection_deg)
+    lost = np.flatnonzero(lost_rays & (few | narrow) & ~held_points(net))
+    why = ["fewer than two rays are left" if few[p] else
+           f"its rays are less than {min_intersection_deg:g}° apart ({angle[p]:.3g}°)" for p in lost]
+    return lost, why
+
+
+def _rejection(cur, rel, stat_coord, critical, i, value, iteration, reason="test") -> Rejection:
+    """The record of rejecting observation ``i`` of the network ``cur``."""
+    pitch = cur.pixel_pitch()[cur.obs_image[i]]
+    a = int(np.argmax(stat_coord[i]))
+    return Rejection(cur.image_ids[cur.obs_image[i]], cur.point_ids[cur.obs_point[i]], float(cur.obs_uv[i, 0]),
+                     float(cur.obs_uv[i, 1]), float(value), critical, float(np.nanmax(rel.mdb_mm[i] / pitch)),
+                     iteration, reason, float(rel.redundancy[i, a]))
+
+
 def snoop(net, initial, datum=None, solver: SolverOptions | None = None, alpha0: float = 0.001,
           beta0: float = 0.8, test: str = "baarda", max_rejections: int | None = None, robust: bool = False,
-          progress=lambda *a: None) -> SnoopingResult:
+          progress=lambda *a: None, min_intersection_deg: float | None = None,
+          dropping=lambda removed: None) -> SnoopingResult:
     """Data snooping with iterative rejection (module docstring). ``test``: "baarda"
     (w, a priori σ0 = 1) or "pope" (τ = w / σ̂0). ``max_rejections``: default 5 % of
-    the observations."""
+    the observations. ``progress(k, rejection)`` after each rejection, ``dropping(removed
+    point)`` for each point dropped; ``min_intersection_deg``: a point whose rays come
+    closer than this is dropped (default ``adjust.diagnostics.MIN_INTERSECTION_DEG``)."""
+    from .diagnostics import MIN_INTERSECTION_DEG
     from .reliability import reliability
     if test not in ("baarda", "pope"):
         raise ValueError(f"test must be 'baarda' or 'pope', got {test!r}")
     solver = solver or SolverOptions()
+    min_deg = MIN_INTERSECTION_DEG if min_intersection_deg is None else float(min_intersection_deg)
     limit = int(0.05 * len(net.obs_point)) if max_rejections is None else int(max_rejections)
     start = initial
     if robust:
@@ -126,8 +183,7 @@ def snoop(net, initial, datum=None, solver: SolverOptions | None = None, alpha0:
     for it in range(limit + 1):  # one rejection per adjustment
         rel = reliability(sol, alpha0=alpha0, beta0=beta0, estimated_sigma0=test == "pope")
         i, value = rel.worst(use_tau=test == "pope")
-        stat_coord = np.abs(rel.tau if test == "pope" else rel.w)
-        stat = stat_coord.max(axis=1)
+        stat_coord = rel.statistic(use_tau=test == "pope")   # 0 where not testable
         critical = rel.tau_critical if test == "pope" else rel.w_critical
         if value <= critical:
             break
@@ -137,37 +193,30 @@ def snoop(net, initial, datum=None, solver: SolverOptions | None = None, alpha0:
         cur = sol.net
         drop = np.zeros(len(cur.obs_point), bool)
         drop[i] = True
-        # a point left with one ray goes, with its last ray
-        p = cur.obs_point[i]
-        held = p in set(cur.control_point.tolist()) | set(cur.distance_points.ravel().tolist())
-        rays = np.flatnonzero((cur.obs_point == p) & ~drop)
-        last = rays if (len(rays) < 2 and not held) else np.zeros(0, int)
-        drop[last] = True
+        lost, why = unintersectable_points(cur, sol.state, drop, min_deg)
+        drop |= np.isin(cur.obs_point, lost)
         # an image must keep three points
         imgs, counts = np.unique(cur.obs_image[~drop], return_counts=True)
+        name = f"{cur.image_ids[cur.obs_image[i]]}/{cur.point_ids[cur.obs_point[i]]}"
         if len(imgs) < cur.n_images or (counts < 3).any():
-            stopped = f"rejecting observation {cur.image_ids[cur.obs_image[i]]}/{cur.point_ids[p]} would leave an " \
-                      f"image with fewer than three points"
+            stopped = f"rejecting observation {name} would leave an image with fewer than three points"
             break
-        pitch = cur.pixel_pitch()[cur.obs_image[i]]
-        mdb_px = float(np.max(rel.mdb_mm[i] / pitch))
-        a = int(np.argmax(stat_coord[i]))
-        rejected.append(Rejection(cur.image_ids[cur.obs_image[i]], cur.point_ids[p], float(cur.obs_uv[i, 0]),
-                                  float(cur.obs_uv[i, 1]), value, critical, mdb_px, it + 1,
-                                  redundancy=float(rel.redundancy[i, a])))
-        for j in last:
-            rejected.append(Rejection(cur.image_ids[cur.obs_image[j]], cur.point_ids[p], float(cur.obs_uv[j, 0]),
-                                      float(cur.obs_uv[j, 1]), float(stat[j]), critical,
-                                      float(np.max(rel.mdb_mm[j] / cur.pixel_pitch()[cur.obs_image[j]])), it + 1,
-                                      "last ray of its point"))
-        if len(last):
-            removed_points.append(cur.point_ids[p])
         net2, st2, datum2, _ = without_observations_and_datum(cur, sol.state, datum, drop)
-        progress(it + 1, rejected[-1 - len(last)])
         try:
-            sol = solve_bundle(net2, st2, datum2, solver)
-        except AdjustmentError as exc:
-            stopped = f"the adjustment failed after rejecting {len(rejected)} observations: {exc}"
+            new = solve_bundle(net2, st2, datum2, solver)
+        except AdjustmentError as exc:   # the observation stays: the rejected list is what was removed
+            stopped = (f"the adjustment failed after rejecting observation {name} (kept, with the solution before "
+                       f"it): {exc}")
             break
-        datum = datum2
+        stat = stat_coord.max(axis=1)
+        rejected.append(_rejection(cur, rel, stat_coord, critical, i, value, it + 1))
+        progress(it + 1, rejected[-1])
+        for p, reason in zip(lost, why):
+            rays = np.flatnonzero((cur.obs_point == p) & (np.arange(len(drop)) != i))
+            rejected += [_rejection(cur, rel, stat_coord, critical, j, stat[j], it + 1, "point dropped") for j in rays]
+            removed = RemovedPoint(cur.point_ids[p], reason, [cur.image_ids[cur.obs_image[j]] for j in rays], name,
+                                   it + 1)
+            removed_points.append(removed)
+            dropping(removed)
+        sol, datum = new, datum2
     return SnoopingResult(sol, rejected, stopped, removed_points, rel)

@@ -10,6 +10,14 @@ defect of seven. The defect is removed by
   cofactors, where the columns of G span the similarity motions (the null space of the
   design matrix) and C is G restricted to the chosen points;
 * minimal constraints: seven coordinates held fixed (zero-variance computational base);
+* a held image ("image", the datum of DBAT's reference runs, which clear the estimation
+  flags ``cEO`` of camera 1 and of the largest coordinate of another camera's
+  projection centre relative to it): the six exterior unknowns of one image and one
+  coordinate of a second image's projection centre (for scale) keep their approximate
+  values; they leave the normals, as held point coordinates do. It is the free
+  network's computational base (``computational_base``) with the images chosen, and
+  neither moved afterwards nor S-transformed: the shape is the free network's, the
+  frame and the cofactors those of the held image;
 * control: fixed (possibly over-constrained) or weighted control points, exterior
   orientation observations or distances.
 
@@ -37,19 +45,34 @@ MOTION_NAMES = ("translation X", "translation Y", "translation Z",
                 "rotation about X", "rotation about Y", "rotation about Z", "scale")
 
 
+DATUM_KINDS = ("free", "control", "image")
+
+
 @dataclass
 class DatumSpec:
-    """``kind``: "free" (inner constraints) or "control" (defined by control, fixed
-    coordinates and other observations), as the project file's ``[datum] type`` says.
-    ``inner_points``: indices of the points the inner constraints run over (None: all
-    points)."""
+    """``kind``: "free" (inner constraints), "control" (defined by control, fixed
+    coordinates and other observations) or "image" (a held image, module docstring), as
+    the project file's ``[datum] type`` says ("minimal" is "control" with held
+    coordinates). ``inner_points``: indices of the points the inner constraints run
+    over (None: all points). With "image": ``image`` the index of the held image
+    (None: the image with the most observations), ``scale_image`` the image one of whose
+    projection-centre coordinates is held (None: the farthest from the held image;
+    none when distances define scale), ``scale_axis`` that coordinate, 0, 1 or 2 for
+    X, Y, Z (None: the largest component of the baseline between the two)."""
 
     kind: str = "free"
     inner_points: np.ndarray | None = None
+    image: int | None = None
+    scale_image: int | None = None
+    scale_axis: int | None = None
 
     def __post_init__(self):
-        if self.kind not in ("free", "control"):
-            raise ValueError(f"datum kind must be 'free' or 'control', got {self.kind!r}")
+        if self.kind not in DATUM_KINDS:
+            raise ValueError(f"datum kind must be one of {', '.join(DATUM_KINDS)}, got {self.kind!r}")
+        if self.kind != "image" and (self.image, self.scale_image, self.scale_axis) != (None, None, None):
+            raise ValueError("a held image (image, scale_image, scale_axis) needs datum kind 'image'")
+        if self.scale_axis not in (None, 0, 1, 2):
+            raise ValueError(f"scale_axis must be 0, 1 or 2 (X, Y, Z), got {self.scale_axis!r}")
 
 
 def _motion(xyz: np.ndarray, centre: np.ndarray, scale: bool) -> np.ndarray:
@@ -93,6 +116,12 @@ def constraint_responses(net: Network, st: State, ix: UnknownIndex, centre: np.n
         g = np.zeros((len(net.attitude_image), 3, 7))
         g[:, :, 3:6] = -st.R[net.attitude_image]
         rows.append(g.reshape(-1, 7))
+    held = ix.eo < 0   # exterior unknowns a held-image datum keeps (none otherwise)
+    if held.any():
+        g = np.zeros((net.n_images, 6, 7))
+        g[:, :3, 3:6] = -st.R
+        g[:, 3:] = _motion(st.X0, centre, True)
+        rows.append(g[held])
     if len(net.distance_value):
         a, b = net.distance_points[:, 0], net.distance_points[:, 1]
         u = st.xyz[a] - st.xyz[b]
@@ -111,7 +140,11 @@ def datum_defect(net: Network, st: State, ix: UnknownIndex) -> tuple[int, list[s
     involved[net.control_point] = True
     involved |= net.fixed_coordinates.any(axis=1)
     involved[net.distance_points.ravel()] = True
-    centre = st.xyz[involved].mean(axis=0) if involved.any() else st.xyz.mean(axis=0)
+    # the motions about the held points and held projection centres: their names then say
+    # "scale", not "translation X + scale", when scale is what is left
+    held_centres = st.X0[(ix.eo[:, 3:] < 0).all(axis=1)]
+    anchors = np.concatenate([st.xyz[involved], held_centres])
+    centre = anchors.mean(axis=0) if len(anchors) else st.xyz.mean(axis=0)
     A = constraint_responses(net, st, ix, centre)
     if A.shape[0] == 0:
         return 7, list(MOTION_NAMES)
@@ -142,6 +175,34 @@ def computational_base(net: Network, st: State, scale_defined: bool) -> np.ndarr
         base = st.X0 - st.X0[j1]
         j2 = int(np.argmax(np.linalg.norm(base, axis=1)))
         fixed[j2, 3 + int(np.argmax(np.abs(base[j2])))] = True
+    return fixed
+
+
+def held_exterior(net: Network, st: State, datum: "DatumSpec") -> np.ndarray | None:
+    """(n_images, 6) bool of the exterior unknowns (δθ, X0) a held-image datum keeps at
+    their approximate values in ``st`` (module docstring; DBAT's reference-run datum);
+    None for another kind. Scale is held only when no distance defines it or a scale
+    image is named."""
+    from .errors import AdjustmentError
+    if datum.kind != "image":
+        return None
+    rays = np.bincount(net.obs_image, minlength=net.n_images)
+    j1 = int(np.argmax(rays)) if datum.image is None else int(datum.image)
+    observed = set(net.position_image.tolist()) | set(net.attitude_image.tolist())
+    if j1 in observed:
+        raise AdjustmentError(f"datum 'image' holds image {net.image_ids[j1]}, which also has an observed "
+                              f"position or attitude: hold another image or use datum 'control'")
+    fixed = np.zeros((net.n_images, 6), bool)
+    fixed[j1] = True
+    if datum.scale_image is None and (len(net.distance_value) or net.n_images < 2):
+        return fixed
+    base = st.X0 - st.X0[j1]
+    j2 = int(np.argmax(np.linalg.norm(base, axis=1))) if datum.scale_image is None else int(datum.scale_image)
+    if j2 == j1:
+        raise AdjustmentError(f"datum 'image': the scale image is the held image {net.image_ids[j1]}; "
+                              f"name another image")
+    axis = int(np.argmax(np.abs(base[j2]))) if datum.scale_axis is None else int(datum.scale_axis)
+    fixed[j2, 3 + axis] = True
     return fixed
 
 

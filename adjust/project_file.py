@@ -368,8 +368,9 @@ def distance_observations(ctx: TomlFields, doc: ProjectFile, seen: Observed):
 
 def datum_definition(ctx: TomlFields, doc: ProjectFile, seen: Observed, known: np.ndarray, known_xyz: np.ndarray,
                      fixed: np.ndarray, scale_defined: bool) -> tuple[DatumSpec, np.ndarray]:
-    """The datum: inner constraints (over [datum] points, or all), or the held
-    coordinates of minimal constraints ([datum] fixed, or chosen), added to ``fixed``."""
+    """The datum: inner constraints (over [datum] points, or all), the held
+    coordinates of minimal constraints ([datum] fixed, or chosen), added to ``fixed``,
+    or a held image (``held_image_datum``)."""
     dt, kind = doc.datum, doc.datum_type
     inner = None
     if kind == "free" and dt.points is not None:
@@ -384,7 +385,30 @@ def datum_definition(ctx: TomlFields, doc: ProjectFile, seen: Observed, known: n
                 fixed[j, "XYZ".index(ax)] = True
         if not known[fixed.any(axis=1)].all():
             ctx.fail("[datum] field 'fixed'", "fixed points need coordinates ([points] or [control])")
+    if kind == "image":
+        return held_image_datum(ctx, doc, seen), fixed
     return DatumSpec("free" if kind == "free" else "control", inner), fixed
+
+
+def held_image_datum(ctx: TomlFields, doc: ProjectFile, seen: Observed) -> DatumSpec:
+    """[datum] type "image": the held image and the image and coordinate held for
+    scale (``adjust.datum.held_exterior``), the ids among the observed images."""
+    from .schema import nearest
+    where = {i: k for k, i in enumerate(seen.image_ids)}
+
+    def index(name):
+        image = getattr(doc.datum, name)
+        if image is None:
+            return None
+        if image not in where:
+            near = nearest(image, seen.image_ids)
+            hint = f"did you mean '{near}'?" if near else f"observed: {', '.join(seen.image_ids[:5])}" + \
+                (f" and {len(seen.image_ids) - 5} more" if len(seen.image_ids) > 5 else "")
+            ctx.fail(f"[datum] field '{name}'", f"image '{image}' is not observed ({hint})")
+        return where[image]
+    axis = doc.datum.scale_coordinate
+    return DatumSpec("image", image=index("image"), scale_image=index("scale_image"),
+                     scale_axis=None if axis is None else "XYZ".index(axis))
 
 
 def output_points(ctx: TomlFields, doc: ProjectFile, seen: Observed) -> tuple[list, list]:

@@ -146,10 +146,16 @@ class DistanceTable(Table):
 
 
 class DatumTable(Table):
-    type: choice(("free", "minimal", "control")) = Field(
+    type: choice(("free", "minimal", "control", "image")) = Field(
         None, description="default: control when there is a [control] table, else free")
     points: IdList = Field(None, description="free: inner constraints over these points only")
     fixed: held_coordinates() = Field(None, description="minimal: held coordinates (default: chosen)")
+    image: Id = Field(None, description="image: the image whose exterior orientation is held "
+                      "(default: the one with most observations)")
+    scale_image: Id = Field(None, description="image: the image one of whose projection-centre coordinates "
+                            "is held for scale (default: the farthest from the held image)")
+    scale_coordinate: choice(("X", "Y", "Z")) = Field(
+        None, description="image: that coordinate (default: the largest of the baseline between the two)")
 
 
 class SolverTable(Table):
@@ -171,6 +177,8 @@ class ReliabilityTable(Table):
     reject: Bool = Field(False, description="data snooping with automatic rejection")
     max_rejections: Count = Field(None, description="default 5 % of the image observations")
     robust: Bool = Field(False, description="a Huber reweighting pass before the tests")
+    drop_weak_points: Bool = Field(False, description="leave out points whose rays are all less than 2° apart "
+                                   "(default: name them in a warning)")
 
     @model_validator(mode="after")
     def _rejection_needs_a_test(self):
@@ -222,6 +230,12 @@ class ProjectFile(Table):
             raise field_problem(("datum", "points"), f"inner constraints over points need type 'free', not '{kind}'")
         if self.datum.fixed is not None and kind != "minimal":
             raise field_problem(("datum", "fixed"), f"held coordinates need type 'minimal', not '{kind}'")
+        for name in ("image", "scale_image", "scale_coordinate"):
+            if getattr(self.datum, name) is not None and kind != "image":
+                raise field_problem(("datum", name), f"a held image needs type 'image', not '{kind}'")
+        if self.datum.image is not None and self.datum.image == self.datum.scale_image:
+            raise field_problem(("datum", "scale_image"), f"'{self.datum.image}' is the held image itself: "
+                                "scale needs a second image")
 
     @property
     def camera_ids(self) -> list[str]:

@@ -122,6 +122,8 @@ def control_and_datum(net: Network, xyz: np.ndarray, datum: DatumSpec, tables: d
         if datum.inner_points is not None:
             lines.append(f"points = {toml_value([str(p) for p in ids[np.asarray(datum.inner_points)]])}")
         return lines + [""]
+    if datum.kind == "image":
+        return held_image_datum(net, datum)
     if len(net.control_point) and held.any():
         raise ValueError("the project file cannot hold coordinates besides weighted control: datum 'control' "
                          "holds whole control points only, and 'minimal' has no weighted control")
@@ -139,6 +141,21 @@ def control_and_datum(net: Network, xyz: np.ndarray, datum: DatumSpec, tables: d
     if held.any():
         entries = [[str(ids[i]), "".join("XYZ"[a] for a in range(3) if held[i, a])] for i in np.flatnonzero(held.any(1))]
         lines.append(f"fixed = {toml_value(entries)}")
+    return lines + [""]
+
+
+def held_image_datum(net: Network, datum: DatumSpec) -> list:
+    """``[datum] type = "image"`` (``adjust.datum.held_exterior``); the file's held image
+    has no control or held coordinates beside it (they would be check points)."""
+    if len(net.control_point) or np.asarray(net.fixed_coordinates, bool).any():
+        raise ValueError("the project file's datum 'image' takes no control or held coordinates: with it they are "
+                         "check points")
+    lines = ["[datum]", 'type = "image"']
+    for key, j in (("image", datum.image), ("scale_image", datum.scale_image)):
+        if j is not None:
+            lines.append(f"{key} = {toml_value(str(net.image_ids[j]))}")
+    if datum.scale_axis is not None:
+        lines.append(f'scale_coordinate = "{"XYZ"[datum.scale_axis]}"')
     return lines + [""]
 
 
@@ -200,7 +217,8 @@ def option_sections(solver: SolverOptions, reliability, variance_components, cov
     lines += ["[reliability]", f"test = {toml_value(ro.test if ro else 'none')}"]
     if ro is not None:
         lines += [f"alpha = {toml_value(float(ro.alpha))}", f"power = {toml_value(float(ro.power))}",
-                  f"reject = {toml_value(bool(ro.reject))}", f"robust = {toml_value(bool(ro.robust))}"]
+                  f"reject = {toml_value(bool(ro.reject))}", f"robust = {toml_value(bool(ro.robust))}",
+                  f"drop_weak_points = {toml_value(bool(ro.drop_weak_points))}"]
         if ro.max_rejections is not None:
             lines.append(f"max_rejections = {int(ro.max_rejections)}")
     lines.append("")

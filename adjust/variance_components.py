@@ -238,11 +238,14 @@ def censored_redundancy(comp: VarianceComponents, net, rejected) -> dict:
 def snoop_with_components(net, initial, datum=None, solver=None, by=("point", "image"), alpha0: float = 0.001,
                           beta0: float = 0.8, test: str = "baarda", max_rejections: int | None = None,
                           robust: bool = False, min_redundancy: float = 5.0, tolerance: float = 0.01,
-                          max_iterations: int = 30, max_rounds: int = 8, progress=lambda *a: None):
+                          max_iterations: int = 30, max_rounds: int = 8, progress=lambda *a: None,
+                          min_intersection_deg: float | None = None):
     """Data snooping and variance components alternated (module docstring): snoop every
     observation with the current factors; estimate the factors from the observations
     kept; repeat until the rejected set is the one of the round before (or
-    ``max_rounds``). Returns (SnoopingResult of the last round, VarianceComponents)."""
+    ``max_rounds``). ``min_intersection_deg``: as in ``adjust.snooping.snoop`` (a point
+    whose rays come closer is dropped). Returns (SnoopingResult of the last round,
+    VarianceComponents)."""
     from .reliability import critical_values
     from .snooping import snoop, without_observations_and_datum
 
@@ -255,7 +258,7 @@ def snoop_with_components(net, initial, datum=None, solver=None, by=("point", "i
     previous = None
     for rnd in range(1, max_rounds + 1):
         res = snoop(scaled(net, comp.observation_factors(net)), start, datum, solver, alpha0, beta0, test,
-                    max_rejections, robust)
+                    max_rejections, robust, min_intersection_deg=min_intersection_deg)
         rejected = {(r.image, r.point) for r in res.rejected}
         comp.outer_iterations = rnd
         progress(rnd, len(rejected), comp)

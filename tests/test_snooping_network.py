@@ -9,7 +9,9 @@ across its epipolar line (so the test can see it). Rejecting it leaves the point
 nearly parallel rays: snooping must drop the point and go on, and the rejected list
 must be exactly what is missing from the final network."""
 
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +24,9 @@ from kembla.adjust.network import Network, State
 from kembla.adjust.run import ReliabilityOptions, run_adjustment
 from kembla.adjust.simulate import convergent_network, look_at, perturbed, project_state
 from kembla.adjust.snooping import snoop
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from networks import write_project_files  # noqa: E402
 
 SOLVER = SolverOptions(tolerance=1e-8)
 TWIN_OFFSET = 0.002      # the second image of the first station, 2 mm beside it
@@ -206,3 +211,31 @@ def test_rays_below_the_refusal_threshold_are_refused_or_dropped():
         run_adjustment(net, initial=truth, solver=SOLVER)
     result = run_adjustment(net, initial=initial, solver=SOLVER, reliability=ReliabilityOptions(drop_weak_points=True))
     assert result.converged and "weak" not in result.network.point_ids
+
+
+def test_snooping_with_variance_components_drops_the_point_too(network):
+    """The same with the snooping alternated with variance components by image."""
+    from kembla.adjust.run import VarianceComponentOptions
+    net, _, initial, k_lone, ordinary = network
+    lines = []
+    result = run_adjustment(net, initial=initial, solver=SOLVER, reliability=ReliabilityOptions(reject=True),
+                            variance_components=VarianceComponentOptions(by=("image",)), log=lines.append)
+    assert [p.point for p in result.removed_points] == [EXTRA]
+    assert any(line.startswith(f"dropped point {EXTRA}:") for line in lines), lines
+    tested = {(r.image, r.point) for r in result.rejected if r.reason == "test"}
+    assert _pairs(net, np.r_[ordinary, k_lone]) <= tested
+    assert {(r.image, r.point) for r in result.rejected} == _pairs(net) - _pairs(result.network)
+
+
+def test_the_weak_point_warning_is_printed_with_quiet(weak_network, tmp_path, capsys, monkeypatch):
+    """A warning, not progress: ``kembla adjust --quiet`` prints it on stderr too, and exits 0."""
+    from kembla.experiments.cli import main
+    net, truth, _ = weak_network
+    approx = truth.xyz + np.random.default_rng(3).normal(0, 1e-3, truth.xyz.shape)
+    p = write_project_files(tmp_path, net, approx, ("c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2"))
+    monkeypatch.chdir(tmp_path)
+    assert main(["adjust", p.name, "--out", "out", "--quiet"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert [line for line in err if "weakly" in line] == [
+        "  warning: 1 point(s) on weakly intersecting rays (less than 2° apart): weak; their coordinates are poorly "
+        "determined; [reliability] drop_weak_points = true drops them"]

@@ -27,6 +27,18 @@ observation (Baarda's one-dimensional alternative, a bias in that coordinate):
   function's sigma (datum invariant); and, for an absolute datum, the effect on its own
   object point ∇x = Q_{x,·} Aᵀ P ∇ e_a (object units). In a free network that effect
   depends on the datum, so it is not given;
+* testability: an observation component whose redundancy number is below
+  ``TESTABLE_REDUNDANCY`` (1e-3) is *not testable*: it has no w, τ, MDB or δ̄ (NaN in
+  the arrays, ``testable`` false). Its residual shows less than a thousandth of a
+  blunder in it, so any test of it is a test of rounding: R = I − J Q Jᵀ is a
+  difference of numbers near 1, good to about 1e-10 in a well-conditioned network and
+  to far less in a poorly conditioned one, so a redundancy number of 1e-12 (the only
+  scale bar of a free network, the coordinate along the epipolar line of a point seen
+  twice) comes out as anything from -1e-9 to 1e-9 and its MDB, δ0 σ / sqrt(r), as an
+  arbitrary 1e5 to 1e6 σ. At r = 1e-3 the MDB is already δ0/sqrt(1e-3) ≈ 130 σ (for
+  δ0 = 4.13), larger than any blunder the test could be meant to find, while r stays
+  seven orders of magnitude above the rounding. Below it the observation is
+  controlled by nothing else, and the honest statement is that it cannot be tested;
 * the global measures of Marshall (1989) Table 6.2 (after Caspary 1987) that need only
   diagonal blocks: tr(P Q_v P), tr(P Q_l̂ P) = tr P − tr(P Q_v P), the average
   redundancy number f̄ = r / n. Their λ_max need the full matrices and are not formed
@@ -39,6 +51,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats
+
+TESTABLE_REDUNDANCY = 1e-3   # below it a component is not testable (module docstring)
 
 
 @dataclass
@@ -58,11 +72,17 @@ class Reliability:
     tau_critical: float
     control: "ControlReliability | None" = None   # weighted control points, when there are any
     auxiliary: list = None   # GroupReliability of the other observations (scale bars, exterior, interior priors)
+    testable: np.ndarray = None   # (m, 2) bool: redundancy number at least TESTABLE_REDUNDANCY
+
+    def statistic(self, use_tau: bool = False) -> np.ndarray:
+        """(m, 2) |w| (or |τ|), 0 where a coordinate is not testable."""
+        return np.nan_to_num(np.abs(self.tau if use_tau else self.w), nan=0.0)
 
     def worst(self, use_tau: bool = False):
-        """(observation, statistic) of the largest |w| (or |τ|) over both coordinates."""
-        t = np.abs(self.tau if use_tau else self.w).max(axis=1)
-        i = int(np.nanargmax(t))
+        """(observation, statistic) of the largest |w| (or |τ|) over both coordinates
+        that can be tested; (0, 0.0) when none can."""
+        t = self.statistic(use_tau).max(axis=1)
+        i = int(np.argmax(t))
         return i, float(t[i])
 
 
@@ -78,24 +98,28 @@ class ControlReliability:
     w: np.ndarray            # (k, 3)
     tau: np.ndarray          # (k, 3)
     mdb: np.ndarray          # (k, 3) object units
+    testable: np.ndarray     # (k, 3) bool
 
     def statistic(self, use_tau: bool = False) -> np.ndarray:
-        return np.abs(self.tau if use_tau else self.w)
+        """|w| (or |τ|), 0 where a component is not testable."""
+        return np.nan_to_num(np.abs(self.tau if use_tau else self.w), nan=0.0)
 
 
 def whitened_tests(R: np.ndarray, Lt: np.ndarray, e: np.ndarray):
     """Per component of a group of observations with whitened residual cofactor blocks
     R (k, r, r), whitening Lt (e = Lt v, P = Ltᵀ Lt) and whitened residuals e (k, r):
     the redundancy numbers f = diag(Lt⁻¹ R Lt), Baarda's w = (Ltᵀ e) / sqrt(diag(Ltᵀ R Lt))
-    (0 where there is no redundancy) and diag(P Q_v P) = diag(Ltᵀ R Lt), from which the
-    MDB is δ0 / sqrt(·). Returns (f, w, diag P Q_v P)."""
+    and diag(P Q_v P) = diag(Ltᵀ R Lt), from which the MDB is δ0 / sqrt(·), and whether
+    each component is testable (f ≥ ``TESTABLE_REDUNDANCY``, module docstring; w is NaN
+    where it is not). Returns (f, w, diag P Q_v P, testable)."""
     LtT = np.swapaxes(Lt, 1, 2)
     RLt = R @ Lt
     pqp = np.einsum("kaa->ka", LtT @ RLt)
-    w = np.einsum("kab,kb->ka", LtT, e) / np.sqrt(np.maximum(pqp, 1e-300))
-    w[pqp < 1e-12] = 0.0
     f = np.einsum("kaa->ka", np.linalg.inv(Lt) @ RLt)
-    return f, w, pqp
+    testable = (f >= TESTABLE_REDUNDANCY) & (pqp > 0)
+    w = np.einsum("kab,kb->ka", LtT, e) / np.sqrt(np.where(testable, pqp, 1.0))
+    w[~testable] = np.nan
+    return f, w, pqp, testable
 
 
 def control_reliability(sol, cf, delta0: float, estimated_sigma0: bool) -> ControlReliability | None:
@@ -112,15 +136,17 @@ def control_reliability(sol, cf, delta0: float, estimated_sigma0: bool) -> Contr
     J = Lt * free[:, None, :]
     R = np.eye(3) - J @ Qx @ np.swapaxes(J, 1, 2)
     e = np.einsum("kab,kb->ka", Lt, sol.state.xyz[pts] - net.control_xyz)
-    f, w, pqp = whitened_tests(R, Lt, e)
-    tau, mdb = _tau_and_mdb(sol, w, pqp, delta0, estimated_sigma0)
-    return ControlReliability(pts.copy(), f, w, tau, mdb)
+    f, w, pqp, ok = whitened_tests(R, Lt, e)
+    tau, mdb = _tau_and_mdb(sol, w, pqp, ok, delta0, estimated_sigma0)
+    return ControlReliability(pts.copy(), f, w, tau, mdb, ok)
 
 
-def _tau_and_mdb(sol, w, pqp, delta0, estimated_sigma0):
-    """Pope's τ = w / σ̂0 and the MDB δ0 / sqrt(diag P Q_v P), scaled by σ̂0 with Pope's test."""
+def _tau_and_mdb(sol, w, pqp, testable, delta0, estimated_sigma0):
+    """Pope's τ = w / σ̂0 and the MDB δ0 / sqrt(diag P Q_v P) (Baarda 1968; Marshall 1989
+    §6.3), scaled by σ̂0 with Pope's test; NaN where not ``testable``."""
     s0 = sol.sigma0 if sol.sigma0 > 0 else 1.0
-    mdb = delta0 / np.sqrt(np.maximum(pqp, 1e-300)) * (s0 if estimated_sigma0 else 1.0)
+    mdb = delta0 / np.sqrt(np.where(testable, pqp, 1.0)) * (s0 if estimated_sigma0 else 1.0)
+    mdb[~testable] = np.nan
     return w / s0, mdb
 
 
@@ -138,9 +164,11 @@ class GroupReliability:
     w: np.ndarray            # (k, r)
     tau: np.ndarray          # (k, r)
     mdb: np.ndarray          # (k, r)
+    testable: np.ndarray     # (k, r) bool
 
     def statistic(self, use_tau: bool = False) -> np.ndarray:
-        return np.abs(self.tau if use_tau else self.w)
+        """|w| (or |τ|), 0 where a component is not testable."""
+        return np.nan_to_num(np.abs(self.tau if use_tau else self.w), nan=0.0)
 
 
 def _group_labels(net, name: str) -> tuple[list, tuple]:
@@ -178,10 +206,10 @@ def auxiliary_reliability(sol, cf, delta0: float, estimated_sigma0: bool) -> lis
         J = g.J * valid[:, None, :]
         r = g.e.shape[1]
         R = np.eye(r) - J @ Qg @ np.swapaxes(J, 1, 2)
-        f, w, pqp = whitened_tests(R, g.L, g.e)
-        tau, mdb = _tau_and_mdb(sol, w, pqp, delta0, estimated_sigma0)
+        f, w, pqp, ok = whitened_tests(R, g.L, g.e)
+        tau, mdb = _tau_and_mdb(sol, w, pqp, ok, delta0, estimated_sigma0)
         labels, comps = _group_labels(sol.net, g.name)
-        out.append(GroupReliability(g.name, labels, comps, f, w, tau, mdb))
+        out.append(GroupReliability(g.name, labels, comps, f, w, tau, mdb, ok))
     return out
 
 
@@ -246,17 +274,17 @@ def reliability(sol, cf=None, alpha0: float = 0.001, beta0: float = 0.8, estimat
     net = sol.net
     R, QJt = residual_cofactor_blocks(sol, cf)
     Lt = whitening(net.observations_mm()[1])  # e = Lt v, P = Ltᵀ Lt
-    f, w, pqp = whitened_tests(R, Lt, sol.lin.image["e"])
+    f, w, pqp, ok = whitened_tests(R, Lt, sol.lin.image["e"])
     k, delta0, tau_c = critical_values(alpha0, beta0, sol.redundancy)
-    tau, mdb = _tau_and_mdb(sol, w, pqp, delta0, estimated_sigma0)
+    tau, mdb = _tau_and_mdb(sol, w, pqp, ok, delta0, estimated_sigma0)
     # effect of each coordinate's MDB on its point: Q_{x,·} Jᵀ (whitened) · Lt e_a · ∇
     effect = np.swapaxes(QJt @ Lt, 1, 2) * mdb[:, :, None]
     if sol.datum.kind == "free":  # in the solver's computational base, not a datum anyone chose
         effect[:] = np.nan
-    bar_delta = delta0 * np.sqrt(np.maximum(1 - f, 0.0) / np.maximum(f, 1e-300))
+    bar_delta = np.where(ok, delta0 * np.sqrt(np.maximum(1 - f, 0.0) / np.maximum(f, 1e-300)), np.nan)
     P = np.swapaxes(Lt, 1, 2) @ Lt
     return Reliability(f, w, tau, mdb, effect, bar_delta, pqp, np.einsum("kaa->ka", P), alpha0, beta0, delta0,
                        k, tau_c,
                        control_reliability(sol, cf, delta0, estimated_sigma0),
-                       auxiliary_reliability(sol, cf, delta0, estimated_sigma0))
+                       auxiliary_reliability(sol, cf, delta0, estimated_sigma0), ok)
 

@@ -3,11 +3,12 @@
 Faig (1976) ch. 4 obtains initial orientations by space resection from known points
 and initial object coordinates by intersection. Here:
 
-1. every image seeing at least four known points is resected: a plane-to-image
-   homography when the points are coplanar (its decomposition gives R and X0), the
-   direct linear transformation with six or more non-coplanar points; either is then
-   refined by Gauss-Newton on the collinearity equations with the current interior
-   orientation;
+0. images whose approximate orientation is given (a start-orientation file) start
+   from it;
+1. every other image seeing at least four known or intersected points is resected
+   (``adjust.resection``: Grunert's three-point solution over well-spread triples and
+   the linear solutions, in any configuration of four or more points), then refined by
+   Gauss-Newton on the collinearity equations with the current interior orientation;
 2. every point seen in at least two oriented images is intersected (least-squares
    point nearest to all rays);
 3. repeat until every image is oriented or no progress is made.
@@ -20,9 +21,8 @@ import numpy as np
 from .collinearity import image_equations
 from .errors import AdjustmentError
 from .network import Network
-from .rotation import orthonormalise, rotation_from_vector
-
-_D = np.diag([1.0, 1.0, -1.0])
+from .resection import resect, resect_linear  # noqa: F401  (resect_linear: its home was this module)
+from .rotation import rotation_from_vector
 
 
 def normalised_rays(net: Network, io: np.ndarray) -> np.ndarray:
@@ -33,61 +33,6 @@ def normalised_rays(net: Network, io: np.ndarray) -> np.ndarray:
     from .camera import correction
     dx, dy = correction(xb, yb, *[p[:, i] for i in range(3, 10)])
     return np.stack([(xb + dx) / p[:, 0], (yb + dy) / p[:, 0]], axis=1)
-
-
-def _normalise(pts):
-    mean = pts.mean(axis=0)
-    scale = np.sqrt(2.0) / max(np.sqrt(((pts - mean) ** 2).sum(axis=1)).mean(), 1e-300)
-    T = np.eye(pts.shape[1] + 1)
-    T[:-1, :-1] *= scale
-    T[:-1, -1] = -scale * mean
-    return T
-
-
-def _dlt(src, dst):
-    """Solve dst ~ P src (homogeneous) for P by SVD with Hartley normalisation."""
-    Ts, Td = _normalise(src), _normalise(dst)
-    s = np.c_[src, np.ones(len(src))] @ Ts.T
-    d = np.c_[dst, np.ones(len(dst))] @ Td.T
-    n, k = len(s), s.shape[1]
-    A = np.zeros((2 * n, 3 * k))
-    A[0::2, 0:k] = s
-    A[0::2, 2 * k:] = -d[:, :1] * s
-    A[1::2, k:2 * k] = s
-    A[1::2, 2 * k:] = -d[:, 1:2] * s
-    P = np.linalg.svd(A)[2][-1].reshape(3, k)
-    return np.linalg.inv(Td) @ P @ Ts
-
-
-def resect_linear(xyz: np.ndarray, xn: np.ndarray):
-    """R_cam_world and X0 from known points and normalised image coordinates."""
-    centre = xyz.mean(axis=0)
-    _, sv, Vt = np.linalg.svd(xyz - centre)
-    if sv[2] < 2e-2 * sv[0]:  # (nearly) planar: the DLT would be ill-conditioned
-        if len(xyz) < 4:
-            raise AdjustmentError("resection needs at least four known points")
-        e = np.stack([Vt[0], Vt[1], np.cross(Vt[0], Vt[1])])  # right-handed plane frame
-        ab = (xyz - centre) @ e[:2].T
-        H = _dlt(ab, xn)
-        lam = 1.0 / np.linalg.norm(H[:, 0])
-        if H[2, 2] * lam < 0:
-            lam = -lam
-        r1, r2, t = lam * H[:, 0], lam * H[:, 1], lam * H[:, 2]
-        r3 = -np.cross(r1, r2)
-        Rp = np.stack([r1, r2, r3], axis=1) @ e  # R' = D R maps world to (x, y, -z)
-        R = orthonormalise(_D @ Rp)
-        X0 = centre - R.T @ _D @ t
-    else:
-        if len(xyz) < 6:
-            raise AdjustmentError("resection needs at least six known non-coplanar points")
-        P = _dlt(xyz, xn)
-        M = P[:, :3]
-        lam = -np.cbrt(np.linalg.det(M))
-        R = orthonormalise(_D @ M / lam)
-        X0 = -np.linalg.solve(M, P[:, 3])
-        if (R @ (centre - X0))[2] > 0:  # chose the mirror solution: points behind
-            R = orthonormalise(-_D @ M / lam)
-    return R, X0
 
 
 def refine_resection(net: Network, io, R, X0, xyz, j: int, known: np.ndarray, iterations: int = 15,
@@ -158,49 +103,77 @@ def intersect(net: Network, R, X0, io, oriented: np.ndarray, rays: np.ndarray):
     return xyz, good
 
 
-def approximate_orientations(net: Network, known_xyz: np.ndarray, known: np.ndarray, io=None):
+def approximate_orientations(net: Network, known_xyz: np.ndarray, known: np.ndarray, io=None, given=None):
     """Initial R, X0 of every image and xyz of every point from the known points.
 
     ``known_xyz`` (n_points, 3) with ``known`` (n_points,) bool marking points whose
-    coordinates are given (control or approximations). Raises AdjustmentError naming
-    the images that could not be oriented.
+    coordinates are given (control or approximations). ``given``: optional (R, X0,
+    mask) of approximate orientations given for some images (``mask`` (n_images,)
+    bool); those images start from them, the others are resected. Raises
+    AdjustmentError naming the images that could not be oriented and why.
     """
     from .network import State
     io = net.block_prior()[0] if io is None else io
     rays = normalised_rays(net, io)
     R = np.tile(np.eye(3), (net.n_images, 1, 1))
     X0 = np.zeros((net.n_images, 3))
+    oriented = np.zeros(net.n_images, bool)
+    if given is not None:
+        gR, gX0, mask = given
+        oriented = np.asarray(mask, bool).copy()
+        R[oriented], X0[oriented] = gR[oriented], gX0[oriented]
     xyz = np.where(known[:, None], known_xyz, np.nan)
     have = known.copy()
-    oriented = np.zeros(net.n_images, bool)
+    why: dict = {}
+    grow_points(net, R, X0, io, oriented, rays, xyz, have, known)
     while not oriented.all():
         progress = False
         for j in np.flatnonzero(~oriented):  # loop over images, not observations
             sel = (net.obs_image == j) & have[net.obs_point]
-            if sel.sum() < 4:
-                continue
-            pts = net.obs_point[sel]
             try:
-                Rj, X0j = resect_linear(xyz[pts], rays[sel])
-            except AdjustmentError:
+                Rj, X0j = resect(xyz[net.obs_point[sel]], rays[sel], "known or intersected")
+            except AdjustmentError as exc:
+                why[j] = str(exc)
                 continue
             R[j], X0[j] = refine_resection(net, io, Rj, X0j, np.nan_to_num(xyz), j, have)
             oriented[j] = True
             progress = True
-        new_xyz, ok = intersect(net, R, X0, io, oriented, rays)
-        add = ok & ~known
-        xyz[add] = new_xyz[add]
-        grew = add & ~have
-        have |= add
-        if not progress and not grew.any():
+        grew = grow_points(net, R, X0, io, oriented, rays, xyz, have, known)
+        if not progress and not grew:
             break
     if not oriented.all():
-        missing = [net.image_ids[j] for j in np.flatnonzero(~oriented)][:5]
-        raise AdjustmentError(f"cannot find approximate orientations of image(s) {', '.join(missing)}: "
-                              f"fewer than four known or intersected points; give approximate "
-                              f"orientations or more control")
+        raise AdjustmentError(f"cannot find approximate orientations by resection ({unoriented(net, oriented, why)}); "
+                              f"give start orientations ([exterior] file) or more control")
     if not have.all():
-        missing = [net.point_ids[i] for i in np.flatnonzero(~have)][:5]
-        raise AdjustmentError(f"cannot intersect point(s) {', '.join(missing)}: fewer than two rays "
-                              f"from oriented images")
+        rays_of = np.bincount(net.obs_point, minlength=net.n_points)
+        few = np.flatnonzero(~have & (rays_of < 2))
+        bad = few if len(few) else np.flatnonzero(~have)
+        ids = ", ".join(net.point_ids[i] for i in bad[:5]) + (f" and {len(bad) - 5} more" if len(bad) > 5 else "")
+        reason = "fewer than two rays" if len(few) else "their rays are (nearly) parallel"
+        raise AdjustmentError(f"cannot intersect point(s) {ids}: {reason}")
     return State(io.copy(), R, X0, xyz)
+
+
+def unoriented(net: Network, oriented: np.ndarray, why: dict) -> str:
+    """The images not oriented, grouped by the reason: "images 1, 2: only 3 known ...; image 5: ..."."""
+    groups: dict = {}
+    for j in np.flatnonzero(~oriented):
+        groups.setdefault(why.get(j, "not tried"), []).append(net.image_ids[j])
+    parts = []
+    for reason, ids in groups.items():
+        more = f" and {len(ids) - 5} more" if len(ids) > 5 else ""
+        parts.append(f"image{'s' if len(ids) > 1 else ''} {', '.join(ids[:5])}{more}: {reason}")
+    return "; ".join(parts)
+
+
+def grow_points(net: Network, R, X0, io, oriented, rays, xyz, have, known) -> bool:
+    """Intersect every point that is not known from the oriented images (in place:
+    ``xyz`` and ``have``); True when a point was added."""
+    if not oriented.any():
+        return False
+    new_xyz, ok = intersect(net, R, X0, io, oriented, rays)
+    add = ok & ~known
+    xyz[add] = new_xyz[add]
+    grew = bool((add & ~have).any())
+    have |= add
+    return grew

@@ -33,7 +33,7 @@ class Project:
     net: Network
     initial_known: np.ndarray        # (n_points, 3) known approximate coordinates
     known: np.ndarray                # (n_points,) bool
-    initial_eo: tuple | None         # (R, X0) when given for every image
+    initial_eo: tuple | None         # (R, X0, given) when [exterior] gives some images (given: bool mask)
     datum: DatumSpec
     solver: SolverOptions
     space: str = "image"
@@ -321,8 +321,9 @@ ANGLE_COLUMNS = {"omega_phi_kappa": (("omega_deg", "phi_deg", "kappa_deg"), rota
 
 
 def exterior_orientation(ctx: TomlFields, doc: ProjectFile, image_ids: list):
-    """[exterior]: approximate orientations (R, X0) when every image has one, and, when
-    ``observed``, the weighted position and attitude observations."""
+    """[exterior]: approximate orientations (R, X0, given) of the images the file lists
+    (``given`` marks them; the others are resected, ``adjust.initial_values``), and,
+    when ``observed``, the weighted position and attitude observations."""
     pos = (np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3)))
     att = (np.zeros(0, int), np.zeros((0, 3, 3)), np.zeros((0, 3)))
     et = doc.exterior
@@ -340,7 +341,9 @@ def exterior_orientation(ctx: TomlFields, doc: ProjectFile, image_ids: list):
     j = np.array([local[eo["image"][k]] for k in rows], dtype=int)
     X0[j] = np.stack([eo["X0"], eo["Y0"], eo["Z0"]], 1)[rows]
     R[j] = to_matrix(*(np.radians(eo[n][rows]) for n in names))
-    initial = (R, X0) if len(set(j.tolist())) == len(image_ids) else None
+    given = np.zeros(len(image_ids), bool)
+    given[j] = True
+    initial = (R, X0, given) if given.any() else None
     if et.observed and "sigma_xyz" in eo:
         s = eo["sigma_xyz"][rows]
         if (s <= 0).any():
@@ -455,20 +458,11 @@ def auto_minimal_constraints(xyz: np.ndarray, known: np.ndarray, obs_point: np.n
 
 
 def initial_state(project: Project) -> State:
-    """Approximate values: given orientations, or resection/intersection."""
-    from .initial_values import approximate_orientations, intersect, normalised_rays
+    """Approximate values: the given orientations ([exterior], for all or some images),
+    resection of the other images and intersection (``adjust.initial_values``)."""
+    from .initial_values import approximate_orientations
     from .diagnostics import structural_check
     net = project.net
     structural_check(net)
     io = net.block_prior()[0]
-    if project.initial_eo is not None:
-        R, X0 = project.initial_eo
-        rays = normalised_rays(net, io)
-        xyz, ok = intersect(net, R, X0, io, np.ones(net.n_images, bool), rays)
-        xyz[project.known] = project.initial_known[project.known]
-        if not np.isfinite(xyz).all():
-            from .errors import AdjustmentError
-            bad = [net.point_ids[i] for i in np.flatnonzero(~np.isfinite(xyz).all(axis=1))][:5]
-            raise AdjustmentError(f"cannot intersect point(s) {', '.join(bad)}")
-        return State(io.copy(), R.copy(), X0.copy(), xyz)
-    return approximate_orientations(net, project.initial_known, project.known, io)
+    return approximate_orientations(net, project.initial_known, project.known, io, given=project.initial_eo)

@@ -171,6 +171,51 @@ def _solve(lin: Linearisation, ix, net, damping: float, what: str):
     return red, cho, d, dx1, dx2
 
 
+RUNAWAY_FACTOR = 100.0   # a point this many network radii from the network's centre has run away
+
+
+def depths(net: Network, st: State) -> np.ndarray:
+    """Zc of every image observation's point in its camera (negative: in front)."""
+    d = st.xyz[net.obs_point] - st.X0[net.obs_image]
+    return np.einsum("mb,mb->m", st.R[net.obs_image][:, 2, :], d)
+
+
+def check_runaway(net: Network, initial: State, before: State, after: State, iteration: int) -> None:
+    """Name a point that an accepted step sent away: coordinates no longer finite,
+    farther than ``RUNAWAY_FACTOR`` network radii from the centre of the approximate
+    points (the radius: the largest distance of an approximate point or projection
+    centre from that centre), or behind a camera that observes it although its
+    approximation was in front of all of them. Such a point has nearly parallel rays,
+    or rays that do not meet because it is misidentified (a blunder); the normal
+    equations would turn singular on it a few iterations later, or converge to a
+    point behind the cameras, with a message about another unknown."""
+    centre = initial.xyz.mean(axis=0)
+    radius = max(np.linalg.norm(initial.xyz - centre, axis=1).max(),
+                 np.linalg.norm(initial.X0 - centre, axis=1).max(), 1e-300)
+    far = ~np.isfinite(after.xyz).all(axis=1) | (np.linalg.norm(after.xyz - centre, axis=1) > RUNAWAY_FACTOR * radius)
+    front = np.ones(net.n_points, bool)
+    np.logical_and.at(front, net.obs_point, depths(net, initial) < 0)
+    behind = np.zeros(net.n_points, bool)
+    np.logical_or.at(behind, net.obs_point, depths(net, after) >= 0)
+    bad = np.flatnonzero(far | (behind & front))
+    if not len(bad):
+        return
+    k = int(bad[np.argmax(np.linalg.norm(np.nan_to_num(after.xyz[bad] - before.xyz[bad], nan=np.inf), axis=1))])
+    moved = float(np.linalg.norm(after.xyz[k] - before.xyz[k]))
+    obs = np.flatnonzero(net.obs_point == k)
+    ahead = obs[depths(net, after)[obs] >= 0]
+    where = (f"{moved:.2g} object units in one step, to {np.linalg.norm(after.xyz[k] - centre):.2g} from the "
+             f"network's centre" if far[k] else
+             f"{moved:.2g} object units in one step, to behind image {net.image_ids[net.obs_image[ahead[0]]]} "
+             f"that observes it")
+    images = [net.image_ids[j] for j in np.unique(net.obs_image[net.obs_point == k])]
+    listed = ", ".join(images[:5]) + (f" and {len(images) - 5} more" if len(images) > 5 else "")
+    more = f" (and {len(bad) - 1} other point(s))" if len(bad) > 1 else ""
+    raise AdjustmentError(f"point {net.point_ids[k]} ran away during iteration {iteration} (moved {where}; "
+                          f"the network's radius is {radius:.2g}){more}: its rays are nearly "
+                          f"parallel or it is misidentified in images {listed}")
+
+
 def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
                  options: SolverOptions | None = None, progress=None) -> Solution:
     """Adjust ``net`` from the approximations ``initial``: the solver alone, without
@@ -223,6 +268,7 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
                 raise AdjustmentError(f"iteration {iterations}: no step lowers the sum of squared residuals "
                                       + (f"({why})" if why else "(diverging; check approximate values)"))
             lam = 1e-4 if lam == 0 else lam * 10
+        check_runaway(net, initial, st, new, iterations)
         predicted = float(lin.rhs1 @ dx1 + (lin.rhs2 * dx2).sum())  # ΔᵀNΔ for λ = 0
         step = np.sqrt(max(predicted, 0.0) / n_unk)
         st, lin = new, trial

@@ -30,7 +30,11 @@ renderer's sampling noise as a share of the sensor's noise variance.
 
 from __future__ import annotations
 
+import logging
 import os
+import signal
+import threading
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -196,6 +200,70 @@ def check_scheduler(address: str, timeout_s: float = 5.0) -> None:
         raise InputError(f"--scheduler {address}: cannot connect ({exc.strerror or exc})") from None
 
 
+@contextmanager
+def _sigint_for_this_process_only():
+    """While the cluster starts, SIGINT is blocked in this thread and a Ctrl-C only
+    noted: the threads it starts and the worker processes they spawn inherit the blocked
+    signal (POSIX: a new thread, fork and exec keep the signal mask), so a Ctrl-C, which
+    the terminal sends to every process of its group, reaches the main process only and
+    no worker prints a KeyboardInterrupt traceback. A Ctrl-C during the start is raised
+    when the start is over, so that the cluster is there to be shut down.
+
+    Python's multiprocessing resource tracker, started with the first spawned process,
+    unblocks SIGINT in the thread that starts it (``resource_tracker.ensure_running``):
+    it is started here first."""
+    from multiprocessing import resource_tracker
+    resource_tracker.ensure_running()
+    noted = []
+    main = threading.current_thread() is threading.main_thread()
+    handler = signal.signal(signal.SIGINT, lambda *a: noted.append(1)) if main else None
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        if main:
+            signal.signal(signal.SIGINT, handler)
+    if noted:
+        raise KeyboardInterrupt
+
+
+def _connect(scheduler: str | None, n_workers: int):
+    """A client of the cluster at ``scheduler``, or of a new local cluster of
+    ``n_workers`` single-threaded worker processes; (client, cluster or None, where)."""
+    from distributed import Client, LocalCluster
+    if scheduler:
+        return Client(scheduler), None, scheduler
+    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    try:
+        return Client(cluster), cluster, f"a local cluster of {n_workers} worker(s)"
+    except BaseException:
+        cluster.close()
+        raise
+
+
+@contextmanager
+def _logs_silenced(silence: bool = True, names=("distributed", "tornado", "asyncio")):
+    """With ``silence``, no log record of these loggers (this process) inside the block."""
+    loggers = [logging.getLogger(name) for name in names] if silence else []
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
+def _disconnect(client, cluster) -> None:
+    if client is not None:
+        client.close()
+    if cluster is not None:
+        cluster.close()
+
+
 def run_draws(ctx, radiance_files: dict, folder: Path, n: int, scheduler: str | None = None,
               workers: int | None = None, progress=lambda *a: None, say=lambda *a: None, result=None) -> dict:
     """Run the draws still missing in ``folder``; returns the summary and the results
@@ -212,19 +280,13 @@ def run_draws(ctx, radiance_files: dict, folder: Path, n: int, scheduler: str | 
         say(f"  Monte Carlo: {n - len(todo)} of {n} draws kept from an earlier run")
     sensor = SensorModel.from_dict(load_settings(Path(ctx.path)).sensor)
     if todo:
-        from distributed import Client, LocalCluster, as_completed
-        cluster = None
-        if scheduler:
-            client = Client(scheduler)
-            where = scheduler
-        else:
-            nw = workers or max(1, min(os.cpu_count() or 1, len(todo)))
-            cluster = LocalCluster(n_workers=nw, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=40)
-            client = Client(cluster)
-            where = f"a local cluster of {nw} worker(s)"
-        say(f"  Monte Carlo: {len(todo)} draws on {where}")
+        from distributed import as_completed
+        client = cluster = None
+        interrupted = False
         try:
+            with _sigint_for_this_process_only():
+                client, cluster, where = _connect(scheduler, workers or max(1, min(os.cpu_count() or 1, len(todo))))
+            say(f"  Monte Carlo: {len(todo)} draws on {where}")
             radiance = {i: np.load(radiance_files[i]) for i in ctx.image_ids}
             ctx_f = client.scatter(ctx, broadcast=True)
             rad_f = client.scatter(radiance, broadcast=True)
@@ -238,10 +300,12 @@ def run_draws(ctx, radiance_files: dict, folder: Path, n: int, scheduler: str | 
                 _save(path_of[int(r["draw"])], r)
                 done += 1
                 progress(done, len(todo), f"draw {int(r['draw'])}", f"mean NEES {float(r['mean_nees']):.2f}")
+        except KeyboardInterrupt:
+            interrupted = True
+            raise
         finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            with _logs_silenced(interrupted):  # notes on workers stopped mid-task are expected then
+                _disconnect(client, cluster)
     results = [_load(path_of[k]) for k in range(n)]
     s = summarise(results)
     s["render_redrawn"] = redraw

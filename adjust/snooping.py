@@ -62,12 +62,13 @@ class RemovedPoint:
     point: str
     why: str              # "fewer than two rays left" | "its rays are less than 0.2° apart"
     images: list          # the images of its rays left out with it
-    after: str            # the rejected observation, image/point
-    iteration: int
+    after: str            # the rejected observation, image/point ("": before the adjustment)
+    iteration: int        # the rejection's iteration (0: before the adjustment)
 
     def line(self) -> str:
         rays = f"its ray(s) in image(s) {', '.join(self.images)} left out" if self.images else "no rays left"
-        return f"dropped point {self.point}: after rejecting {self.after} {self.why}; {rays}"
+        after = f"after rejecting {self.after} " if self.after else ""
+        return f"dropped point {self.point}: {after}{self.why}; {rays}"
 
     def as_dict(self) -> dict:
         return {"point": self.point, "why": self.why, "images": list(self.images), "after": self.after,

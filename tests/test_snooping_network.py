@@ -239,3 +239,10 @@ def test_the_weak_point_warning_is_printed_with_quiet(weak_network, tmp_path, ca
     assert [line for line in err if "weakly" in line] == [
         "  warning: 1 point(s) on weakly intersecting rays (less than 2° apart): weak; their coordinates are poorly "
         "determined; [reliability] drop_weak_points = true drops them"]
+
+
+def test_the_line_of_a_point_dropped_before_the_adjustment_names_no_rejection(weak_network):
+    net, _, initial = weak_network
+    result = run_adjustment(net, initial=initial, solver=SOLVER, reliability=ReliabilityOptions(drop_weak_points=True))
+    assert result.removed_points[0].line() == ("dropped point weak: its rays are less than 2° apart; its ray(s) in "
+                                               "image(s) 1, 9 left out")

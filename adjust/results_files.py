@@ -204,6 +204,8 @@ def summary_of(result: AdjustmentResult) -> dict:
         "variance_factor_test": pm.variance_factor_test, "cameras": camera_entries(result),
         "precision": pm.global_measures, "residuals": result.residuals.groups, "cost_history": sol.history,
         "rejected": [r.as_dict() for r in result.rejected],
+        "removed_points": [r.as_dict() for r in result.removed_points],
+        "weak_points": [str(p) for p in result.weak_points],
     }
     if result.reliability is not None:
         summary["reliability"] = reliability_summary(result)

@@ -239,6 +239,14 @@ def test_the_weak_point_warning_is_printed_with_quiet(weak_network, tmp_path, ca
     assert [line for line in err if "weakly" in line] == [
         "  warning: 1 point(s) on weakly intersecting rays (less than 2° apart): weak; their coordinates are poorly "
         "determined; [reliability] drop_weak_points = true drops them"]
+    import json
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["weak_points"] == ["weak"] and summary["removed_points"] == []
+    extra = "\n[reliability]\ndrop_weak_points = true\n"
+    p = write_project_files(tmp_path, net, approx, ("c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2"), extra=extra)
+    assert main(["adjust", p.name, "--out", "out", "--quiet"]) == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["weak_points"] == [] and [r["point"] for r in summary["removed_points"]] == ["weak"]
 
 
 def test_the_line_of_a_point_dropped_before_the_adjustment_names_no_rejection(weak_network):

@@ -30,6 +30,15 @@ import numpy as np
 from .errors import InputError
 
 
+def regular_file(path) -> Path:
+    """``path``, refused (InputError) when it exists but is not a regular file: a FIFO
+    or a character device would block the read for ever, a folder cannot be read."""
+    path = Path(path)
+    if path.exists() and not path.is_file():
+        raise InputError(f"{path}: not a regular file")
+    return path
+
+
 def is_number(s: str) -> bool:
     try:
         float(s)
@@ -51,7 +60,7 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        text = regular_file(path).read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -145,9 +154,10 @@ def _common_width(path, rows, lines) -> int:
 
 
 def first_row(path) -> list[str]:
-    """The fields of the first non-comment line of a table (empty list if none)."""
+    """The fields of the first non-comment line of a table (empty list if none or
+    unreadable); a FIFO or a folder is refused (:func:`regular_file`)."""
     try:
-        for raw in Path(path).read_text(encoding="utf-8-sig").splitlines():
+        for raw in regular_file(path).read_text(encoding="utf-8-sig").splitlines():
             line = raw.split("#", 1)[0].strip()
             if line:
                 return [f.strip() for f in line.split(",")]

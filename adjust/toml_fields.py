@@ -7,16 +7,15 @@ import tomllib
 from pathlib import Path
 
 from .errors import InputError
+from .tables import regular_file
 
 
 def load_toml(path) -> dict:
     """Parse a TOML file; a missing, special (a FIFO would block for ever, a folder) or
     malformed file is one InputError line."""
     path = Path(path)
-    if path.exists() and not path.is_file():
-        raise InputError(f"{path}: not a regular file")
     try:
-        return tomllib.loads(path.read_bytes().decode("utf-8"))
+        return tomllib.loads(regular_file(path).read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
     except OSError as exc:
@@ -37,8 +36,9 @@ class TomlFields:
         raise InputError(f"{self.path}: {where}: {what}")
 
     def existing_file(self, name: str, where: str) -> Path:
-        """The file ``name`` (relative to the TOML file) given at ``where``; it must exist."""
+        """The file ``name`` (relative to the TOML file) given at ``where``; it must exist
+        and be a regular file (a FIFO would block the read)."""
         p = (self.path.parent / name).resolve()
         if not p.is_file():
-            self.fail(where, f"file not found: {name}")
+            self.fail(where, f"{'not a regular file' if p.exists() else 'file not found'}: {name}")
         return p

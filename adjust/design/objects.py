@@ -56,6 +56,9 @@ def frame(length: float = 50.0, depth: float = 10.0, height: float = 40.0, bays:
 
 
 def from_file(path: Path, where: str) -> trimesh.Trimesh:
+    """A mesh file read by trimesh; only a regular file is opened (a FIFO would block)."""
+    if Path(path).exists() and not Path(path).is_file():
+        raise InputError(f"{where}: {path}: not a regular file")
     try:
         m = trimesh.load(path, force="mesh")
     except Exception as exc:  # trimesh raises many kinds for a bad file

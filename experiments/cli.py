@@ -168,6 +168,13 @@ def _argument_problem(args) -> str | None:
     return None
 
 
+def _add_memory_limit(p) -> None:
+    """``--memory-limit GB``: the memory a run may plan to use (``adjust.size_limits``)."""
+    p.add_argument("--memory-limit", type=float, metavar="GB",
+                   help="refuse a run whose estimated memory exceeds GB gigabytes (default: the environment "
+                        "variable KEMBLA_MEMORY_LIMIT_GB, else half the physical memory)")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="kembla",
@@ -229,6 +236,8 @@ def main(argv=None) -> int:
         p.add_argument("--workers", type=int, metavar="N", help="workers of the local cluster (default: one per core)")
         p.add_argument("--quiet", action="store_true", help="no progress on stderr (results, warnings and failures are still printed)")
         p.set_defaults(func=_study)
+    for p in sub.choices.values():
+        _add_memory_limit(p)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
@@ -239,6 +248,8 @@ def main(argv=None) -> int:
         return 2
     from kembla.adjust.errors import AdjustmentError, InputError
     try:
+        from kembla.adjust.size_limits import set_memory_limit_gb
+        set_memory_limit_gb(args.memory_limit)  # on every run: an earlier in-process run's limit must not linger
         return _run_staged(args)
     except (InputError, AdjustmentError) as exc:
         print(f"kembla {args.command}: error: {exc}", file=sys.stderr)

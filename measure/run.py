@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from kembla.adjust import size_limits
 from kembla.adjust.errors import InputError
 from kembla.adjust.schema import validate
-from kembla.adjust.tables import atomic_write_json, atomic_write_text, format_csv, read_table
+from kembla.adjust.tables import atomic_write_json, atomic_write_text, format_csv, read_table, regular_file
 from kembla.adjust.toml_fields import TomlFields, load_toml
 
 from .background import NoiseModel
@@ -50,7 +51,7 @@ def _approximations(f: TomlFields, ident: IdentificationTable) -> dict:
             return out
         folder = (f.path.parent / ident.truth).resolve()
         try:
-            cams = json.loads((folder / "truth" / "cameras.json").read_text())
+            cams = json.loads(regular_file(folder / "truth" / "cameras.json").read_text())
         except (OSError, ValueError) as exc:
             f.fail("[identification] field 'truth'", f"cannot read {folder}/truth/cameras.json: {exc}")
         xyz = t.xyz
@@ -213,6 +214,7 @@ def measure_image(img: np.ndarray, ap: Approximation, image_id: str, o: MeasureO
         sig, peak, bg, nz = (np.full(len(need), np.nan) for _ in range(4))
         for q in np.unique(cls):  # a loop over window-size classes
             sel = np.flatnonzero(cls == q)
+            check_window_sizes(where, image_id, len(sel), 2 * int(classes[q]))
             with np.errstate(invalid="ignore", divide="ignore"):
                 cq = measure_centres(img, blobs.centre[sel], int(classes[q]), o.estimator, pol, o.noise,
                                      o.background_for(pol))
@@ -284,6 +286,26 @@ def _nothing_measured(ipath, img, image_summary: dict) -> str | None:
             f"orientation and [identification]")
 
 
+def check_image_sizes(path, images: list, approx: dict, coded) -> None:
+    """Refuse, before any image is read, a measurement whose largest image (by the
+    camera it is checked against) would exceed the memory limit (``adjust.size_limits``)."""
+    cams = [(image_id, next(iter(coded.cameras.values())).camera if coded is not None else approx[image_id].camera)
+            for image_id, _ in images if coded is not None or image_id in approx]
+    if not cams:
+        return
+    image_id, cam = max(cams, key=lambda ic: ic[1].width_px * ic[1].height_px)
+    size_limits.check_size(size_limits.measure_image_bytes(cam.width_px, cam.height_px),
+                           f"image '{image_id}': camera '{cam.id}' of {cam.width_px} x {cam.height_px} px", str(path))
+
+
+def check_window_sizes(where: str, image_id: str, n_windows: int, window_px: int) -> None:
+    """Refuse centring ``n_windows`` detection windows at once when they would exceed the
+    memory limit (a noise image with a million blobs)."""
+    size_limits.check_size(size_limits.measure_windows_bytes(n_windows, window_px),
+                           f"image '{image_id}': {n_windows} detection windows of {window_px} x {window_px} px "
+                           f"(check [detection])", where)
+
+
 def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int:
     """Measure every image; returns the number of images that could not be measured."""
     path = Path(path)
@@ -294,6 +316,7 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
     approx = _approximations(f, doc.identification)
     rows, summary, failures = [], {}, 0
     coded = approx.get("__coded__")
+    check_image_sizes(path, images, approx, coded)
     for k, (image_id, ipath) in enumerate(images):  # a loop over images
         ap = approx.get(image_id)
         try:

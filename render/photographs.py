@@ -108,6 +108,7 @@ class RenderPlan:
         big = max((float(np.nanmax(np.where(vis.visible[j], tr[2][:, 0], np.nan))) for j, tr in enumerate(truths)
                    if vis.visible[j].any()), default=4.0)
         size = int(8 * np.ceil((2 * (big + settings.window_margin_px + 3 * settings.psf_sigma_px) + 2) / 8))
+        check_render_size(study_path, design, settings, cams, vis, size)
         return cls(design, settings, cams, R, X0, vis, truths, size)
 
     @property
@@ -133,6 +134,24 @@ class RenderPlan:
         v = vignetting_map(self.cams[j], self.settings.vignetting, self.settings.natural_vignetting)
         r = np.asarray(radiance, dtype=np.float64)
         return r if v is None else r * v
+
+
+def check_render_size(study_path, design, settings: RenderSettings, cams: list, vis, size: int,
+                      max_tiles: int = 1024) -> None:
+    """Refuse a render whose largest image (its full-frame arrays and the film of up to
+    ``max_tiles`` crop windows of ``size`` px at once, ``render.renderer``) and scene
+    (the target layout and the meshes) would exceed the memory limit
+    (``adjust.size_limits``), before anything is rendered or written."""
+    from kembla.adjust import size_limits
+    j = int(np.argmax([c.width_px * c.height_px for c in cams]))
+    cam = cams[j]
+    crop = settings.crop and not design.markers
+    windows = min(int(vis.visible.sum(axis=1).max()), max_tiles) * size * size if crop else 0
+    faces = len(design.object_mesh.faces) + sum(len(m.faces) for m in design.obstructions)
+    scene = size_limits.targets_bytes(len(design.targets.ids)) + size_limits.BYTES_PER_TARGET * faces
+    size_limits.check_size({"each image": size_limits.render_image_bytes(cam.width_px, cam.height_px, windows),
+                            "the scene": scene},
+                           f"camera '{cam.id}' of {cam.width_px} x {cam.height_px} px", str(study_path))
 
 
 def render_seed(seed: int, image: int, draw: int | None = None) -> int:

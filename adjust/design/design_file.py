@@ -14,6 +14,7 @@ import numpy as np
 import trimesh
 
 from ..camera import IO_NAMES
+from .. import size_limits
 from ..errors import InputError
 from ..schema import validate
 from ..tables import read_table
@@ -21,8 +22,8 @@ from ..toml_fields import TomlFields, load_toml
 from . import objects, stations as st_gen
 from .catalogue import CATALOGUE, CatalogueCamera, digital_camera
 from .design_schema import CameraTable, DesignFile, RingTable
-from .intersect import points_inside
-from .targets import Targets, cube_array, grid_targets, random_targets, spread_subset
+from .intersect import SIGHT_LINE_CHUNK, points_inside
+from .targets import Targets, cube_array, grid_target_count, grid_targets, random_targets, spread_subset
 
 
 @dataclass
@@ -69,7 +70,7 @@ def load_design(path) -> Design:
     mesh = objects.build(doc.object.as_dict(), f"{path}: [object]", path.parent)
     obstructions = [objects.build(o.as_dict(), f"{path}: [[obstruction]] #{k + 1}", path.parent)
                     for k, o in enumerate(doc.obstruction)]
-    targets = design_targets(ctx, doc, mesh)
+    targets = design_targets(ctx, doc, mesh, cameras, len(mesh.faces) + sum(len(o.faces) for o in obstructions))
     stations = hand_made_stations(ctx, doc, cameras, targets.xyz)
     stations_outside(ctx, stations, [mesh] + obstructions, targets.xyz)
     index = {t: k for k, t in enumerate(targets.ids)}
@@ -101,17 +102,18 @@ def design_camera(t: CameraTable) -> CatalogueCamera:
     return replace(cam, camera=replace(cam.camera, id=t.camera_id, **io))
 
 
-MAX_TARGETS = 1_000_000  # far beyond any network: a larger grid is a mistake in its spacing
-
-
-def design_targets(ctx: TomlFields, doc: DesignFile, mesh: trimesh.Trimesh) -> Targets:
+def design_targets(ctx: TomlFields, doc: DesignFile, mesh: trimesh.Trimesh, cameras: dict,
+                   n_triangles: int = 0) -> Targets:
     """The targets of ``[targets]``: a grid on the faces, Marshall's cube array, random
-    points on the surface, or a file of id, X, Y, Z, nx, ny, nz."""
+    points on the surface, or a file of id, X, Y, Z, nx, ny, nz. Their number is known
+    (or estimated from the face areas) before they are made, and a design whose targets
+    x stations would not fit in memory is refused first (:func:`check_design_size`)."""
     tt = doc.targets
     if tt.layout == "file":
         f = (ctx.path.parent / tt.file).resolve()
         tab = read_table(f, [("id", "id"), ("X", "float"), ("Y", "float"), ("Z", "float"),
                              ("nx", "float"), ("ny", "float"), ("nz", "float")])
+        check_design_size(ctx, doc, mesh, cameras, len(tab["id"]), n_triangles, f"[targets] file '{tt.file}'")
         xyz = np.stack([tab["X"], tab["Y"], tab["Z"]], 1)
         nrm = np.stack([tab["nx"], tab["ny"], tab["nz"]], 1)
         lens = np.linalg.norm(nrm, axis=1)
@@ -119,19 +121,49 @@ def design_targets(ctx: TomlFields, doc: DesignFile, mesh: trimesh.Trimesh) -> T
             raise InputError(f"{f}: fields 'nx, ny, nz': a target normal is zero")
         return Targets(list(tab["id"]), xyz, nrm / lens[:, None], tt.diameter)
     if tt.layout == "grid":
-        per_face = (float(np.ptp(mesh.vertices, axis=0).max()) / tt.spacing + 1) ** 2
-        if per_face > MAX_TARGETS:
-            ctx.fail("[targets] field 'spacing'", f"a grid this fine gives up to {per_face:.3g} targets per face "
-                                                  f"(at most {MAX_TARGETS}), got {tt.spacing!r}")
+        max_angle = 30.0 if tt.max_angle_deg is None else tt.max_angle_deg
+        check_design_size(ctx, doc, mesh, cameras, grid_target_count(mesh, tt.spacing, tt.facing, max_angle),
+                          n_triangles, f"[targets] spacing = {tt.spacing!r} {doc.design.units}")
         xyz, nrm = grid_targets(mesh, tt.spacing, tt.diameter if tt.margin is None else tt.margin, tt.facing,
-                                30.0 if tt.max_angle_deg is None else tt.max_angle_deg)
+                                max_angle)
     elif tt.layout == "cube_array":
         xyz, nrm = cube_array(tt.size, tt.centre or [0.0, 0.0, 0.0], tt.with_centre is not False)
+        check_design_size(ctx, doc, mesh, cameras, len(xyz), n_triangles, "[targets] layout = 'cube_array'")
     else:
+        check_design_size(ctx, doc, mesh, cameras, tt.count, n_triangles, f"[targets] count = {tt.count}")
         xyz, nrm = random_targets(mesh, tt.count, doc.design.seed)
     if len(xyz) == 0:
         ctx.fail("[targets]", "the layout gives no targets (spacing larger than the faces?)")
     return Targets([str(i + 1) for i in range(len(xyz))], xyz, nrm, tt.diameter)
+
+
+def planned_station_count(doc: DesignFile, cameras: dict, mesh: trimesh.Trimesh) -> int:
+    """How many stations ``[[ring]]``, ``[[normal]]``, ``[aerial]`` and ``[[station]]``
+    make, counted before they are made (an aerial block over the object's extent: the
+    targets lie on it, so theirs is no larger)."""
+    n = sum(r.n for r in doc.ring) + sum(r.n for r in doc.normal) + len(doc.station)
+    if doc.aerial is not None:
+        a = doc.aerial
+        cam = cameras[a.camera or next(iter(cameras))].camera
+        fw, fh = cam.format_mm
+        ext = np.ptp(mesh.vertices, axis=0)
+        H = a.flying_height
+        nx, ny, _, _ = st_gen.aerial_grid(a.ground_size or [float(ext[0]), float(ext[1])],
+                                          (fw * H / cam.c, fh * H / cam.c), a.overlap, a.sidelap)
+        n += nx * ny
+    return n
+
+
+def check_design_size(ctx: TomlFields, doc: DesignFile, mesh: trimesh.Trimesh, cameras: dict, n_targets: float,
+                      n_triangles: int, source: str) -> None:
+    """Refuse a design whose targets or visibility (targets x stations) would exceed
+    the memory limit (``adjust.size_limits``), before any of it is allocated. (The
+    pre-analysis checks its adjustment once it knows which targets are seen.)"""
+    n_st = planned_station_count(doc, cameras, mesh)
+    vis = size_limits.visibility_bytes(n_st, n_targets, n_triangles, SIGHT_LINE_CHUNK)
+    size_limits.check_size({"the targets": size_limits.targets_bytes(n_targets), "visibility": vis},
+                           f"{source} gives {size_limits.format_count(n_targets)} targets x {n_st} stations",
+                           str(ctx.path))
 
 
 def ring_stations(r: RingTable, centre, default_camera: str, label: str) -> list:

@@ -5,6 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
+#: segment x triangle tests made at once: each takes about 140 bytes of temporaries, so
+#: a chunk is 70 MB, large enough for vectorised work, small beside the arrays of a big
+#: design's visibility (``adjust.size_limits``)
+SIGHT_LINE_CHUNK = 500_000
+
 
 def crossings(origins: np.ndarray, ends: np.ndarray, triangles: np.ndarray, eps: float = 0.0) -> np.ndarray:
     """(k, t) bool: does segment origin→end (k, 3) cross triangle (t, 3, 3) strictly
@@ -28,7 +33,7 @@ def crossings(origins: np.ndarray, ends: np.ndarray, triangles: np.ndarray, eps:
 
 
 def segments_hit(origins: np.ndarray, ends: np.ndarray, triangles: np.ndarray,
-                 eps: float = 1e-9, chunk: int = 2_000_000) -> np.ndarray:
+                 eps: float = 1e-9, chunk: int = SIGHT_LINE_CHUNK) -> np.ndarray:
     """For segments origin→end (k, 3) and triangles (t, 3, 3): does each segment cross
     any triangle strictly between its ends? Returns (k,) bool."""
     k, t = len(origins), len(triangles)
@@ -41,7 +46,7 @@ def segments_hit(origins: np.ndarray, ends: np.ndarray, triangles: np.ndarray,
     return hit
 
 
-def points_inside(points: np.ndarray, triangles: np.ndarray, far: float, chunk: int = 2_000_000) -> np.ndarray:
+def points_inside(points: np.ndarray, triangles: np.ndarray, far: float, chunk: int = SIGHT_LINE_CHUNK) -> np.ndarray:
     """Point-in-mesh by ray parity along a fixed, slightly skewed direction (closed
     meshes). ``far``: a length beyond the mesh."""
     direction = np.array([0.577215, 0.604823, 0.548814])

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import size_limits
 from ..bundle import SolverOptions
 from ..covariance import Cofactors
 from ..errors import InputError
@@ -100,6 +101,11 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
     if len(keep) < 4:
         raise InputError(f"{design.path}: no target is visible in two images (only {len(keep)} are): "
                          f"check stations, camera and visibility limits")
+    n_obs = int(vis.visible[:, keep].sum())  # the adjustment's size, known before it is built
+    n1 = size_limits.camera_unknowns(len(stations), len(design.cameras))
+    size_limits.check_size(size_limits.adjustment_bytes(n_obs, n1, len(keep)),
+                           f"the pre-analysis of {n_obs} observations of {len(keep)} targets in {len(stations)} images",
+                           str(design.path))
     observations, truth = simulated_observations(design, stations, vis, keep, rng)
     datum = datum or design.datum
     built = design_network(design, observations, stations=stations, datum=datum)

@@ -76,16 +76,23 @@ def normal_strip(n: int, base_distance_ratio: float, distance: float, centre, ax
     return out
 
 
-def aerial_block(centre, flying_height: float, ground_size, footprint, overlap: float = 0.6,
-                 sidelap: float = 0.2, kappa_deg=(), camera: str = "", label: str = "strip") -> list[Station]:
-    """Vertical photographs over ``ground_size`` (length along X, width along Y) at
-    ``flying_height`` above ``centre``; ``footprint`` the ground coverage of one photo
-    (along, across); base = along·(1 - overlap), strip spacing = across·(1 - sidelap)."""
+def aerial_grid(ground_size, footprint, overlap: float = 0.6, sidelap: float = 0.2) -> tuple[int, int, float, float]:
+    """Photographs along (nx) and strips across (ny) of an aerial block, the base and the
+    strip spacing (:func:`aerial_block`)."""
     L, W = ground_size
     base = footprint[0] * (1 - overlap)
     spacing = footprint[1] * (1 - sidelap)
     nx = max(2, int(np.ceil(L / base)) + 1)
     ny = max(1, int(np.ceil(max(W - footprint[1], 0) / spacing)) + 1)
+    return nx, ny, base, spacing
+
+
+def aerial_block(centre, flying_height: float, ground_size, footprint, overlap: float = 0.6,
+                 sidelap: float = 0.2, kappa_deg=(), camera: str = "", label: str = "strip") -> list[Station]:
+    """Vertical photographs over ``ground_size`` (length along X, width along Y) at
+    ``flying_height`` above ``centre``; ``footprint`` the ground coverage of one photo
+    (along, across); base = along·(1 - overlap), strip spacing = across·(1 - sidelap)."""
+    nx, ny, base, spacing = aerial_grid(ground_size, footprint, overlap, sidelap)
     out = []
     for j in range(ny):
         for i in range(nx):

@@ -32,19 +32,35 @@ def _facets(mesh: trimesh.Trimesh):
     return groups, normals
 
 
+def _facing_facets(mesh: trimesh.Trimesh, facing: list | None, max_angle_deg: float):
+    """The facets (and their normals) whose normal is within ``max_angle_deg`` of one of
+    ``facing`` (all when None)."""
+    groups, normals = _facets(mesh)
+    if facing is None:
+        return groups, normals
+    dirs = np.asarray(facing, float).reshape(-1, 3)
+    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    keep = np.any(normals @ dirs.T >= np.cos(np.radians(max_angle_deg)), axis=1)
+    return [g for g, k in zip(groups, keep) if k], normals[keep]
+
+
+def grid_target_count(mesh: trimesh.Trimesh, spacing: float, facing: list | None = None,
+                      max_angle_deg: float = 30.0) -> float:
+    """About how many targets :func:`grid_targets` makes, from the facet areas alone
+    (nothing of the grid is allocated): (sqrt(A) / spacing + 1)^2 per facet of area A,
+    which is exact for a square facet without margin and an upper bound with one."""
+    groups, _ = _facing_facets(mesh, facing, max_angle_deg)
+    area = np.array([mesh.area_faces[g].sum() for g in groups])  # a loop over faces of the object
+    return float(np.sum((np.sqrt(area) / spacing + 1.0) ** 2))
+
+
 def grid_targets(mesh: trimesh.Trimesh, spacing: float, margin: float,
                  facing: list | None = None, max_angle_deg: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
     """Grid points with ``spacing`` on every facet (kept ``margin`` inside its edges),
     on facets whose normal is within ``max_angle_deg`` of one of ``facing`` (all when None)."""
-    groups, normals = _facets(mesh)
+    groups, normals = _facing_facets(mesh, facing, max_angle_deg)
     pts, nrm = [], []
-    dirs = None if facing is None else np.asarray(facing, float).reshape(-1, 3)
-    if dirs is not None:
-        dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
-    cos_lim = np.cos(np.radians(max_angle_deg))
     for g, n in zip(groups, normals):  # a loop over faces of the object
-        if dirs is not None and not np.any(dirs @ n >= cos_lim):
-            continue
         tri = mesh.triangles[g]  # (k, 3, 3)
         a = np.cross(n, [0.0, 0.0, 1.0])
         if np.linalg.norm(a) < 1e-6:

@@ -70,8 +70,8 @@ def _zero_limit(d):
 
 CASES = [
     Case("`spacing = 1e-4` on a 1 m cube (used all 24 GiB and was killed)", "design", _spacing,
-         "kembla design: error: d.toml: [targets] spacing = 0.0001 m gives 5.0e8 targets x 8 stations "
-         "(about 75 GB for the targets and 680 GB for visibility); the limit is 12 GB "
+         "kembla design: error: d.toml: [targets] spacing = 0.0001 m gives 4.8e8 targets x 8 stations "
+         "(about 71 GB for the targets and 648 GB for visibility); the limit is 12 GB "
          "(--memory-limit or KEMBLA_MEMORY_LIMIT_GB)"),
     Case("a camera of 1e5 x 1e5 px (crashed, leaving a half-written cache/scene)", "render", _render_huge,
          "kembla render: error: s.toml: camera 'huge' of 100000 x 100000 px (about 1.0 TB for each image and "
@@ -87,8 +87,8 @@ CASES = [
          "kembla adjust: error: project.toml: the adjustment of 2074 observations of 100 points in 21 images "
          "(about 6.7 MB); the limit is 1.0 MB (--memory-limit or KEMBLA_MEMORY_LIMIT_GB)"),
     Case("`--memory-limit 0.001` (1 MB) for the demo design", "design", _tiny_limit("design"),
-         "kembla design: error: s.toml: [targets] spacing = 0.15 m gives 294 targets x 8 stations (about 44 kB "
-         "for the targets and 4.3 MB for visibility); the limit is 1.0 MB (--memory-limit or KEMBLA_MEMORY_LIMIT_GB)"),
+         "kembla design: error: s.toml: [targets] spacing = 0.15 m gives 245 targets x 8 stations (about 37 kB "
+         "for the targets and 3.6 MB for visibility); the limit is 1.0 MB (--memory-limit or KEMBLA_MEMORY_LIMIT_GB)"),
     Case("`--memory-limit 0`", "design", _zero_limit,
          "kembla design: error: --memory-limit must be a positive number of GB, got 0.0"),
 ]

@@ -77,8 +77,8 @@ def test_a_target_spacing_of_a_tenth_of_a_millimetre_is_refused_in_well_under_a_
     took = time.perf_counter() - t0
     assert rc == 2 and took < 0.5, took
     (line,) = _error_lines(capsys, "design")
-    # five 1 m faces at 0.1 mm: 5 (1 / 1e-4 + 1)^2 targets, seen from the ring's 8 stations
-    assert f"gives {5 * (1 / 1e-4 + 1) ** 2:.1e}".replace("e+0", "e") + " targets x 8 stations" in line
+    # five 1 m faces less the 12 mm margin, at 0.1 mm: 5 x 9761^2 targets, seen from the ring's 8 stations
+    assert "gives 4.8e8 targets x 8 stations" in line and 5 * 9761 ** 2 == pytest.approx(4.8e8, rel=0.01)
     assert line.endswith("the limit is 12 GB (--memory-limit or KEMBLA_MEMORY_LIMIT_GB)")
     _nothing_left(tmp_path)
 
@@ -176,15 +176,19 @@ def test_too_many_detection_windows_are_refused_before_they_are_cut(rng):
 
 # -- the estimates against real peaks ---------------------------------------------------
 def test_the_grid_estimate_bounds_the_targets_made():
+    import trimesh
     from kembla.adjust.design import objects
     from kembla.adjust.design.targets import grid_target_count, grid_targets
     mesh = objects.build({"shape": "box", "extents": [1.0, 1.0, 1.0], "centre": [0, 0, 0.5]}, "t", ROOT)
     for spacing in (0.3, 0.1, 0.02):
         made = len(grid_targets(mesh, spacing, 0.012)[0])
-        est = grid_target_count(mesh, spacing)
-        # six faces of (1 / s + 1)^2 at most; the margin makes it a little less
-        assert est == pytest.approx(6 * (1 / spacing + 1) ** 2)
-        assert made <= est <= 2 * made
+        est = grid_target_count(mesh, spacing, 0.012)
+        # six square faces, 1 m less the margins: (floor(0.976 / s) + 1)^2 grid points each
+        assert est == 6 * (np.floor(0.976 / spacing) + 1) ** 2 == made
+    # a triangle holds about half the grid points of its bounding square
+    tri = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+    made = len(grid_targets(tri, 0.01, 0.0)[0])
+    assert made <= grid_target_count(tri, 0.01, 0.0) <= 2.1 * made
 
 
 def _peak(fn, *args, **kw):

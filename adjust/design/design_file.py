@@ -122,10 +122,10 @@ def design_targets(ctx: TomlFields, doc: DesignFile, mesh: trimesh.Trimesh, came
         return Targets(list(tab["id"]), xyz, nrm / lens[:, None], tt.diameter)
     if tt.layout == "grid":
         max_angle = 30.0 if tt.max_angle_deg is None else tt.max_angle_deg
-        check_design_size(ctx, doc, mesh, cameras, grid_target_count(mesh, tt.spacing, tt.facing, max_angle),
+        margin = tt.diameter if tt.margin is None else tt.margin
+        check_design_size(ctx, doc, mesh, cameras, grid_target_count(mesh, tt.spacing, margin, tt.facing, max_angle),
                           n_triangles, f"[targets] spacing = {tt.spacing!r} {doc.design.units}")
-        xyz, nrm = grid_targets(mesh, tt.spacing, tt.diameter if tt.margin is None else tt.margin, tt.facing,
-                                max_angle)
+        xyz, nrm = grid_targets(mesh, tt.spacing, margin, tt.facing, max_angle)
     elif tt.layout == "cube_array":
         xyz, nrm = cube_array(tt.size, tt.centre or [0.0, 0.0, 0.0], tt.with_centre is not False)
         check_design_size(ctx, doc, mesh, cameras, len(xyz), n_triangles, "[targets] layout = 'cube_array'")

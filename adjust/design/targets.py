@@ -44,14 +44,34 @@ def _facing_facets(mesh: trimesh.Trimesh, facing: list | None, max_angle_deg: fl
     return [g for g, k in zip(groups, keep) if k], normals[keep]
 
 
-def grid_target_count(mesh: trimesh.Trimesh, spacing: float, facing: list | None = None,
+def _facet_grid(tri: np.ndarray, n: np.ndarray, spacing: float, margin: float):
+    """The plane frame of one facet (its triangles ``tri`` (k, 3, 3), normal ``n``): origin
+    o, axes e1, e2, the triangles in (u, v), and the grid's first point and size nu x nv
+    (0 x 0 when the margin leaves nothing)."""
+    a = np.cross(n, [0.0, 0.0, 1.0])
+    if np.linalg.norm(a) < 1e-6:
+        a = np.cross(n, [0.0, 1.0, 0.0])
+    e1 = a / np.linalg.norm(a)
+    e2 = np.cross(n, e1)
+    o = tri[0, 0]
+    uv = np.stack([(tri - o) @ e1, (tri - o) @ e2], axis=-1)  # (k, 3, 2)
+    lo, hi = uv.reshape(-1, 2).min(0) + margin, uv.reshape(-1, 2).max(0) - margin
+    if np.any(hi < lo):
+        return o, e1, e2, uv, lo, 0, 0
+    nu = int(np.floor((hi[0] - lo[0]) / spacing)) + 1
+    nv = int(np.floor((hi[1] - lo[1]) / spacing)) + 1
+    start = lo + 0.5 * ((hi - lo) - (np.array([nu, nv]) - 1) * spacing)
+    return o, e1, e2, uv, start, nu, nv
+
+
+def grid_target_count(mesh: trimesh.Trimesh, spacing: float, margin: float, facing: list | None = None,
                       max_angle_deg: float = 30.0) -> float:
-    """About how many targets :func:`grid_targets` makes, from the facet areas alone
-    (nothing of the grid is allocated): (sqrt(A) / spacing + 1)^2 per facet of area A,
-    which is exact for a square facet without margin and an upper bound with one."""
-    groups, _ = _facing_facets(mesh, facing, max_angle_deg)
-    area = np.array([mesh.area_faces[g].sum() for g in groups])  # a loop over faces of the object
-    return float(np.sum((np.sqrt(area) / spacing + 1.0) ** 2))
+    """How many grid points :func:`grid_targets` lays out, nu x nv per facet, counted
+    without allocating them: the targets it makes (those inside the facet's triangles)
+    are at most this many, as many for a rectangular facet."""
+    groups, normals = _facing_facets(mesh, facing, max_angle_deg)
+    sizes = [_facet_grid(mesh.triangles[g], n, spacing, margin)[5:] for g, n in zip(groups, normals)]
+    return float(sum(float(nu) * float(nv) for nu, nv in sizes))  # a loop over faces of the object
 
 
 def grid_targets(mesh: trimesh.Trimesh, spacing: float, margin: float,
@@ -61,21 +81,11 @@ def grid_targets(mesh: trimesh.Trimesh, spacing: float, margin: float,
     groups, normals = _facing_facets(mesh, facing, max_angle_deg)
     pts, nrm = [], []
     for g, n in zip(groups, normals):  # a loop over faces of the object
-        tri = mesh.triangles[g]  # (k, 3, 3)
-        a = np.cross(n, [0.0, 0.0, 1.0])
-        if np.linalg.norm(a) < 1e-6:
-            a = np.cross(n, [0.0, 1.0, 0.0])
-        e1 = a / np.linalg.norm(a)
-        e2 = np.cross(n, e1)
-        o = tri[0, 0]
-        uv = np.stack([(tri - o) @ e1, (tri - o) @ e2], axis=-1)  # (k, 3, 2)
-        lo, hi = uv.reshape(-1, 2).min(0) + margin, uv.reshape(-1, 2).max(0) - margin
-        if np.any(hi < lo):
+        o, e1, e2, uv, start, nu, nv = _facet_grid(mesh.triangles[g], n, spacing, margin)
+        if nu == 0:
             continue
-        nu = int(np.floor((hi[0] - lo[0]) / spacing)) + 1
-        nv = int(np.floor((hi[1] - lo[1]) / spacing)) + 1
-        su = lo[0] + 0.5 * ((hi[0] - lo[0]) - (nu - 1) * spacing) + spacing * np.arange(nu)
-        sv = lo[1] + 0.5 * ((hi[1] - lo[1]) - (nv - 1) * spacing) + spacing * np.arange(nv)
+        su = start[0] + spacing * np.arange(nu)
+        sv = start[1] + spacing * np.arange(nv)
         P = np.stack(np.meshgrid(su, sv), -1).reshape(-1, 2)
         inside = np.zeros(len(P), bool)
         for t in uv:  # triangles of this face: barycentric test vectorised over points

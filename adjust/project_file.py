@@ -23,6 +23,7 @@ from .network import FIXED, FREE, WEIGHTED, CameraSetup, Network, State
 from .project_schema import CameraTable, ProjectFile
 from .rotation import rotation_from_atk, rotation_from_opk
 from .schema import validate
+from .size_limits import check_network_size
 from .tables import first_row, is_number, read_table
 from .toml_fields import TomlFields, load_toml
 
@@ -103,6 +104,7 @@ def load_project(path) -> Project:
                   distance_points=np.array(d_pts, dtype=int).reshape(-1, 2),
                   distance_value=np.array(d_val), distance_sigma=np.array(d_sig),
                   residual_space=doc.observations.space)
+    check_network_size(net, str(path))
     joint, pairs = output_points(ctx, doc, seen)
     return Project(path, net, known_xyz, known, initial_eo, datum,
                    SolverOptions(max_iterations=doc.solver.max_iterations, tolerance=doc.solver.tolerance),

@@ -188,7 +188,9 @@ def study_network(ctx: StudyContext, observations: TargetObservations) -> tuple[
 
 def adjust_study(ctx: StudyContext, observations: TargetObservations) -> StudyAdjustment:
     """Step 3: the measured observations adjusted in the design's network."""
+    from kembla.adjust.size_limits import check_network_size
     built, approx = study_network(ctx, observations)
+    check_network_size(built.network, str(ctx.path))
     initial = approximate_values(built.network, approx)
     result = run_adjustment(built.network, initial=initial, datum=built.datum, **adjustment_options(ctx))
     return StudyAdjustment(built, approx, result)

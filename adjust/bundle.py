@@ -39,7 +39,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .auxiliary_observations import apply_attitude_update
-from .datum import DatumSpec, computational_base, helmert_fit, transform_state
+from .datum import DatumSpec, computational_base, held_exterior, helmert_fit, transform_state
 from .network import Network, State
 from .diagnostics import explain_ill_conditioning, explain_singular, precheck
 from .errors import AdjustmentError
@@ -240,7 +240,7 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
         if len(sub) < 3 or spread[1] < 1e-9 * max(spread[0], 1e-300):
             raise AdjustmentError("inner constraints need at least three points not on one line "
                                   f"(datum points: {len(sub)})")
-    fixed_eo = computational_base(net, initial, scale_defined) if free else None
+    fixed_eo = computational_base(net, initial, scale_defined) if free else held_exterior(net, initial, datum)
     ix = build_unknown_index(net, fixed_eo)
     precheck(net, initial, ix, free, scale_defined)
     obs_xy, obs_cov = net.observations_mm()

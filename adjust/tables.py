@@ -206,9 +206,11 @@ def atomic_file(path, mode: str = "wb", encoding: str | None = None):
         with os.fdopen(fd, mode, encoding=encoding) as f:
             yield f
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename is None:  # a failed write(2): name the file
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
         raise
 
 

@@ -145,3 +145,33 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
         f.write("half")
         raise RuntimeError("stopped half way")
     assert path.read_text() == "old\n" and [p.name for p in tmp_path.iterdir()] == ["summary.json"]
+
+
+def test_a_full_disk_is_one_line_and_leaves_the_earlier_results_whole(tmp_path, capsys, monkeypatch):
+    """The disk fills up while the tables are written (the second file fails with ENOSPC):
+    one line naming the file, exit status 2, the earlier run's results as they were and
+    no half-written table anywhere."""
+    import errno
+    import kembla.adjust.tables as tables
+    out = tmp_path / "out"
+    assert main(["adjust", str(PROJECT), "--out", str(out), "--quiet"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    opened = []
+    real_fdopen = os.fdopen
+
+    def filling_fdopen(fd, *args, **kwargs):
+        f = real_fdopen(fd, *args, **kwargs)
+        opened.append(f)
+        if len(opened) == 2:
+            def write(data):
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))   # as a write(2) gives it: no file name
+            f.write = write
+        return f
+
+    monkeypatch.setattr(tables.os, "fdopen", filling_fdopen)
+    assert main(["adjust", str(PROJECT), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("kembla adjust: error:") and "No space left on device" in err[0], err
+    assert ".csv: No space left on device" in err[0], err   # the file being written is named
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]   # no staging folder, no temporary file

@@ -258,7 +258,10 @@ def main(argv=None) -> int:
         sys.stderr.close()
         return 0
     except OSError as exc:  # the file system refused: a read-only folder, a full disk, ...
-        where = f"{exc.filename}: " if exc.filename else ""
+        name = str(exc.filename or "")
+        if getattr(args, "shown_out", None):  # the staging folder is the user's --out
+            name = name.replace(args.out, args.shown_out)
+        where = f"{name}: " if name else ""
         print(f"kembla {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -172,6 +172,6 @@ def test_a_full_disk_is_one_line_and_leaves_the_earlier_results_whole(tmp_path, 
     assert main(["adjust", str(PROJECT), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("kembla adjust: error:") and "No space left on device" in err[0], err
-    assert ".csv: No space left on device" in err[0], err   # the file being written is named
+    assert err[0].startswith(f"kembla adjust: error: {out}/") and err[0].endswith(".csv: No space left on device"), err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert [p.name for p in tmp_path.iterdir()] == ["out"]   # no staging folder, no temporary file

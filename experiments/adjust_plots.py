@@ -41,7 +41,7 @@ def draw_residuals(sol, rel=None, rejected=()):
     cam = net.cameras[0].camera
     W, H = cam.width_px, cam.height_px
     k = residual_scale(v, max(W, H))
-    w = np.abs(rel.w).max(axis=1) if rel is not None else np.linalg.norm(sol.lin.image["e"], axis=1)
+    w = rel.statistic().max(axis=1) if rel is not None else np.linalg.norm(sol.lin.image["e"], axis=1)
     fig = _new_figure((8.5, 8.5 * H / W + 0.9))
     ax = fig.add_subplot(1, 1, 1)
     ax.add_patch(Rectangle((0, 0), W, H, fill=False, edgecolor="0.5", linewidth=0.8))

@@ -46,7 +46,7 @@ PROJECT_CASES = [  # (old, new, the line the user sees)
     ('space = "corrected"', 'space = "corected"',
      "kembla adjust: error: project.toml: [observations] field 'space': must be 'image' or 'corrected', got 'corected'"),
     ('type = "control"', 'type = "fixed"',
-     "kembla adjust: error: project.toml: [datum] field 'type': must be 'free', 'minimal' or 'control', got 'fixed'"),
+     "kembla adjust: error: project.toml: [datum] field 'type': must be 'free', 'minimal', 'control' or 'image', got 'fixed'"),
     ('type = "control"', 'type = "control"\npoints = ["1", "2"]',
      "kembla adjust: error: project.toml: [datum] field 'points': inner constraints over points need type 'free', not 'control'"),
     ('type = "control"', 'type = "free"\npoints = ["2", "nope"]',

@@ -212,6 +212,9 @@ def _sigint_for_this_process_only():
     Python's multiprocessing resource tracker, started with the first spawned process,
     unblocks SIGINT in the thread that starts it (``resource_tracker.ensure_running``):
     it is started here first."""
+    if not hasattr(signal, "pthread_sigmask"):  # not POSIX
+        yield
+        return
     from multiprocessing import resource_tracker
     resource_tracker.ensure_running()
     noted = []
@@ -222,8 +225,8 @@ def _sigint_for_this_process_only():
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
-        if main:
-            signal.signal(signal.SIGINT, handler)
+        if main:  # None: a handler set outside Python
+            signal.signal(signal.SIGINT, signal.SIG_DFL if handler is None else handler)
     if noted:
         raise KeyboardInterrupt
 

@@ -18,7 +18,6 @@ renamed), so a killed run leaves no half-written one."""
 
 from __future__ import annotations
 
-import fcntl
 import glob
 import os
 import shutil
@@ -28,6 +27,11 @@ from pathlib import Path
 
 from kembla.adjust.errors import InputError
 from kembla.adjust.tables import new_folder_mode
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: no locks, so no staging folder is ever taken as abandoned
+    fcntl = None
 
 MARKER = ".kembla-output"   # written into every output folder
 LOCK = ".kembla-running"    # locked by the run that writes into a staging folder
@@ -71,10 +75,22 @@ def _merge_caches(src: Path, dst: Path, keep) -> None:
                 _move(src / f, dst / f)
 
 
+def _try_lock(fd: int) -> bool:
+    """Lock the open file ``fd`` unless another process holds it (or the file system
+    cannot lock: some network ones)."""
+    if fcntl is None:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return True
+    except OSError:
+        return False
+
+
 def _lock(stage: Path) -> int:
     """Open and lock the stage's lock file; the descriptor (held for the whole run)."""
     fd = os.open(stage / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
-    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    _try_lock(fd)  # without a lock the folder is never taken for an abandoned one
     return fd
 
 
@@ -95,10 +111,9 @@ def _abandoned_stages(out: Path) -> list[tuple[Path, int]]:
             fd = os.open(stage / LOCK, os.O_RDWR)
         except OSError:
             continue
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        if _try_lock(fd):
             found.append((stage, fd))
-        except OSError:
+        else:
             os.close(fd)  # a run still writing there
     return found
 

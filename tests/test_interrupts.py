@@ -5,7 +5,9 @@ timings, byte for byte that of a run that was never interrupted.
 
 Each run is ``python -m kembla.experiments.cli study`` in a process group of its own, as
 a shell runs a command: Ctrl-C is SIGINT to the whole group (the terminal sends it to
-every process of the foreground group, Dask's workers too), ``kill -9`` SIGKILL to it."""
+every process of the foreground group, Dask's workers too), ``kill -9`` SIGKILL to it.
+The staging folder's rules for caches (experiments.output_folder) are tested on their
+own first, with folders made by hand."""
 
 import os
 import re
@@ -22,8 +24,6 @@ ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "studies" / "cube-render.toml"   # 8 images of 256 x 192 px: about 10 s a run here
 DRAWS = 4
 EARLIER = "earlier run\n"
-
-pytestmark = pytest.mark.slow
 
 
 def _default_sigint():
@@ -70,6 +70,7 @@ def _stage_draws(out: Path) -> list:
     return list(out.parent.glob(f".{out.name}.staging-*/draws/draw-*.npz"))
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_the_draws_stops_cleanly_and_keeps_them(tmp_path, uninterrupted):
     out = tmp_path / "out"
     out.mkdir()  # an earlier run's results, which an interrupted run must leave alone
@@ -104,6 +105,7 @@ def test_ctrl_c_during_the_draws_stops_cleanly_and_keeps_them(tmp_path, uninterr
     assert _without_timings((out / "summary.json").read_bytes()) == _without_timings(uninterrupted[0])
 
 
+@pytest.mark.slow
 def test_kill_9_at_random_moments_loses_nothing(tmp_path, uninterrupted):
     """Three SIGKILLs of the whole process group at times drawn over the run's length
     (rendering, measuring, the cluster's start, the draws, the report), then a rerun to
@@ -128,3 +130,95 @@ def test_kill_9_at_random_moments_loses_nothing(tmp_path, uninterrupted):
     assert _no_leftovers(tmp_path), (where, sorted(p.name for p in tmp_path.iterdir()))
     assert "Traceback" not in rerun.stderr
     print("\n".join(where))
+
+
+# --- the staging folder's caches, with folders made by hand (experiments.output_folder)
+
+KEEP = ("draws", "render/cache")
+
+
+def _write(path: Path, text: str, mtime: float | None = None) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    if mtime is not None:
+        os.utime(path, (mtime, mtime))
+
+
+def _abandoned_stage(out: Path, suffix: str, files: dict) -> Path:
+    """A staging folder as a run killed with kill -9 leaves it: its lock file, unlocked."""
+    from kembla.experiments.output_folder import LOCK
+    stage = out.parent / f".{out.name}.staging-{suffix}"
+    _write(stage / LOCK, "")
+    for rel, (text, mtime) in files.items():
+        _write(stage / rel, text, mtime)
+    return stage
+
+
+def _tree(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): p.read_text() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_a_killed_runs_caches_are_taken_and_its_staging_folder_removed(tmp_path):
+    from kembla.experiments.output_folder import MARKER, staged_output
+    out = tmp_path / "out"
+    _write(out / "summary.json", "earlier\n")
+    _write(out / "draws" / "draw-0000.npz", "earlier 0", mtime=1000)
+    _write(out / "draws" / "draw-0001.npz", "earlier 1", mtime=3000)
+    old = _abandoned_stage(out, "aaaa1111", {"draws/draw-0001.npz": ("killed 1", 2000),   # older: not taken
+                                             "draws/draw-0002.npz": ("killed 2", 2000),
+                                             "draws/.draw-0003.tmp.npz": ("half written", 2000),
+                                             "render/cache/abc.npy": ("render", 2000),
+                                             "report.html": ("not a cache", 2000)})
+    with staged_output(out, KEEP) as stage:
+        assert _tree(stage) == {"draws/draw-0000.npz": "earlier 0", "draws/draw-0001.npz": "earlier 1",
+                                "draws/draw-0002.npz": "killed 2", "render/cache/abc.npy": "render",
+                                ".kembla-running": ""}
+        _write(stage / "summary.json", "new\n")
+    assert not old.exists() and _no_leftovers(tmp_path)
+    assert _tree(out) == {MARKER: (out / MARKER).read_text(), "draws/draw-0000.npz": "earlier 0",
+                          "draws/draw-0001.npz": "earlier 1", "draws/draw-0002.npz": "killed 2",
+                          "render/cache/abc.npy": "render", "summary.json": "new\n"}
+
+
+def test_the_staging_folder_of_a_run_still_going_is_left_alone(tmp_path):
+    import fcntl
+    from kembla.experiments.output_folder import LOCK, staged_output
+    out = tmp_path / "out"
+    live = _abandoned_stage(out, "bbbb2222", {"draws/draw-0005.npz": ("running", None)})
+    with open(live / LOCK) as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)   # as the running process holds it
+        with staged_output(out, KEEP) as stage:
+            assert not (stage / "draws").exists()
+            _write(stage / "summary.json", "new\n")
+    assert _tree(live) == {LOCK: "", "draws/draw-0005.npz": "running"}
+    assert (out / "summary.json").read_text() == "new\n"
+
+
+def test_an_interrupted_run_puts_its_caches_into_out(tmp_path):
+    from kembla.experiments.output_folder import staged_output
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        with staged_output(out, KEEP) as stage:
+            _write(stage / "draws" / "draw-0000.npz", "draw 0")
+            _write(stage / "summary.json", "unfinished\n")
+            raise KeyboardInterrupt
+    assert _tree(out) == {"draws/draw-0000.npz": "draw 0"} and _no_leftovers(tmp_path)
+    with pytest.raises(KeyboardInterrupt):   # nothing cached yet: no folder made
+        with staged_output(tmp_path / "other", KEEP):
+            raise KeyboardInterrupt
+    assert not (tmp_path / "other").exists()
+
+
+def test_a_failed_run_puts_back_the_earlier_caches_and_adds_nothing(tmp_path):
+    from kembla.experiments.output_folder import staged_output
+    out = tmp_path / "out"
+    _write(out / "summary.json", "earlier\n")
+    _write(out / "draws" / "draw-0000.npz", "earlier 0")
+    with pytest.raises(ValueError):
+        with staged_output(out, KEEP) as stage:
+            _write(stage / "draws" / "draw-0001.npz", "draw 1")     # in a cache the earlier run had: kept
+            _write(stage / "render" / "cache" / "abc.npy", "new")   # a cache it had not: dropped
+            raise ValueError("a failure")
+    assert _tree(out) == {"draws/draw-0000.npz": "earlier 0", "draws/draw-0001.npz": "draw 1",
+                          "summary.json": "earlier\n"}
+    assert _no_leftovers(tmp_path)

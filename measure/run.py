@@ -134,12 +134,10 @@ def grey(img: np.ndarray) -> np.ndarray:
 
 def read_image(path: Path, camera) -> np.ndarray:
     """One image as a single channel in its native type, checked against the camera's size."""
-    import cv2
+    from .image_file import decode_image
     if not Path(path).is_file():  # a folder called x.png, a FIFO, a missing file
         raise InputError(f"{path}: {'not a regular file' if Path(path).exists() else 'file not found'}")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise InputError(f"{path}: cannot read the image")
+    img = decode_image(path)  # what the codec says about a damaged file is in the error, not on the terminal
     if img.size == 0:
         raise InputError(f"{path}: the image is empty")
     img = grey(img)

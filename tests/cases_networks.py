@@ -32,3 +32,13 @@ CASES = [
          _coplanar_without_kappa, 'kembla adjust: error: not converged in 30 iterations: the network is ill-conditioned: correlations rx of image I4 and Z0 of image I4 (+100.00 %); rx of image I3 and Z0 of image I3 (+100.00 %); rx of image I5 and Z0 of image I5 (+100.00 %); yp of camera cam and rx of image I4 (-100.00 %); the points are (nearly) coplanar: a self-calibration needs strongly convergent images rotated about their axes (kappa) to separate the interior orientation from the exterior'),
     Case("a render in which no target is visible", "render", _nothing_visible, 'kembla render: error: s.toml: no target is visible in any image (back-facing 180, too small 180): check the stations, the camera and [visibility]'),
 ]
+
+
+def _wrong_column_names(d):
+    p = write_project(d / "p", ring(), np.random.default_rng(2).uniform(-0.5, 0.5, (30, 3)), [])
+    obs = p.parent / "obs.csv"
+    obs.write_text(obs.read_text().replace("image, point, x_px", "img, pt, x_px", 1))
+    return ["adjust", str(p.relative_to(d)), "--out", "out"]
+
+
+CASES.append(Case("wrong column names in the header of an observation table", "adjust", _wrong_column_names, "kembla adjust: error: p/obs.csv:1: header has no column 'image' (found: img, pt, x_px, y_px, sigma_px)"))

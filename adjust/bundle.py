@@ -7,7 +7,9 @@ back-substitutes the points.
 
 Step control: a full Gauss-Newton step is tried first; if it does not lower v'Pv the
 step is recomputed with Marquardt damping λ·diag(N) (λ from 1e-4, ×10 per rejection,
-÷10 after each accepted step, dropping to 0 below 1e-8).
+÷10 after each accepted step, dropping to 0 below 1e-8). A trial step is judged by its
+residuals alone (``adjust.normals.evaluate_residuals``); the Jacobians and normal
+equations are formed only at an accepted step, from those same residuals.
 
 Convergence: the iteration stops when the unknowns have settled to within
 ``tolerance`` of their standard deviations. The size of a step is measured as
@@ -39,12 +41,13 @@ import numpy as np
 import scipy.linalg as sla
 
 from .auxiliary_observations import apply_attitude_update
+from .blas_threads import blas_threads
 from .datum import DatumSpec, computational_base, held_exterior, helmert_fit, transform_state
 from .network import Network, State
 from .diagnostics import explain_ill_conditioning, explain_singular, precheck
 from .errors import AdjustmentError
-from .normals import (Linearisation, Reduced, SingularPointBlocks, back_substitute, linearise,
-                      reduce_normals)
+from .normals import (Linearisation, Reduced, SingularPointBlocks, back_substitute,
+                      evaluate_residuals, linearise, reduce_normals)
 from .unknowns import UnknownIndex, build_unknown_index
 
 
@@ -56,6 +59,8 @@ class SolverOptions:
     max_iterations: int = 30
     tolerance: float = 1e-5
     damping: bool = True
+    # the former step control, every trial step linearised: the reference of tests and benchmarks
+    _linearise_trials: bool = field(default=False, repr=False)
 
 
 @dataclass
@@ -85,6 +90,8 @@ class Solution:
     history: list = field(default_factory=list)
     lin_state: State | None = None   # the state ``lin`` was formed at (computational frame)
     frame: np.ndarray = field(default_factory=lambda: np.eye(3))  # s·R: lin_state -> state
+    # work done: normal equations formed, and trial points judged by their residuals alone
+    evaluations: dict = field(default_factory=lambda: {"linearisations": 0, "residual_evaluations": 0})
     _cofactors: object = field(default=None, repr=False, compare=False)
 
     @property
@@ -98,7 +105,8 @@ class Solution:
         formed once, in the datum and frame of the solution."""
         if self._cofactors is None:
             from .covariance import Cofactors
-            self._cofactors = Cofactors(self)
+            with blas_threads(self.ix.n1):
+                self._cofactors = Cofactors(self)
         return self._cofactors
 
     @property
@@ -243,48 +251,57 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
     fixed_eo = computational_base(net, initial, scale_defined) if free else held_exterior(net, initial, datum)
     ix = build_unknown_index(net, fixed_eo)
     precheck(net, initial, ix, free, scale_defined)
-    obs_xy, obs_cov = net.observations_mm()
-    st = initial.copy()
-    lin = linearise(net, st, ix, obs_xy, obs_cov)
-    if not np.isfinite(lin.cost):
-        raise AdjustmentError("the approximate values put points behind or on the plane of a camera")
-    lam = 0.0
-    history = [lin.cost]
-    steps: list[float] = []
-    converged = False
-    iterations = 0
-    n_unk = max(ix.n_unknowns, 1)
-    while iterations < options.max_iterations:
-        iterations += 1
-        while True:
-            red, cho, d, dx1, dx2 = _solve(lin, ix, net, lam, f"iteration {iterations}")
-            new = apply_step(st, ix, dx1, dx2)
-            # linearise at the trial point at once: most trial steps are accepted
-            trial = linearise(net, new, ix, obs_xy, obs_cov)
-            if np.isfinite(trial.cost) and trial.cost <= lin.cost * (1 + 1e-12):
+    with blas_threads(ix.n1):  # one BLAS thread where more would lose (adjust.blas_threads)
+        obs_xy, obs_cov = net.observations_mm()
+        st = initial.copy()
+        lin = linearise(net, st, ix, obs_xy, obs_cov)
+        if not np.isfinite(lin.cost):
+            raise AdjustmentError("the approximate values put points behind or on the plane of a camera")
+        counts = {"linearisations": 1, "residual_evaluations": 0}
+        lam = 0.0
+        history = [lin.cost]
+        steps: list[float] = []
+        converged = False
+        iterations = 0
+        n_unk = max(ix.n_unknowns, 1)
+        while iterations < options.max_iterations:
+            iterations += 1
+            while True:
+                red, cho, d, dx1, dx2 = _solve(lin, ix, net, lam, f"iteration {iterations}")
+                new = apply_step(st, ix, dx1, dx2)
+                if options._linearise_trials:
+                    trial = linearise(net, new, ix, obs_xy, obs_cov)
+                    counts["linearisations"] += 1
+                else:  # the residuals alone: the normals only once the step is accepted
+                    trial = evaluate_residuals(net, new, ix, obs_xy, obs_cov)
+                    counts["residual_evaluations"] += 1
+                if np.isfinite(trial.cost) and trial.cost <= lin.cost * (1 + 1e-12):
+                    break
+                if not options.damping or lam > 1e8:
+                    why = explain_ill_conditioning(reduce_normals(lin, 0.0).S, ix, net, initial.xyz)
+                    raise AdjustmentError(f"iteration {iterations}: no step lowers the sum of squared residuals "
+                                          + (f"({why})" if why else "(diverging; check approximate values)"))
+                lam = 1e-4 if lam == 0 else lam * 10
+            check_runaway(net, initial, st, new, iterations)
+            predicted = float(lin.rhs1 @ dx1 + (lin.rhs2 * dx2).sum())  # ΔᵀNΔ for λ = 0
+            step = np.sqrt(max(predicted, 0.0) / n_unk)
+            if not isinstance(trial, Linearisation):
+                trial = linearise(net, new, ix, obs_xy, obs_cov, residuals=trial)
+                counts["linearisations"] += 1
+            st, lin = new, trial
+            history.append(lin.cost)
+            if progress:
+                progress(iterations, lin.cost, step)
+            lam = 0.0 if lam < 1e-8 else lam / 10
+            steps.append(step)
+            floor = abs(history[-2] - history[-1]) <= 1e-15 * history[-2] and step < 1e3 * options.tolerance
+            # the next step, extrapolated from the observed rate of convergence
+            remaining = step * step / steps[-2] if len(steps) > 1 and steps[-2] > 0 else np.inf
+            contracting = len(steps) > 1 and step < 0.5 * steps[-2] and step < 1e-2
+            if lam == 0 and (step < options.tolerance or floor or (contracting and remaining < options.tolerance)):
+                converged = True
                 break
-            if not options.damping or lam > 1e8:
-                why = explain_ill_conditioning(reduce_normals(lin, 0.0).S, ix, net, initial.xyz)
-                raise AdjustmentError(f"iteration {iterations}: no step lowers the sum of squared residuals "
-                                      + (f"({why})" if why else "(diverging; check approximate values)"))
-            lam = 1e-4 if lam == 0 else lam * 10
-        check_runaway(net, initial, st, new, iterations)
-        predicted = float(lin.rhs1 @ dx1 + (lin.rhs2 * dx2).sum())  # ΔᵀNΔ for λ = 0
-        step = np.sqrt(max(predicted, 0.0) / n_unk)
-        st, lin = new, trial
-        history.append(lin.cost)
-        if progress:
-            progress(iterations, lin.cost, step)
-        lam = 0.0 if lam < 1e-8 else lam / 10
-        steps.append(step)
-        floor = abs(history[-2] - history[-1]) <= 1e-15 * history[-2] and step < 1e3 * options.tolerance
-        # the next step, extrapolated from the observed rate of convergence
-        remaining = step * step / steps[-2] if len(steps) > 1 and steps[-2] > 0 else np.inf
-        contracting = len(steps) > 1 and step < 0.5 * steps[-2] and step < 1e-2
-        if lam == 0 and (step < options.tolerance or floor or (contracting and remaining < options.tolerance)):
-            converged = True
-            break
-    red, cho, d, _, _ = _solve(lin, ix, net, 0.0, "final solution")
+        red, cho, d, _, _ = _solve(lin, ix, net, 0.0, "final solution")
     if not converged:  # slow convergence is the mark of an ill-conditioned network: say so
         why = explain_ill_conditioning(red.S, ix, net, initial.xyz, limit=0.9999)
         if why:
@@ -302,5 +319,5 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
     n_unknowns = ix.n_unknowns + (int(np.count_nonzero(ix.eo < 0)) if free else 0)
     return Solution(net, st, initial, ix, datum, lin, red, cho, d, iterations, converged,
                     lin.cost, n_obs - n_unknowns + defect, n_obs, n_unknowns, defect, history,
-                    lin_state, frame)
+                    lin_state, frame, evaluations=counts)
 

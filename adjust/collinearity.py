@@ -68,6 +68,18 @@ def image_equations(io: np.ndarray, R: np.ndarray, X0: np.ndarray, xyz: np.ndarr
     space: fitted minus measured; corrected space: F), ``zc`` (m,) camera depth, and
     when ``jacobians``: ``J_io`` (m, 2, 10), ``J_eo`` (m, 2, 6), ``J_pt`` (m, 2, 3), whitened.
     """
+    out, at = image_residuals(io, R, X0, xyz, obs_block, obs_image, obs_point, obs_xy, obs_cov, space)
+    return add_image_jacobians(out, at) if jacobians else out
+
+
+def image_residuals(io: np.ndarray, R: np.ndarray, X0: np.ndarray, xyz: np.ndarray,
+                    obs_block, obs_image, obs_point, obs_xy: np.ndarray, obs_cov: np.ndarray,
+                    space: str = "image"):
+    """The residuals of :func:`image_equations` alone (Marshall 1989 eq. 2.11-2.12 with
+    the correction Δ; arguments as there): ``(out, at)``, ``out`` the dict with ``e``,
+    ``v`` and ``zc``, ``at`` the quantities at the evaluation point that
+    :func:`add_image_jacobians` differentiates from, so that a residual evaluation
+    followed by the Jacobians costs no more than :func:`image_equations`."""
     p = io[obs_block]
     c, xp, yp = p[:, 0], p[:, 1], p[:, 2]
     k = [p[:, i] for i in range(3, 10)]
@@ -92,9 +104,20 @@ def image_equations(io: np.ndarray, R: np.ndarray, X0: np.ndarray, xyz: np.ndarr
     e = np.empty_like(v)
     e[:, 0] = c00 * v[:, 0]
     e[:, 1] = c11 * v[:, 1] if diagonal else c10 * v[:, 0] + c11 * v[:, 1]
-    out = {"e": e, "v": v, "zc": zc}
-    if not jacobians:
-        return out
+    at = {"c": c, "k": k, "Xc": Xc, "xb": xb, "yb": yb, "Ci": Ci, "diagonal": diagonal,
+          "R": R, "obs_image": obs_image, "space": space}
+    return {"e": e, "v": v, "zc": zc}, at
+
+
+def add_image_jacobians(out: dict, at: dict) -> dict:
+    """Add the whitened Jacobians ``J`` (m, 2, 19) and its views ``J_io``, ``J_eo``,
+    ``J_pt`` to the residuals ``out`` of :func:`image_residuals`, from its ``at``
+    (Marshall 1989 eq. 2.11-2.12 differentiated; the image space by implicit
+    differentiation, module docstring)."""
+    c, k, xb, yb, space = at["c"], at["k"], at["xb"], at["yb"], at["space"]
+    xc, yc, zc = at["Xc"][:, 0], at["Xc"][:, 1], at["Xc"][:, 2]
+    Ci, diagonal = at["Ci"], at["diagonal"]
+    c00, c10, c11 = Ci[:, 0, 0], Ci[:, 1, 0], Ci[:, 1, 1]
     m = len(xb)
     # Everything below works on component arrays (two rows of 19 columns per
     # observation: interior 0-9, δθ 10-12, X0 13-15, X 16-18) for speed.
@@ -107,7 +130,7 @@ def image_equations(io: np.ndarray, R: np.ndarray, X0: np.ndarray, xyz: np.ndarr
     s = -c * iz
     # P = ∂x_ideal/∂Xc = s [[1, 0, -ux], [0, 1, -uy]]; the geometric rows are
     # g = (-P)(-[Xc]×, -R, R) in the "corrected" space and A⁻¹ P (...) in "image"
-    Rm = R[obs_image]
+    Rm = at["R"][at["obs_image"]]
     Px = s[:, None] * (Rm[:, 0, :] - ux[:, None] * Rm[:, 2, :])  # row x of P R
     Py = s[:, None] * (Rm[:, 1, :] - uy[:, None] * Rm[:, 2, :])
     # rows of P [Xc]×: p × Xc with p = s (1, 0, -ux) and s (0, 1, -uy)

@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .auxiliary_observations import auxiliary_groups, control_blocks
-from .collinearity import image_equations
+from .collinearity import add_image_jacobians, image_residuals
 from .network import Network, State
 from .unknowns import UnknownIndex
 
@@ -99,17 +99,42 @@ class Linearisation:
     control_e: np.ndarray  # whitened residuals of control on X2 blocks
 
 
-def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
-              jacobians: bool = True) -> Linearisation:
-    """Form the normal equations of all observations at the state ``st``."""
-    img = image_equations(st.io, st.R, st.X0, st.xyz, net.image_block[net.obs_image],
-                          net.obs_image, net.obs_point, obs_xy, obs_cov, jacobians,
-                          space=net.residual_space)
+@dataclass
+class Residuals:
+    """The whitened residuals of all observations at one state and their cost v'Pv,
+    without Jacobians or normals: what a trial step is judged by."""
+
+    image: dict            # e, v, zc of collinearity.image_residuals
+    image_at: dict         # where the image residuals were evaluated, for their Jacobians
+    groups: list           # auxiliary Group list
+    control_slots: np.ndarray
+    control_e: np.ndarray  # whitened residuals of control on X2 blocks
+    control_J: np.ndarray
+    cost: float            # v'Pv = Σ eᵀe
+
+
+def evaluate_residuals(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov) -> Residuals:
+    """The whitened residuals e = L v of the image observations, control and auxiliary
+    observations at ``st`` and v'Pv = Σ eᵀe (P = LᵀL), the sum that the normal equations
+    of Marshall 1989 eq. 4.10 minimise and :func:`linearise` reports."""
+    img, at = image_residuals(st.io, st.R, st.X0, st.xyz, net.image_block[net.obs_image],
+                              net.obs_image, net.obs_point, obs_xy, obs_cov, space=net.residual_space)
     groups = auxiliary_groups(net, st, ix)
     cslots, ce, cJ = control_blocks(net, st, ix)
     cost = float((img["e"] ** 2).sum() + (ce**2).sum() + sum((g.e**2).sum() for g in groups))
+    return Residuals(img, at, groups, cslots, ce, cJ, cost)
+
+
+def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
+              jacobians: bool = True, residuals: Residuals | None = None) -> Linearisation:
+    """Form the normal equations of all observations at the state ``st`` (Marshall 1989
+    eq. 4.10), from ``residuals`` where they were already evaluated at ``st``
+    (:func:`evaluate_residuals`)."""
+    res = evaluate_residuals(net, st, ix, obs_xy, obs_cov) if residuals is None else residuals
+    groups, cslots, ce, cJ, cost = res.groups, res.control_slots, res.control_e, res.control_J, res.cost
     if not jacobians:
-        return Linearisation(None, None, None, None, None, cost, img, groups, ce)
+        return Linearisation(None, None, None, None, None, cost, res.image, groups, ce)
+    img = add_image_jacobians(res.image, res.image_at)
     n1, n2 = ix.n1, ix.n2
     e = img["e"]
     struct = _structure(net, ix)

@@ -175,6 +175,13 @@ def _add_memory_limit(p) -> None:
                         "variable KEMBLA_MEMORY_LIMIT_GB, else half the physical memory)")
 
 
+def _add_threads(p) -> None:
+    """``--threads N``: the BLAS threads of the run (``adjust.blas_threads``)."""
+    p.add_argument("--threads", type=int, metavar="N",
+                   help="BLAS threads for the whole run (default: one for an adjustment of fewer than "
+                        "2,000 camera unknowns, else the BLAS library's own choice)")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="kembla",
@@ -236,8 +243,10 @@ def main(argv=None) -> int:
         p.add_argument("--workers", type=int, metavar="N", help="workers of the local cluster (default: one per core)")
         p.add_argument("--quiet", action="store_true", help="no progress on stderr (results, warnings and failures are still printed)")
         p.set_defaults(func=_study)
-    for p in sub.choices.values():
+    for name, p in sub.choices.items():
         _add_memory_limit(p)
+        if name in ("adjust", "design", "study", "demo"):
+            _add_threads(p)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
@@ -246,10 +255,12 @@ def main(argv=None) -> int:
     if problem:
         print(f"kembla {args.command}: error: {problem}", file=sys.stderr)
         return 2
+    from kembla.adjust.blas_threads import set_threads
     from kembla.adjust.errors import AdjustmentError, InputError
     try:
         from kembla.adjust.size_limits import set_memory_limit_gb
         set_memory_limit_gb(args.memory_limit)  # on every run: an earlier in-process run's limit must not linger
+        set_threads(getattr(args, "threads", None))
         return _run_staged(args)
     except (InputError, AdjustmentError) as exc:
         print(f"kembla {args.command}: error: {exc}", file=sys.stderr)
@@ -267,6 +278,8 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"kembla {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        set_threads(None)  # --threads ends with its run
 
 
 if __name__ == "__main__":

@@ -9,6 +9,8 @@ and initial object coordinates by intersection. Here:
    (``adjust.resection``: Grunert's three-point solution over well-spread triples and
    the linear solutions, in any configuration of four or more points), then refined by
    Gauss-Newton on the collinearity equations with the current interior orientation;
+   all the images of a pass together, in arrays over the images
+   (``resect_images_together``; ``batched=False`` does them one by one, the reference);
 2. every point seen in at least two oriented images is intersected (least-squares
    point nearest to all rays);
 3. repeat until every image is oriented or no progress is made.
@@ -21,8 +23,11 @@ import numpy as np
 from .collinearity import image_equations
 from .errors import AdjustmentError
 from .network import Network
-from .resection import resect, resect_linear  # noqa: F401  (resect_linear: its home was this module)
+from .resection import lstsq_many, resect, resect_many, settled, step_halving
+from .resection import resect_linear  # noqa: F401  (its home was this module)
 from .rotation import rotation_from_vector
+
+BATCH_POINTS = 40_000  # image-point slots of one batch of images resected together (bounds the memory)
 
 
 def normalised_rays(net: Network, io: np.ndarray) -> np.ndarray:
@@ -81,6 +86,130 @@ def refine_resection(net: Network, io, R, X0, xyz, j: int, known: np.ndarray, it
     return (Rj, X0j, ioj) if free else (Rj, X0j)
 
 
+def padded_slots(batch: np.ndarray, n: int):
+    """The slot of every row within its batch entry (rows in their order) and the padded
+    width K, for laying rows of ``batch`` (m,) in 0..n-1 out as (n, K) arrays."""
+    order = np.argsort(batch, kind="stable")
+    counts = np.bincount(batch, minlength=n)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    slot = np.empty(len(batch), int)
+    slot[order] = np.arange(len(batch)) - starts[batch[order]]
+    return slot, max(int(counts.max(initial=0)), 1)
+
+
+def refine_resections(net: Network, io, R, X0, xyz, images: np.ndarray, known: np.ndarray,
+                      iterations: int = 15, observations=None):
+    """:func:`refine_resection` of many images at once, R (N, 3, 3) and X0 (N, 3) of the
+    images ``images`` (N,): Gauss-Newton on the collinearity equations (Marshall 1989
+    eq. 2.11-2.12) of each image's known points, each image with its own step halving
+    and stopping rule. ``observations``: ``net.observations_mm()`` when already at hand."""
+    xy, cov = net.observations_mm() if observations is None else observations
+    N = len(images)
+    lookup = np.full(net.n_images, -1)
+    lookup[images] = np.arange(N)
+    rows = np.flatnonzero((lookup[net.obs_image] >= 0) & known[net.obs_point])
+    b = lookup[net.obs_image[rows]]
+    slot, K = padded_slots(b, N)
+    blocks, points, xy, cov = net.image_block[net.obs_image[rows]], net.obs_point[rows], xy[rows], cov[rows]
+    n_rows = 2 * np.bincount(b, minlength=N)
+
+    def equations(Rb, X0b, use, jac):
+        r = use[b]
+        return image_equations(io, Rb, X0b, xyz, blocks[r], b[r], points[r], xy[r], cov[r], jac), r
+
+    def costs(Rb, X0b, use):
+        out, r = equations(Rb, X0b, use, False)
+        e2 = (out["e"] ** 2).sum(axis=1)
+        bad = ~np.isfinite(e2)
+        c = np.bincount(b[r], np.where(bad, 0.0, e2), minlength=N)
+        return np.where(np.bincount(b[r], bad, minlength=N) > 0, np.inf, c)
+
+    R, X0 = np.array(R, float), np.array(X0, float)
+    if not len(rows):
+        return R, X0
+    c0 = costs(R, X0, np.ones(N, bool))
+    active = np.ones(N, bool)
+    for _ in range(iterations):
+        a = np.flatnonzero(active)
+        if not len(a):
+            break
+        out, r = equations(R, X0, active, True)
+        J, e = np.zeros((N, K, 2, 6)), np.zeros((N, K, 2))
+        J[b[r], slot[r]], e[b[r], slot[r]] = out["J_eo"], out["e"]
+        J, e = J[a].reshape(len(a), -1, 6), e[a].reshape(len(a), -1)
+        scale = np.maximum(np.linalg.norm(J, axis=1), 1e-300)  # columns of very different size
+        dx = lstsq_many(J / scale[:, None], -e, n_rows[a]) / scale
+
+        def trial_cost(Rs, X0s, s):
+            Rf, X0f, use = R.copy(), X0.copy(), np.zeros(N, bool)
+            Rf[a[s]], X0f[a[s]], use[a[s]] = Rs, X0s, True
+            return costs(Rf, X0f, use)[a[s]]
+
+        t, Rt, X0t, ct = step_halving(dx, R[a], X0[a], c0[a], 1e-4, trial_cost, settled(J, dx, c0[a]))
+        took = t > 1e-4
+        R[a[took]], X0[a[took]], c0[a[took]] = Rt[took], X0t[took], ct[took]
+        small = np.abs(t[:, None] * dx).max(axis=1) < 1e-12 * np.maximum(1.0, np.abs(X0t).max(axis=1))
+        active[a[~took | small]] = False
+    return R, X0
+
+
+def resect_images_one_by_one(net: Network, io, rays, xyz, have, images, what="known or intersected"):
+    """R (N, 3, 3), X0 (N, 3) of the images ``images`` resected from their points in
+    ``have`` (``adjust.resection.resect``, then :func:`refine_resection`), one image at a
+    time, and for each image None or the reason it could not be oriented."""
+    R, X0, why = np.tile(np.eye(3), (len(images), 1, 1)), np.zeros((len(images), 3)), []
+    for k, j in enumerate(images):  # loop over images, not observations
+        sel = (net.obs_image == j) & have[net.obs_point]
+        try:
+            Rj, X0j = resect(xyz[net.obs_point[sel]], rays[sel], what)
+        except AdjustmentError as exc:
+            why.append(str(exc))
+            continue
+        R[k], X0[k] = refine_resection(net, io, Rj, X0j, np.nan_to_num(xyz), j, have)
+        why.append(None)
+    return R, X0, why
+
+
+def image_batches(count: np.ndarray, budget: int = BATCH_POINTS) -> list:
+    """Indices of images in batches of similar point counts whose padded size (images ×
+    the largest count) stays within ``budget`` (one image alone may exceed it)."""
+    order = np.argsort(count, kind="stable")
+    batches, start = [], 0
+    for stop in range(1, len(order) + 1):  # a loop over images
+        if stop == len(order) or (stop + 1 - start) * max(int(count[order[stop]]), 1) > budget:
+            batches.append(order[start:stop])
+            start = stop
+    return batches
+
+
+def resect_images_together(net: Network, io, rays, xyz, have, images, what="known or intersected"):
+    """:func:`resect_images_one_by_one` for all the images at once: the resections
+    (``adjust.resection.resect_many``) and their refinement (:func:`refine_resections`)
+    vectorised over batches of images."""
+    R, X0, why = np.tile(np.eye(3), (len(images), 1, 1)), np.zeros((len(images), 3)), [None] * len(images)
+    lookup = np.full(net.n_images, -1)
+    lookup[images] = np.arange(len(images))
+    rows = np.flatnonzero((lookup[net.obs_image] >= 0) & have[net.obs_point])
+    b = lookup[net.obs_image[rows]]
+    observations = net.observations_mm()
+    xyz_known = np.nan_to_num(xyz)
+    for batch in image_batches(np.bincount(b, minlength=len(images)), BATCH_POINTS):  # a loop over batches of images
+        position = np.full(len(images), -1)
+        position[batch] = np.arange(len(batch))
+        r = rows[position[b] >= 0]
+        pb = position[b[position[b] >= 0]]
+        slot, K = padded_slots(pb, len(batch))
+        P, xn, mask = np.zeros((len(batch), K, 3)), np.zeros((len(batch), K, 2)), np.zeros((len(batch), K), bool)
+        P[pb, slot], xn[pb, slot], mask[pb, slot] = xyz_known[net.obs_point[r]], rays[r], True
+        Rb, X0b, reasons = resect_many(P, xn, mask, what)
+        ok = np.array([w is None for w in reasons], bool)
+        R[batch[ok]], X0[batch[ok]] = refine_resections(net, io, Rb[ok], X0b[ok], xyz_known, images[batch[ok]],
+                                                        have, observations=observations)
+        for k in np.flatnonzero(~ok):  # a loop over the images that failed, for their messages
+            why[batch[k]] = reasons[k]
+    return R, X0, why
+
+
 def intersect(net: Network, R, X0, io, oriented: np.ndarray, rays: np.ndarray):
     """Least-squares intersection of all rays of every point from oriented images.
 
@@ -103,7 +232,8 @@ def intersect(net: Network, R, X0, io, oriented: np.ndarray, rays: np.ndarray):
     return xyz, good
 
 
-def approximate_orientations(net: Network, known_xyz: np.ndarray, known: np.ndarray, io=None, given=None):
+def approximate_orientations(net: Network, known_xyz: np.ndarray, known: np.ndarray, io=None, given=None,
+                             *, batched: bool = True):
     """Initial R, X0 of every image and xyz of every point from the known points.
 
     ``known_xyz`` (n_points, 3) with ``known`` (n_points,) bool marking points whose
@@ -111,6 +241,9 @@ def approximate_orientations(net: Network, known_xyz: np.ndarray, known: np.ndar
     mask) of approximate orientations given for some images (``mask`` (n_images,)
     bool); those images start from them, the others are resected. Raises
     AdjustmentError naming the images that could not be oriented and why.
+    ``batched=False`` resects the images of each pass one by one (the reference the
+    batched path is tested and timed against; the same results to the refinement's
+    tolerance).
     """
     from .network import State
     io = net.block_prior()[0] if io is None else io
@@ -125,21 +258,17 @@ def approximate_orientations(net: Network, known_xyz: np.ndarray, known: np.ndar
     xyz = np.where(known[:, None], known_xyz, np.nan)
     have = known.copy()
     why: dict = {}
+    resect_images = resect_images_together if batched else resect_images_one_by_one
     grow_points(net, R, X0, io, oriented, rays, xyz, have, known)
     while not oriented.all():
-        progress = False
-        for j in np.flatnonzero(~oriented):  # loop over images, not observations
-            sel = (net.obs_image == j) & have[net.obs_point]
-            try:
-                Rj, X0j = resect(xyz[net.obs_point[sel]], rays[sel], "known or intersected")
-            except AdjustmentError as exc:
-                why[j] = str(exc)
-                continue
-            R[j], X0[j] = refine_resection(net, io, Rj, X0j, np.nan_to_num(xyz), j, have)
-            oriented[j] = True
-            progress = True
+        todo = np.flatnonzero(~oriented)
+        Rn, X0n, reasons = resect_images(net, io, rays, xyz, have, todo)
+        done = np.array([r is None for r in reasons], bool)
+        R[todo[done]], X0[todo[done]] = Rn[done], X0n[done]
+        oriented[todo[done]] = True
+        why.update((int(j), r) for j, r in zip(todo[~done], np.asarray(reasons, object)[~done]))
         grew = grow_points(net, R, X0, io, oriented, rays, xyz, have, known)
-        if not progress and not grew:
+        if not done.any() and not grew:
             break
     if not oriented.all():
         raise AdjustmentError(f"cannot find approximate orientations by resection ({unoriented(net, oriented, why)}); "

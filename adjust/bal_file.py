@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import io
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -46,30 +47,41 @@ def _fail(path, line: int, what: str):
     raise InputError(f"{path}: line {line}: {what}")
 
 
-def _tokens_per_line(text: str) -> np.ndarray:
-    """The number of whitespace-separated tokens on every line of ``text``, counted on
-    its bytes at once (a token starts where a non-space follows a space)."""
-    data = np.frombuffer(text.encode("utf-8"), dtype=np.uint8)
-    space = np.isin(data, np.frombuffer(b" \t\n\r\v\f", dtype=np.uint8))
-    newline = data == 10
+def _tokens_per_line(data: np.ndarray) -> np.ndarray:
+    """The number of whitespace-separated tokens on every line of the bytes ``data``,
+    counted at once (a token starts where a non-space follows a space or the start)."""
+    space = data <= 32  # blank, tab, newline, carriage return, form feed and other controls
     starts = ~space
     starts[1:] &= space[:-1]
-    line = np.cumsum(newline) - newline
-    return np.bincount(line[starts], minlength=int(newline.sum()) + 1)
+    newlines = np.flatnonzero(data == 10)
+    line = np.searchsorted(newlines, np.flatnonzero(starts))  # newlines before each token
+    return np.bincount(line, minlength=len(newlines) + 1)
+
+
+def _first_bad_token(path, text: str) -> None:
+    """An InputError naming the line of the first token that is not a number."""
+    bad = _NOT_A_NUMBER.search(text)
+    if bad:
+        line = 1 + text.count("\n", 0, bad.start())
+        _fail(path, line, f"{bad.group(0)[:40]!r} is not a number")
 
 
 def _split_lines(path, text: str):
     """The header counts, the observations (m, 4) and the parameter numbers, with every
     token and count checked against the header (the line of the first mismatch named)."""
-    bad = _NOT_A_NUMBER.search(text)
-    if bad:
-        line = 1 + text.count("\n", 0, bad.start())
-        _fail(path, line, f"{bad.group(0)[:40]!r} is not a number")
-    per_line = _tokens_per_line(text)
+    per_line = _tokens_per_line(np.frombuffer(text.encode("utf-8"), dtype=np.uint8))
     filled = np.flatnonzero(per_line)
     if not len(filled):
         raise InputError(f"{path}: empty file (a BAL file starts with 'n_cameras n_points n_observations')")
-    values = np.array(text.split(), dtype=float) if len(text) < 1 << 20 else np.fromstring(text, sep=" ")
+    try:
+        with warnings.catch_warnings():  # a token that is not a number ends the parse: found below
+            warnings.simplefilter("ignore", DeprecationWarning)
+            values = np.fromstring(text, sep=" ")
+    except ValueError:
+        values = np.zeros(0)
+    if len(values) != per_line.sum() or not np.all(np.isfinite(values)):
+        _first_bad_token(path, text)
+        raise InputError(f"{path}: a value is not a finite number")
     head, counts = int(filled[0]), values[:3]
     if per_line[head] != 3 or np.any(counts != np.round(counts)) or np.any(counts < 1):
         _fail(path, head + 1, f"the header must be three positive integers 'n_cameras n_points "
@@ -141,8 +153,6 @@ def read_bal(path, radial: str = "refuse", free=("c",), sigma_px: float = 1.0) -
     text = Path(path).read_text(encoding="utf-8", errors="replace")
     sizes, obs, params, line_of = _split_lines(path, text)
     n_cameras, n_points = sizes
-    if not np.all(np.isfinite(obs)) or not np.all(np.isfinite(params)):
-        raise InputError(f"{path}: a value is not finite")
     _check_indices(path, obs, sizes, line_of)
     cams = params[:9 * n_cameras].reshape(n_cameras, 9)
     xyz = params[9 * n_cameras:].reshape(n_points, 3)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .blas_threads import blas_threads
 from .collinearity import image_equations
 from .errors import AdjustmentError
 from .network import Network
@@ -262,7 +263,8 @@ def approximate_orientations(net: Network, known_xyz: np.ndarray, known: np.ndar
     grow_points(net, R, X0, io, oriented, rays, xyz, have, known)
     while not oriented.all():
         todo = np.flatnonzero(~oriented)
-        Rn, X0n, reasons = resect_images(net, io, rays, xyz, have, todo)
+        with blas_threads(0):  # products of a few dozen columns: one BLAS thread (adjust.blas_threads)
+            Rn, X0n, reasons = resect_images(net, io, rays, xyz, have, todo)
         done = np.array([r is None for r in reasons], bool)
         R[todo[done]], X0[todo[done]] = Rn[done], X0n[done]
         oriented[todo[done]] = True

@@ -10,12 +10,13 @@ a pass resected together (``resect_images_together``, the default) and one by on
 runs with one BLAS thread; the medians, their ratio and the largest difference of the
 two paths' orientations are printed.
 
-Run it also with two BLAS threads (OPENBLAS_NUM_THREADS=2): the one-by-one path makes
-thousands of small LAPACK calls (least squares of 350 x 6 Jacobians, SVDs), each of
-which then wakes a second thread; the batched path makes a few dozen.
+The resection holds BLAS to one thread (``adjust.blas_threads``); ``--threads 2`` lets
+it use two, as it did before that hold: the one-by-one path then pays for thousands of
+small LAPACK calls (least squares of 350 x 6 Jacobians, SVDs) that each wake a second
+thread, the batched path for a few dozen batched ones.
 
     OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_start_values.py [--repeat 5]
-    OMP_NUM_THREADS=2 OPENBLAS_NUM_THREADS=2 .venv/bin/python bench/bench_start_values.py --repeat 3
+    .venv/bin/python bench/bench_start_values.py --repeat 3 --threads 2
 """
 
 import argparse
@@ -25,6 +26,7 @@ import time
 
 import numpy as np
 
+from kembla.adjust.blas_threads import set_threads
 from kembla.adjust.camera import Camera
 from kembla.adjust.initial_values import approximate_orientations
 from kembla.adjust.network import CameraSetup, Network, State
@@ -66,12 +68,16 @@ def main():
     ap.add_argument("--images", type=int, default=115)
     ap.add_argument("--points", type=int, default=175)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=None,
+                    help="BLAS threads inside the resection (default: adjust.blas_threads' rule, one)")
     args = ap.parse_args()
+    set_threads(args.threads)
     rng = np.random.default_rng(2024)
     net, truth = industrial_network(rng, args.images, args.points)
     io = net.block_prior()[0]
     print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}")
+          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, "
+          f"BLAS threads in the resection: {args.threads or 'one (the rule)'}")
     print(f"network: {net.n_images} images, {net.n_points} points, {len(net.obs_image)} image observations")
     control = np.zeros(net.n_points, bool)
     control[np.argsort(np.linalg.norm(truth.xyz, axis=1))[-6:]] = True  # six targets far apart

@@ -138,6 +138,12 @@ def refine_resections(net: Network, io, R, X0, xyz, images: np.ndarray, known: n
         J, e = np.zeros((N, K, 2, 6)), np.zeros((N, K, 2))
         J[b[r], slot[r]], e[b[r], slot[r]] = out["J_eo"], out["e"]
         J, e = J[a].reshape(len(a), -1, 6), e[a].reshape(len(a), -1)
+        finite = np.isfinite(J).all(axis=(1, 2)) & np.isfinite(e).all(axis=1)
+        if not finite.all():  # an image whose equations are not finite here keeps where it is
+            active[a[~finite]] = False
+            a, J, e = a[finite], J[finite], e[finite]
+            if not len(a):
+                break
         scale = np.maximum(np.linalg.norm(J, axis=1), 1e-300)  # columns of very different size
         dx = lstsq_many(J / scale[:, None], -e, n_rows[a]) / scale
 

@@ -557,8 +557,9 @@ def settled(J: np.ndarray, dx: np.ndarray, cost: np.ndarray) -> np.ndarray:
     """True where the Gauss-Newton step dx (N, n) of J (N, M, n) promises to lower the
     cost |e|² by no more than ``SETTLED`` of it: the decrease of the linear model,
     |e|² − |e + J dx|² = |J dx|² at the least-squares step (Nocedal & Wright 2006
-    §10.3), is then below what rounding lets the cost show."""
-    return ((J @ dx[..., None])[..., 0] ** 2).sum(axis=1) <= SETTLED * cost
+    §10.3), is then below what rounding lets the cost show. An infinite cost is never
+    settled."""
+    return np.isfinite(cost) & (((J @ dx[..., None])[..., 0] ** 2).sum(axis=1) <= SETTLED * cost)
 
 
 def step_halving(dx, R, X0, cost, t_min, trial_cost, skip=None):

@@ -263,7 +263,8 @@ def main(argv=None) -> int:
         set_threads(getattr(args, "threads", None))
         return _run_staged(args)
     except (InputError, AdjustmentError) as exc:
-        print(f"kembla {args.command}: error: {exc}", file=sys.stderr)
+        if str(exc):  # empty: the one line was printed where the problem was found
+            print(f"kembla {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # stdout closed early (| head): stop quietly, as command-line tools do
         sys.stderr.close()

@@ -345,6 +345,9 @@ def run_measure(path, out, progress=lambda *a: None, say=lambda *a: None) -> int
             failures += 1
         progress(k + 1, len(images), image_id,
                  f"{summary[image_id]['matched']} of {summary[image_id]['found']} identified")
+    if failures == len(images):  # nothing measured: the earlier results must stay
+        raise InputError("" if len(images) == 1 else
+                         f"none of the {len(images)} images could be measured (each said why above)")
     out = Path(out)
     atomic_write_text(out / "observations.csv", observations_csv(rows))
     atomic_write_json(out / "summary.json", {"estimator": opts.estimator, "polarity": opts.polarity,

@@ -193,11 +193,11 @@ def _small_image(path):
 
 
 CASES += [
-    Case("a folder named like an image (`x.png`)", "measure", _measure_one(lambda p: p.mkdir()), 'kembla measure: error: x.png: not a regular file', partial=True),
-    Case("an image that is not one", "measure", _measure_one(lambda p: p.write_bytes(b"not a png")), 'kembla measure: error: x.png: cannot read the image', partial=True),
-    Case("an image missing", "measure", _measure_one(lambda p: None), 'kembla measure: error: x.png: file not found', partial=True),
-    Case("an image of another size than the camera", "measure", _measure_one(_small_image), 'kembla measure: error: x.png: image is 120 x 100 px, the camera 2272 x 1704', partial=True),
-    Case("an all-black image (\"0 of 0 identified\", exit 0)", "measure", _measure_one(_black_image), 'kembla measure: error: x.png: no target found (pixel values 0 to 0): check the exposure, [detection] polarity and sizes', partial=True),
+    Case("a folder named like an image (`x.png`)", "measure", _measure_one(lambda p: p.mkdir()), 'kembla measure: error: x.png: not a regular file'),
+    Case("an image that is not one", "measure", _measure_one(lambda p: p.write_bytes(b"not a png")), 'kembla measure: error: x.png: cannot read the image'),
+    Case("an image missing", "measure", _measure_one(lambda p: None), 'kembla measure: error: x.png: file not found'),
+    Case("an image of another size than the camera", "measure", _measure_one(_small_image), 'kembla measure: error: x.png: image is 120 x 100 px, the camera 2272 x 1704'),
+    Case("an all-black image (\"0 of 0 identified\", exit 0)", "measure", _measure_one(_black_image), 'kembla measure: error: x.png: no target found (pixel values 0 to 0): check the exposure, [detection] polarity and sizes'),
 ]
 
 

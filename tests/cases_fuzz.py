@@ -49,17 +49,17 @@ def _damaged_jpeg(path):
 
 CASES = [
     Case("a PNG file cut short (libpng's own line above kembla's)", "measure", _measure_one("x.png", _cut_png),
-         "kembla measure: error: x.png: cannot read the image (libpng error: Read Error)", partial=True),
+         "kembla measure: error: x.png: cannot read the image (libpng error: Read Error)"),
     Case("a PNG whose first chunk is not IHDR (OpenCV's log line above kembla's)", "measure",
          _measure_one("x.png", _png_without_header),
          "kembla measure: error: x.png: cannot read the image (IHDR chunk shall be first. This data may be broken "
-         "or malformed.)", partial=True),
+         "or malformed.)"),
     Case("a JPEG file cut short (measured, its lower half grey)", "measure", _measure_one("x.jpg", _cut_jpeg),
          "kembla measure: error: x.jpg: a damaged image file, decoded only in part (Premature end of JPEG file)",
          partial=True),
     Case("a JPEG with damaged data (measured with the damage)", "measure", _measure_one("x.jpg", _damaged_jpeg),
          "kembla measure: error: x.jpg: a damaged image file, decoded only in part (Corrupt JPEG data: bad "
-         "Huffman code)", partial=True),
+         "Huffman code)"),
     Case("a 1 x 1 px image", "measure", _measure_one("x.png", lambda p: p.write_bytes(_png((1, 1)))),
-         "kembla measure: error: x.png: image is 1 x 1 px, the camera 2272 x 1704", partial=True),
+         "kembla measure: error: x.png: image is 1 x 1 px, the camera 2272 x 1704"),
 ]

@@ -69,3 +69,31 @@ def test_a_folder_named_like_an_image_is_refused_as_not_a_file(tmp_path):
         read_image(tmp_path / "R1.1.png", camera)
     with pytest.raises(InputError, match="R1.2.png: file not found"):
         read_image(tmp_path / "R1.2.png", camera)
+
+
+def test_a_measure_run_in_which_every_image_fails_keeps_the_earlier_results(tmp_path, capsys, monkeypatch):
+    """Each bad image is named on its own line; when none could be measured, the run
+    fails as a whole and the earlier observations stay (they were replaced by an empty
+    table, with "wrote observations.csv" on stdout)."""
+    import shutil
+    example = ROOT / "examples" / "dbat-camcal"
+    for name in ("measure.toml", "project.toml", "images.txt", "markpts.txt", "control-fixed.txt"):
+        shutil.copy(example / name, tmp_path / name)
+    (tmp_path / "two.txt").write_text("1, a.png\n2, b.png\n")
+    (tmp_path / "a.png").write_bytes(b"not a png")
+    (tmp_path / "b.png").write_bytes(b"not a png either")
+    text = (tmp_path / "measure.toml").read_text().replace('file = "images.txt"', 'file = "two.txt"', 1)
+    (tmp_path / "measure.toml").write_text(text)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "observations.csv").write_text("earlier\n")
+    (out / ".kembla-output").write_text("")
+    monkeypatch.chdir(tmp_path)
+    assert main(["measure", "measure.toml", "--out", "out", "--quiet"]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.replace(f"{tmp_path}/", "").splitlines() == ["kembla measure: error: a.png: cannot read the image",
+                                         "kembla measure: error: b.png: cannot read the image",
+                                         "kembla measure: error: none of the 2 images could be measured "
+                                         "(each said why above)"]
+    assert "wrote" not in captured.out
+    assert (out / "observations.csv").read_text() == "earlier\n"

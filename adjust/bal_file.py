@@ -106,7 +106,8 @@ def _split_lines(path, text: str):
 
 
 def _check_indices(path, obs: np.ndarray, sizes, line_of) -> None:
-    """Camera and point indices: integers within the header's counts."""
+    """Camera and point indices: integers within the header's counts, and no point
+    observed twice in one camera (the line of the first offender named)."""
     for column, name, n in ((0, "camera", sizes[0]), (1, "point", sizes[1])):
         idx = obs[:, column]
         bad = np.flatnonzero((idx != np.round(idx)) | (idx < 0) | (idx >= n))
@@ -190,8 +191,8 @@ def bal_network(obs_camera, obs_point, obs_xy, n_cameras: int, n_points: int, c:
     status = np.array([FREE if n in free else FIXED for n in IO_NAMES])
     setup = CameraSetup(camera, status, np.full(len(IO_NAMES), np.inf), per_image=True)
     uv = np.stack([obs_xy[:, 0] + 0.5 * width, 0.5 * height - obs_xy[:, 1]], axis=1)
-    return Network([setup], [str(j) for j in range(n_cameras)], np.zeros(n_cameras, int),
-                   [str(i) for i in range(n_points)], obs_camera, obs_point, uv,
+    return Network([setup], np.arange(n_cameras).astype(str).tolist(), np.zeros(n_cameras, int),
+                   np.arange(n_points).astype(str).tolist(), obs_camera, obs_point, uv,
                    np.full(len(obs_point), float(sigma_px)))
 
 

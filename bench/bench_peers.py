@@ -27,10 +27,13 @@ in Ceres' residual and Jacobian evaluation times; "Ceres' own solver time" is Ce
 total minus those (its linear algebra and bookkeeping, the part comparable with a
 compiled implementation).
 COLMAP: its own Ceres problem (C++ reprojection cost, quaternion manifold), solved with
-its Schur solver choice; gauge fixed by COLMAP (TWO_CAMS_FROM_WORLD), which leaves the
-minimum of the cost unchanged.
+its Schur solver choice; the gauge left free by default, as in the Ceres problem
+(``--colmap-gauge TWO_CAMS_FROM_WORLD``: fixed minimally by COLMAP, the same minimum;
+COLMAP's THREE_POINTS holds nine coordinates, more than the seven of the datum defect,
+and is not offered: its minimum is higher).
 
     .venv/bin/python bench/bench_peers.py [--repeat 3] [--ceres-repeat 1] [--bal FILE] [--radial zero]
+                                          [--colmap-gauge UNSPECIFIED] [--only network|bal]
 
 Runs kembla alone (and says so) when the optional extra ``bench`` (pycolmap, pyceres)
 is not installed: ``pip install -e .[bench]``.
@@ -241,8 +244,10 @@ def colmap_reconstruction(pp: PinholeProblem, pycolmap):
     return rec
 
 
-def solve_colmap(pp: PinholeProblem) -> dict | None:
-    """COLMAP's bundle adjuster (Ceres inside, C++ cost functions), one thread."""
+def solve_colmap(pp: PinholeProblem, gauge: str = "UNSPECIFIED") -> dict | None:
+    """COLMAP's bundle adjuster (Ceres inside, C++ cost functions), one thread; the
+    gauge left to Levenberg-Marquardt ("UNSPECIFIED", as in the Ceres problem) or fixed
+    by COLMAP ("TWO_CAMS_FROM_WORLD": a minimal constraint, the same minimum)."""
     try:
         import pycolmap
     except ImportError:
@@ -260,7 +265,7 @@ def solve_colmap(pp: PinholeProblem) -> dict | None:
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.reg_image_ids():
         config.add_image(image_id)
-    config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    config.fix_gauge(getattr(pycolmap.BundleAdjustmentGauge, gauge))
     adjuster = pycolmap.create_default_bundle_adjuster(options, config, rec)
     t0 = time.perf_counter()
     summary = adjuster.solve()
@@ -337,12 +342,12 @@ def bal_problem(path, radial: str):
 
 
 # -- the side-by-side runs ---------------------------------------------------------------
-def compare(label: str, net: Network, st: State, repeat: int, ceres_repeat: int) -> None:
+def compare(label: str, net: Network, st: State, repeat: int, ceres_repeat: int, gauge: str) -> None:
     pp = pinhole_problem(net, st)
     print(f"\n{label}: {net.n_images} images, {net.n_points} points, {len(net.obs_point)} observations, "
           f"sigma {pp.sigma_px:g} px; initial cost {half_chi2(pp, pp.intrinsics, pp.R, pp.X0, pp.xyz):.6g}")
     solvers = {"kembla": lambda: solve_kembla(net, st, pp), "Ceres": lambda: solve_ceres(pp),
-               "COLMAP": lambda: solve_colmap(pp)}
+               "COLMAP": lambda: solve_colmap(pp, gauge)}
     runs = {name: [] for name in solvers}
     for r in range(repeat):  # paired: every solver once per repeat (Ceres in the first few)
         for name, solve in solvers.items():
@@ -355,8 +360,9 @@ def compare(label: str, net: Network, st: State, repeat: int, ceres_repeat: int)
     ref = runs["kembla"][-1]["common_cost"]
     for name, rows in runs.items():
         last = rows[-1]
+        per = f" ({np.median([x['seconds'] for x in rows]) / last['iterations']:.3f} s each)" if last["iterations"] else ""
         line = (f"  {name:7s} median {np.median([x['seconds'] for x in rows]):7.3f} s, "
-                f"{last['iterations']} iterations, final cost {last['common_cost']:.12g} "
+                f"{last['iterations']} iterations{per}, final cost {last['common_cost']:.12g} "
                 f"(relative to kembla {last['common_cost'] / ref - 1:+.1e})")
         if "solver_seconds" in last:
             line += f"; Ceres' own solver time (without Python residuals) {np.median([x['solver_seconds'] for x in rows]):.3f} s"
@@ -383,6 +389,9 @@ def main():
     ap.add_argument("--radial", default="zero", choices=("zero", "refuse", "series"),
                     help="BAL's k1, k2: zero (the pinhole variant, the same model in every solver), "
                          "refuse, or series (kembla's K1..K3: the peers then solve another model)")
+    ap.add_argument("--colmap-gauge", default="UNSPECIFIED", choices=("UNSPECIFIED", "TWO_CAMS_FROM_WORLD"),
+                    help="COLMAP's gauge: left free (as kembla's inner constraints and the Ceres problem "
+                         "leave the minimum) or fixed minimally (the same minimum, more iterations)")
     ap.add_argument("--only", choices=("network", "bal"), default=None)
     args = ap.parse_args()
     versions = []
@@ -395,9 +404,9 @@ def main():
           f"numpy {np.__version__}, {', '.join(versions)}; "
           f"OMP/OPENBLAS threads {os.environ.get('OMP_NUM_THREADS', '-')}/{os.environ.get('OPENBLAS_NUM_THREADS', '-')}")
     if args.only != "bal":
-        compare(*self_calibrating_problem(args.images, args.points), args.repeat, args.ceres_repeat)
+        compare(*self_calibrating_problem(args.images, args.points), args.repeat, args.ceres_repeat, args.colmap_gauge)
     if args.only != "network":
-        compare(*bal_problem(args.bal, args.radial), args.repeat, args.ceres_repeat)
+        compare(*bal_problem(args.bal, args.radial), args.repeat, args.ceres_repeat, args.colmap_gauge)
 
 
 if __name__ == "__main__":

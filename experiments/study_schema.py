@@ -5,7 +5,7 @@ without an identification source (``measure.measure_schema``)."""
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from kembla.adjust.schema import Bool, Count, NonNegative, Table, choice, number, problem, validate, value_type
 from kembla.measure.measure_schema import MeasureOptionsTables
@@ -38,7 +38,8 @@ class StudyTable(Table):
     compare_eccentricity_correction: Bool = Field(
         STUDY_FIELDS["compare_eccentricity_correction"],
         description="measure and adjust again with the correction switched")
-    draws: Count = Field(STUDY_FIELDS["draws"], description="Monte Carlo draws when --draws is not given")
+    draws: Count = Field(STUDY_FIELDS["draws"], description="Monte Carlo draws when --draws is not given",
+                         json_schema_extra={"accepts": "0, or a whole number >= 2"})
     redraw_render: Bool = Field(
         STUDY_FIELDS["redraw_render"], description="every draw renders anew with its own sampler seed")
     reject_blunders: Bool = Field(
@@ -48,6 +49,14 @@ class StudyTable(Table):
         STUDY_FIELDS["inject_blunders"], description="displace this many measured observations (seeded)")
     blunder_px: value_type(list, _blunder_sizes, "[smallest, largest] in px") = Field(
         STUDY_FIELDS["blunder_px"], description="by this much, in a random direction")
+
+    @field_validator("draws")
+    @classmethod
+    def _not_one_draw(cls, v):
+        """One draw has no spread: its variance and false-alarm rate mean nothing."""
+        if v == 1:
+            raise problem("a Monte Carlo needs at least 2 draws (0 for none)", v)
+        return v
 
 
 class StudySections(Table):

@@ -176,6 +176,7 @@ def hand_made_stations(ctx: TomlFields, doc: DesignFile, cameras: dict, xyz: np.
     """The stations of every ``[[ring]]``, ``[[normal]]``, ``[aerial]`` and ``[[station]]``."""
     default = next(iter(cameras))
     centre = list(xyz.mean(axis=0))
+    distances_apart(ctx, doc, centre)
     stations = [s for k, r in enumerate(doc.ring) for s in ring_stations(r, centre, default, f"R{k + 1}.")]
     for k, r in enumerate(doc.normal):
         stations += st_gen.normal_strip(r.n, r.base_distance_ratio, r.distance, r.centre or centre, r.axis,
@@ -195,6 +196,19 @@ def hand_made_stations(ctx: TomlFields, doc: DesignFile, cameras: dict, xyz: np.
     if not stations:
         ctx.fail("stations", "no stations: give [[ring]], [[normal]], [aerial] or [[station]]")
     return stations
+
+
+def distances_apart(ctx: TomlFields, doc: DesignFile, centre) -> None:
+    """A ring's or strip's stations lie ``distance`` from the point they look at: one so
+    small beside the centre's coordinates that they coincide gives no direction."""
+    tables = [("[[ring]]", doc.ring), ("[[normal]]", doc.normal),
+              ("[[optimise.candidate_ring]]", doc.optimise.candidate_ring)]
+    for name, rows in tables:
+        for k, t in enumerate(rows):
+            c = np.asarray(centre if t.centre is None else t.centre, float)
+            if t.distance <= 1e-12 * max(float(np.linalg.norm(c)), 1.0):
+                ctx.fail(f"{name} #{k + 1} field 'distance'", "too small to set the stations apart from the "
+                                                              f"centre they look at, got {t.distance!r}")
 
 
 def stations_outside(ctx: TomlFields, stations: list, meshes: list, xyz: np.ndarray):

@@ -169,6 +169,15 @@ class TargetsTable(Table):
         shape_parameters(self, LAYOUTS, "layout", common=("diameter",))
         return self
 
+    @model_validator(mode="after")
+    def _targets_apart(self):
+        """A grid's neighbours are ``spacing`` apart, centre to centre (the margin keeps
+        them off the face edges only): closer than a diameter, the discs overlap."""
+        if self.layout == "grid" and self.spacing < self.diameter:
+            raise field_problem(("spacing",), f"must be at least 'diameter' ({self.diameter!r}) or the "
+                                              f"targets overlap, got {self.spacing!r}")
+        return self
+
 
 class ControlTable(Table):
     points: IdList = Field(None, description="control targets by id")
@@ -248,6 +257,12 @@ class AerialTable(Table):
         return v
 
 
+def _same_point(a, b) -> bool:
+    """Two points too close for the direction between them (relative to their size)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return bool(np.linalg.norm(a - b) <= 1e-12 * max(np.linalg.norm(a), np.linalg.norm(b), 1.0))
+
+
 class StationTable(Table):
     position: Vector3 = Field(description="projection centre")
     atk_deg: Vector3 = Field(None, description="azimuth, tilt, kappa (Marshall eq. 2.5-2.9)")
@@ -267,6 +282,8 @@ class StationTable(Table):
                                             f"(also given: '{aims[0]}')")
         if self.kappa_deg is not None and aims[0] != "look_at":
             raise field_problem(("kappa_deg",), f"is for look_at ({aims[0]} holds its own kappa)")
+        if aims[0] == "look_at" and _same_point(self.look_at, self.position):
+            raise field_problem(("look_at",), "equals 'position': a camera needs a direction to look along")
         return self
 
 

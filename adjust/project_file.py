@@ -24,7 +24,7 @@ from .project_schema import CameraTable, ProjectFile
 from .rotation import rotation_from_atk, rotation_from_opk
 from .schema import validate
 from .size_limits import check_network_size
-from .tables import first_row, is_number, read_table
+from .tables import first_row, is_number, read_table, refuse_repeats
 from .toml_fields import TomlFields, load_toml
 
 
@@ -138,6 +138,8 @@ def read_observations(ctx: TomlFields, doc: ProjectFile):
                      optional=("sigma_px",) + cols, by_name_only=cols,
                      aliases={"x_px": ("x", "u"), "y_px": ("y", "v"), "sigma_px": ("sigma", "sxy")})
     cov_px = observation_covariances(ofile, obs) if any(c in obs for c in cols) else None
+    if "sigma_px" in obs and doc.observations.sigma_px is not None:
+        ctx.fail("[observations]", f"field 'sigma_px': {ofile.name} has its own sigma column; give one or the other")
     if "sigma_px" not in obs:
         if doc.observations.sigma_px is None:
             ctx.fail("[observations]", "field 'sigma_px' is missing (the file has no sigma column)")
@@ -199,10 +201,8 @@ def read_images(ctx: TomlFields, doc: ProjectFile, ofile: Path, obs: dict) -> tu
         return image_ids, [default_cam] * len(image_ids)
     ifile = ctx.existing_file(doc.images.file, "[images] field 'file'")
     imgs = read_table(ifile, [("id", "id"), ("path", "text"), ("camera", "id")], optional=("path", "camera"))
+    refuse_repeats(ifile, imgs, "id", "image")
     image_ids = list(imgs["id"])
-    if len(set(image_ids)) != len(image_ids):
-        dup = next(i for i in image_ids if image_ids.count(i) > 1)
-        raise InputError(f"{ifile}: field 'id': image '{dup}' listed twice")
     img_cams = list(imgs.get("camera", [default_cam] * len(image_ids)))
     for k, c in enumerate(img_cams):
         if c not in doc.camera_ids:
@@ -225,9 +225,14 @@ def read_control(ctx: TomlFields, doc: ProjectFile) -> dict | None:
     has_label = len(row) > 1 and not is_number(row[1]) and "x" not in [f.lower() for f in row]
     cols = [("id", "id")] + ([("label", "text")] if has_label else []) + [
         ("X", "float"), ("Y", "float"), ("Z", "float"), ("sigma", "float")]
+    if (not has_label and len(row) == 5 and all(is_number(f) for f in row[1:])
+            and doc.control.fixed):  # id, label, X, Y, Z or id, X, Y, Z, sigma?
+        raise InputError(f"{cfile}: 5 numeric columns without a header: the second could be a label or the "
+                         "fifth a sigma; name them in a header line (id, label, X, Y, Z or id, X, Y, Z, sigma)")
     control = read_table(cfile, cols, optional=("label", "sigma"), aliases={"sigma": ("sxyz", "sigma_xyz")})
-    if len(set(control["id"])) != len(control["id"]):
-        raise InputError(f"{cfile}: field 'id': a control point is listed twice")
+    refuse_repeats(cfile, control, "id", "control point")
+    if "sigma" in control and doc.control.sigma is not None:
+        ctx.fail("[control]", f"field 'sigma': {cfile.name} has its own sigma column; give one or the other")
     return control
 
 
@@ -238,6 +243,7 @@ def read_points(ctx: TomlFields, doc: ProjectFile, control: dict | None, ofile: 
         return None
     pfile = ctx.existing_file(doc.points.file, "[points] field 'file'")
     approx = read_table(pfile, [("id", "id"), ("X", "float"), ("Y", "float"), ("Z", "float")])
+    refuse_repeats(pfile, approx, "id", "point")
     listed = set(approx["id"]) | (set(control["id"]) if control else set())
     unknown = [k for k, p in enumerate(obs["point"]) if p not in listed]
     if unknown:
@@ -322,6 +328,20 @@ ANGLE_COLUMNS = {"omega_phi_kappa": (("omega_deg", "phi_deg", "kappa_deg"), rota
                  "azimuth_tilt_kappa": (("azimuth_deg", "tilt_deg", "kappa_deg"), rotation_from_atk)}
 
 
+def _check_exterior_rows(ctx: TomlFields, efile, eo: dict, image_ids: list, observed_flag: bool) -> None:
+    """Every row of the [exterior] file orients an observed image, once; observed
+    orientations need their sigma columns."""
+    refuse_repeats(efile, eo, "image", "image")
+    seen = set(image_ids)
+    unknown = [k for k, i in enumerate(eo["image"]) if i not in seen]
+    if unknown:
+        k = unknown[0]
+        raise InputError(f"{efile}:{eo['_line'][k]}: field 'image': image '{eo['image'][k]}' is not observed "
+                         f"(an orientation for no image: a typing error?)")
+    if observed_flag and "sigma_xyz" not in eo and "sigma_deg" not in eo:
+        ctx.fail("[exterior]", f"field 'observed': true needs the columns sigma_xyz and sigma_deg in {efile.name}")
+
+
 def exterior_orientation(ctx: TomlFields, doc: ProjectFile, image_ids: list):
     """[exterior]: approximate orientations (R, X0, given) of the images the file lists
     (``given`` marks them; the others are resected, ``adjust.initial_values``), and,
@@ -336,6 +356,7 @@ def exterior_orientation(ctx: TomlFields, doc: ProjectFile, image_ids: list):
     eo = read_table(efile, [("image", "id"), ("X0", "float"), ("Y0", "float"), ("Z0", "float")]
                     + [(n, "float") for n in names] + [("sigma_xyz", "float"), ("sigma_deg", "float")],
                     optional=("sigma_xyz", "sigma_deg"))
+    _check_exterior_rows(ctx, efile, eo, image_ids, et.observed)
     R = np.tile(np.eye(3), (len(image_ids), 1, 1))
     X0 = np.zeros((len(image_ids), 3))
     local = {i: k for k, i in enumerate(image_ids)}
@@ -364,6 +385,8 @@ def distance_observations(ctx: TomlFields, doc: ProjectFile, seen: Observed):
     pts, val, sig = [], [], []
     for k, d in enumerate(doc.distance):
         where = f"[[distance]] #{k + 1}"
+        if d.from_ == d.to:
+            ctx.fail(where, f"field 'to': '{d.to}' is also 'from': a distance needs two points")
         pts.append((seen.index_of(ctx, f"{where} field 'from'", d.from_),
                     seen.index_of(ctx, f"{where} field 'to'", d.to)))
         val.append(d.length)
@@ -420,6 +443,9 @@ def output_points(ctx: TomlFields, doc: ProjectFile, seen: Observed) -> tuple[li
     """[output]: the points whose joint covariance is written, and the point pairs whose
     adjusted distances are."""
     joint = [p for p in doc.output.joint_points if seen.index_of(ctx, "[output] field 'joint_points'", p) >= 0]
+    same = [a for a, b in doc.output.distances if a == b]
+    if same:
+        ctx.fail("[output]", f"field 'distances': ['{same[0]}', '{same[0]}'] is one point, not a distance")
     pairs = [(seen.index_of(ctx, "[output] field 'distances'", a), seen.index_of(ctx, "[output] field 'distances'", b))
              for a, b in doc.output.distances]
     return joint, pairs

@@ -189,6 +189,21 @@ def reliability_summary(result: AdjustmentResult) -> dict:
     return out
 
 
+EO_UNKNOWNS = ("rotation", "rotation", "rotation", "X0", "Y0", "Z0")
+
+
+def datum_entry(sol) -> dict:
+    """summary.json's ``datum``: its type, the defect the inner constraints removed, the
+    number of their points, and for a held-image datum the exterior unknowns held."""
+    entry = {"type": sol.datum.kind, "defect_removed": sol.datum_defect,
+             "inner_points": None if sol.datum.inner_points is None else len(sol.datum.inner_points)}
+    if sol.datum.kind == "image":
+        held = sol.ix.eo < 0
+        entry["held"] = {sol.net.image_ids[j]: sorted(set(EO_UNKNOWNS[k] for k in np.flatnonzero(held[j])))
+                         for j in np.flatnonzero(held.any(axis=1))}
+    return entry
+
+
 def summary_of(result: AdjustmentResult) -> dict:
     """summary.json (docs/files.md)."""
     sol, net, pm = result.solution, result.network, result.precision
@@ -199,8 +214,7 @@ def summary_of(result: AdjustmentResult) -> dict:
         "n_unknowns": sol.n_unknowns, "n_images": net.n_images, "n_points": net.n_points,
         "residual_space": net.residual_space, "object_units": result.units,
         "covariance_scaled_by": "a posteriori sigma0^2" if pm.scaled_by == "a_posteriori" else "1 (a priori)",
-        "datum": {"type": sol.datum.kind, "defect_removed": sol.datum_defect,
-                  "inner_points": None if sol.datum.inner_points is None else len(sol.datum.inner_points)},
+        "datum": datum_entry(sol),
         "variance_factor_test": pm.variance_factor_test, "cameras": camera_entries(result),
         "precision": pm.global_measures, "residuals": result.residuals.groups, "cost_history": sol.history,
         "rejected": [r.as_dict() for r in result.rejected],

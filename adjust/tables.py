@@ -30,12 +30,24 @@ import numpy as np
 from .errors import InputError
 
 
+#: every input file the running command has read (``note_input``): its output folder
+#: must not hold one, or a successful run would replace its own input
+INPUTS_READ: set = set()
+
+
+def note_input(path) -> None:
+    """Record ``path`` as an input of the running command."""
+    INPUTS_READ.add(os.path.abspath(path))
+
+
 def regular_file(path) -> Path:
     """``path``, refused (InputError) when it exists but is not a regular file: a FIFO
-    or a character device would block the read for ever, a folder cannot be read."""
+    or a character device would block the read for ever, a folder cannot be read.
+    Recorded as an input of the running command."""
     path = Path(path)
     if path.exists() and not path.is_file():
         raise InputError(f"{path}: not a regular file")
+    note_input(path)
     return path
 
 
@@ -85,6 +97,7 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
         named = all(n.lower() in low for n in names if n not in optional)
         if named or any(first[i] and not is_number(first[i]) for i in numeric_pos):  # "" is a missing value
             header = low
+            _no_column_twice(path, lines[0], header, names, aliases)
             order = []
             for name in names:
                 spellings = (name.lower(),) + tuple(a.lower() for a in aliases.get(name, ()))
@@ -128,6 +141,9 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
             else:
                 if not val:
                     raise InputError(f"{path}:{n}: field '{name}' is empty")
+                if '"' in val:  # the tables kembla writes would not read back
+                    raise InputError(f"{path}:{n}: field '{name}': {val[:40]!r} holds a quote (\"), which CSV "
+                                     "readers take for quoting")
                 out[name].append(val)
     result = {}
     for name in names:
@@ -136,6 +152,32 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
         result[name] = np.array(out[name], dtype=float if kinds[name] == "float" else str)
     result["_line"] = np.array(lines)
     return result
+
+
+def refuse_repeats(path, table: dict, field: str, what: str) -> None:
+    """An id listed twice in a table (a point, an image) is refused on its second line,
+    naming the first: which of the two rows was meant cannot be known."""
+    ids = list(table[field])
+    first: dict = {}
+    for k, i in enumerate(ids):  # a loop over rows of a list, for the first repeat only
+        if i in first:
+            raise InputError(f"{path}:{table['_line'][k]}: field '{field}': {what} '{i}' is listed twice "
+                             f"(also line {table['_line'][first[i]]})")
+        first[i] = k
+
+
+def _no_column_twice(path, line: int, header: list[str], names, aliases) -> None:
+    """A header that names a column twice (``x_px`` twice, or ``x`` and ``x_px``) is
+    refused: which of them was meant cannot be known."""
+    seen = [h for h in header if h]
+    twice = sorted({h for h in seen if seen.count(h) > 1})
+    if twice:
+        raise InputError(f"{path}:{line}: header names column '{twice[0]}' twice")
+    for name in names:
+        spellings = [s for s in (name.lower(), *(a.lower() for a in aliases.get(name, ()))) if s in header]
+        if len(spellings) > 1:
+            raise InputError(f"{path}:{line}: header names column '{name}' twice (as "
+                             f"{' and '.join(repr(s) for s in spellings)})")
 
 
 def _common_width(path, rows, lines) -> int:

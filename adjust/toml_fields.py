@@ -15,7 +15,7 @@ def load_toml(path) -> dict:
     malformed file is one InputError line."""
     path = Path(path)
     try:
-        return tomllib.loads(regular_file(path).read_bytes().decode("utf-8"))
+        return tomllib.loads(regular_file(path).read_bytes().decode("utf-8-sig"))  # a BOM is read past
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
     except OSError as exc:

@@ -43,7 +43,8 @@ def _adjust(args) -> int:
     (console.result if sol.converged else console.warn)(line)
     for cam in s["cameras"]:
         p, sg = cam["parameters"], cam["sigmas"]
-        console.result(f"  camera {cam['id']}: " + ", ".join(f"{n} = {p[n]:.6g} ± {sg[n]:.2g}" for n in sg))
+        estimated = ", ".join(f"{n} = {p[n]:.6g} ± {sg[n]:.2g}" for n in sg)
+        console.result(f"  camera {cam['id']}: {estimated or 'interior orientation held (no parameter free)'}")
     _warn_failed_tests(s, console.warn)
     if comp is not None:
         console.result(f"  variance components ({'converged' if comp.converged else 'NOT converged'}, "
@@ -152,7 +153,9 @@ CACHES = {"render": ("cache",), "study": ("render/cache", "draws"), "demo": ("re
 def _run_staged(args) -> int:
     """Run the command into a staging folder that replaces --out only when it succeeds
     (``experiments.output_folder``)."""
+    from kembla.adjust.tables import INPUTS_READ
     from .output_folder import staged_output
+    INPUTS_READ.clear()  # an earlier in-process run's inputs are not this one's
     args.shown_out = args.out
     with staged_output(args.out, CACHES.get(args.command, ())) as stage:
         args.out = str(stage)
@@ -163,6 +166,8 @@ def _argument_problem(args) -> str | None:
     """What is wrong with the command-line arguments, in one line, or None."""
     if getattr(args, "draws", None) is not None and args.draws < 0:
         return "--draws must be >= 0"
+    if getattr(args, "draws", None) == 1:
+        return "--draws: a Monte Carlo needs at least 2 draws (0 for none), got 1"
     if getattr(args, "workers", None) is not None and args.workers < 1:
         return f"--workers must be at least 1, got {args.workers}"
     return None
@@ -182,8 +187,15 @@ def _add_threads(p) -> None:
                         "2,000 camera unknowns, else the BLAS library's own choice)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a bad argument in kembla's one line (the usage is for --help)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="kembla",
         description="Photogrammetric network precision checked against truth: network design, "
                     "rendering, measurement, self-calibrating bundle adjustment and verification studies.")

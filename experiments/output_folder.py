@@ -26,7 +26,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from kembla.adjust.errors import InputError
-from kembla.adjust.tables import new_folder_mode
+from kembla.adjust.tables import INPUTS_READ, new_folder_mode
 
 try:
     import fcntl
@@ -146,15 +146,29 @@ def _has_files(root: Path, keep) -> bool:
     return any(_cache_files(root, rel) for rel in keep if (root / rel).exists())
 
 
+def _refuse_the_working_folder(shown, out: Path) -> None:
+    """``--out .`` (or a folder above it): replacing it would leave the shell in a
+    deleted folder."""
+    here = Path(os.path.abspath(os.getcwd()))
+    if here == out or out in here.parents:
+        raise InputError(f"--out {shown}: is the current folder or holds it; give a folder below it")
+
+
+def _inputs_inside(out: Path) -> list[str]:
+    """The inputs of this run (``adjust.tables.INPUTS_READ``) inside ``out``, relative to it."""
+    return sorted(os.path.relpath(p, out) for p in INPUTS_READ if Path(p).is_relative_to(out))
+
+
 @contextmanager
 def staged_output(out, keep=()):
     """Yield the staging folder for a run whose results belong in ``out``; ``keep``:
     paths inside ``out`` (caches) that the run reuses."""
-    out = Path(out)
+    shown, out = out, Path(os.path.abspath(out))
+    _refuse_the_working_folder(shown, out)
     if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
+        raise InputError(f"--out {shown}: exists and is not a folder")
     if out.is_dir() and not _is_kembla_output(out, keep):
-        raise InputError(f"--out {out}: holds files kembla did not write; give a new or an empty folder")
+        raise InputError(f"--out {shown}: holds files kembla did not write; give a new or an empty folder")
     stage, lock = _new_stage(out)
     carried = [rel for rel in keep if (out / rel).exists()]
     try:
@@ -172,6 +186,11 @@ def staged_output(out, keep=()):
         _merge_caches(stage, out, carried)  # the earlier caches, with what this run added to them
         _remove(stage, lock)
         raise
+    inputs = _inputs_inside(out)
+    if inputs:  # replacing the folder would delete what this run read
+        _merge_caches(stage, out, carried)
+        _remove(stage, lock)
+        raise InputError(f"--out {shown}: holds {inputs[0]}, an input of this run; give another folder")
     _replace(out, stage, lock)
 
 

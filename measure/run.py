@@ -19,7 +19,8 @@ import numpy as np
 from kembla.adjust import size_limits
 from kembla.adjust.errors import InputError
 from kembla.adjust.schema import validate
-from kembla.adjust.tables import atomic_write_json, atomic_write_text, format_csv, read_table, regular_file
+from kembla.adjust.tables import (atomic_write_json, atomic_write_text, format_csv, note_input, read_table,
+                                  regular_file)
 from kembla.adjust.toml_fields import TomlFields, load_toml
 
 from .background import NoiseModel
@@ -135,6 +136,7 @@ def grey(img: np.ndarray) -> np.ndarray:
 def read_image(path: Path, camera) -> np.ndarray:
     """One image as a single channel in its native type, checked against the camera's size."""
     from .image_file import decode_image
+    note_input(path)
     if not Path(path).is_file():  # a folder called x.png, a FIFO, a missing file
         raise InputError(f"{path}: {'not a regular file' if Path(path).exists() else 'file not found'}")
     img = decode_image(path)  # what the codec says about a damaged file is in the error, not on the terminal

@@ -160,6 +160,8 @@ CASES = [
     Case("`--out` a folder of the user's own files", "design", _out_of_users_files, 'kembla design: error: --out mine: holds files kembla did not write; give a new or an empty folder'),
     Case("`--out` under /proc (a traceback)", "adjust", _out_under_proc, 'kembla adjust: error: --out /proc/kembla-cannot-write-here: cannot write there: No such file or directory'),
     Case("`--workers 0` (ran two workers)", "study", _study_args("--workers", 0), 'kembla study: error: --workers must be at least 1, got 0'),
+    Case("`--draws 1` (nan variances, 100 % false alarms)", "study", _study_args("--draws", 1),
+         "kembla study: error: --draws: a Monte Carlo needs at least 2 draws (0 for none), got 1"),
     Case("`--draws -1`", "study", _study_args("--draws", -1), 'kembla study: error: --draws must be >= 0'),
     Case("an unreachable `--scheduler` (found after the study's own run and a 30 s wait)", "study",
          _study_args("--draws", 2, "--scheduler", f"tcp://127.0.0.1:{PORT}", "--quiet"), 'kembla study: error: --scheduler tcp://127.0.0.1:9: cannot connect (Connection refused)'),
@@ -210,4 +212,105 @@ def _not_converging_quietly(d):
 CASES += [
     Case("`--quiet` and an adjustment that does not converge (exit 1, nothing printed)", "adjust",
          _not_converging_quietly, '  NOT converged in 2 iterations; sigma0 = 1.6127, image sigma 0.1613 px a posteriori (0.1 px a priori, RMS), redundancy 3725', exit=1),
+]
+
+
+def _input_inside_out(d):
+    """The observations read from the folder the results are to replace."""
+    copy_example(d)
+    (d / "out").mkdir()
+    (d / "out" / ".kembla-output").write_text("")
+    (d / "markpts.txt").rename(d / "out" / "markpts.txt")
+    edit(d / "project.toml", 'file = "markpts.txt"', 'file = "out/markpts.txt"')
+    return ADJUST
+
+
+def _out_is_here(d):
+    copy_example(d)
+    return ["adjust", "project.toml", "--out", "."]
+
+
+CASES += [
+    Case("an input file inside `--out` (a successful run deleted it with the earlier results)", "adjust",
+         _input_inside_out, 'kembla adjust: error: --out out: holds markpts.txt, an input of this run; give another folder'),
+    Case("`--out .` (failed after saying it wrote, leaving a staging folder inside)", "adjust", _out_is_here, 'kembla adjust: error: --out .: is the current folder or holds it; give a folder below it'),
+]
+
+
+def _header(new_header):
+    """A prepare: the DBAT example's observations under a header of our own."""
+    def prepare(d):
+        copy_example(d)
+        text = (d / "markpts.txt").read_text()
+        (d / "markpts.txt").write_text(new_header + "\n" + text)
+        return ADJUST
+    return prepare
+
+
+def _exterior(rows, observed=False):
+    """A prepare: the DBAT example with an [exterior] file of ``rows``."""
+    def prepare(d):
+        copy_example(d)
+        (d / "eo.txt").write_text("image, X0, Y0, Z0, omega_deg, phi_deg, kappa_deg\n" + "\n".join(rows) + "\n")
+        edit(d / "project.toml", "[datum]", '[exterior]\nfile = "eo.txt"\n'
+             + ("observed = true\n" if observed else "") + "\n[datum]")
+        return ADJUST
+    return prepare
+
+
+def _repeated_point(d):
+    copy_example(d)
+    (d / "points.txt").write_text("id, X, Y, Z\n2, 0.28, 1.14, 0\n2, 5, 5, 5\n")
+    append(d / "project.toml", '\n[points]\nfile = "points.txt"\n')
+    return ADJUST
+
+
+def _numeric_labels(d):
+    copy_example(d)
+    lines = [ln for ln in (d / "control-fixed.txt").read_text().splitlines() if not ln.startswith("#")]
+    (d / "control-fixed.txt").write_text("\n".join(ln.replace(",CP", ",") for ln in lines) + "\n")
+    edit(d / "project.toml", "fixed = true", "fixed = true")
+    return ADJUST
+
+
+def _control_sigma_twice(d):
+    copy_example(d)
+    edit(d / "project.toml", 'file = "control-fixed.txt"', 'file = "control-weighted.txt"\nsigma = 0.5')
+    edit(d / "project.toml", "fixed = true", "fixed = false")
+    return ADJUST
+
+
+EO_ROW = "1, 0.5, -0.3, 1.6, -39.8, 0.5, -180"
+CASES += [
+    Case("`[observations] sigma_px` and a sigma column in the file (the column won without a word)", "adjust",
+         _project(("[observations]", "[observations]\nsigma_px = 0.5"), file="project.toml"), "kembla adjust: error: project.toml: [observations]: field 'sigma_px': markpts.txt has its own sigma column; give one or the other"),
+    Case("`[control] sigma` and a sigma column in the control file (the column won without a word)", "adjust",
+         _control_sigma_twice, "kembla adjust: error: project.toml: [control]: field 'sigma': control-weighted.txt has its own sigma column; give one or the other"),
+    Case("a header naming a column twice (the first was used)", "adjust",
+         _header("image, point, x_px, x_px, y_px, sigma_px"), "kembla adjust: error: markpts.txt:1: header names column 'x_px' twice"),
+    Case("a header naming one column by two of its spellings (`x` and `x_px`)", "adjust",
+         _header("image, point, x, x_px, sigma_px"), "kembla adjust: error: markpts.txt:1: header names column 'x_px' twice (as 'x_px' and 'x')"),
+    Case("an id with a quote in it (the CSV outputs did not read back)", "adjust",
+         _project((" 1,    3, 1217.8557", ' 1,    "q3, 1217.8557')), 'kembla adjust: error: markpts.txt:4: field \'point\': \'"q3\' holds a quote ("), which CSV readers take for quoting'),
+    Case("a control file of 5 numeric columns without a header, with fixed control (the label read as X)",
+         "adjust", _numeric_labels, 'kembla adjust: error: control-fixed.txt: 5 numeric columns without a header: the second could be a label or the fifth a sigma; name them in a header line (id, label, X, Y, Z or id, X, Y, Z, sigma)'),
+    Case("an approximate point listed twice in `[points]`", "adjust", _repeated_point, "kembla adjust: error: points.txt:3: field 'id': point '2' is listed twice (also line 2)"),
+    Case("an image of the `[exterior]` file that is not observed (ignored without a word)", "adjust",
+         _exterior([EO_ROW, "99, 0, 0, 1, 0, 0, 0"]), "kembla adjust: error: eo.txt:3: field 'image': image '99' is not observed (an orientation for no image: a typing error?)"),
+    Case("an image listed twice in the `[exterior]` file", "adjust", _exterior([EO_ROW, EO_ROW]), "kembla adjust: error: eo.txt:3: field 'image': image '1' is listed twice (also line 2)"),
+    Case("observed exterior orientations without sigma columns (not observed at all, without a word)", "adjust",
+         _exterior([EO_ROW], observed=True), "kembla adjust: error: project.toml: [exterior]: field 'observed': true needs the columns sigma_xyz and sigma_deg in eo.txt"),
+    Case("a scale bar from a point to itself (an SVD traceback)", "adjust",
+         _project(("[datum]", '[[distance]]\nfrom = "2"\nto = "2"\nlength = 0.2\nsigma = 1e-4\n\n[datum]'),
+                  file="project.toml"), "kembla adjust: error: project.toml: [[distance]] #1: field 'to': '2' is also 'from': a distance needs two points"),
+    Case("an output distance from a point to itself (numpy warnings and a row of nan)", "adjust",
+         _project(('distances = [["2", "97"]', 'distances = [["2", "2"]'), file="project.toml"), "kembla adjust: error: project.toml: [output]: field 'distances': ['2', '2'] is one point, not a distance"),
+]
+
+
+CASES += [
+    Case("`--memory-limit abc` (argparse's usage and the error: three lines)", "adjust",
+         lambda d: [*ADJUST, "--memory-limit", "abc"], "kembla adjust: error: argument --memory-limit: invalid float value: 'abc' (see kembla adjust --help)"),
+    Case("no `--out` (argparse's usage and the error: three lines)", "adjust", lambda d: ["adjust", "project.toml"],
+         'kembla adjust: error: the following arguments are required: --out (see kembla adjust --help)'),
 ]

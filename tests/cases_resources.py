@@ -20,6 +20,7 @@ pixel_pitch_mm = 0.001
 
 def _spacing(d):
     edit(copy_study(d, as_name="d.toml"), "spacing = 0.15", "spacing = 1e-4")
+    edit(d / "d.toml", "diameter = 0.012", "diameter = 1e-4\nmargin = 0.012")   # 0.1 mm targets: no overlap
     return ["design", "d.toml", "--out", "out", *LIMIT]
 
 
@@ -69,7 +70,7 @@ def _zero_limit(d):
 
 
 CASES = [
-    Case("`spacing = 1e-4` on a 1 m cube (used all 24 GiB and was killed)", "design", _spacing,
+    Case("`spacing = 1e-4` with 0.1 mm targets on a 1 m cube (used all 24 GiB and was killed)", "design", _spacing,
          "kembla design: error: d.toml: [targets] spacing = 0.0001 m gives 4.8e8 targets x 8 stations "
          "(about 71 GB for the targets and 648 GB for visibility); the limit is 12 GB "
          "(--memory-limit or KEMBLA_MEMORY_LIMIT_GB)"),

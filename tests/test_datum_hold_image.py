@@ -132,6 +132,8 @@ def test_the_dbat_example_with_its_first_image_held(tmp_path):
     j = pr.net.image_ids.index("1")
     assert np.array_equal(held.state.X0[j], start.X0[j]) and np.array_equal(held.state.R[j], start.R[j])
     assert held.state.X0[pr.net.image_ids.index("2"), 0] == start.X0[pr.net.image_ids.index("2"), 0]
+    from kembla.adjust.results_files import datum_entry
+    assert datum_entry(held)["held"] == {"1": ["X0", "Y0", "Z0", "rotation"], "2": ["X0"]}
 
 
 @pytest.mark.parametrize("fields, message", [

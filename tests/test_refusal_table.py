@@ -33,7 +33,10 @@ def _run(case, d: Path, capsys, monkeypatch) -> tuple[int, list[str]]:
     argv = case.prepare(d)
     out = _earlier_output(d, argv)
     capsys.readouterr()
-    rc = main(argv)
+    try:
+        rc = main(argv)
+    except SystemExit as exc:  # argparse's own refusals
+        rc = exc.code
     err = capsys.readouterr().err.replace(f"{d}{os.sep}", "").replace(str(d), ".")
     assert "Traceback" not in err, err
     if out is not None and case.exit == 2 and not case.partial:

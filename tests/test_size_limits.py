@@ -68,7 +68,8 @@ def _nothing_left(tmp_path, out="out"):
 
 # -- refusals ---------------------------------------------------------------------------
 def test_a_target_spacing_of_a_tenth_of_a_millimetre_is_refused_in_well_under_a_second(tmp_path, capsys):
-    study = _study(tmp_path, ("spacing = 0.15", "spacing = 1e-4"))
+    # 0.1 mm targets (0.012 mm ones would overlap, refused before any size is estimated), the same margin
+    study = _study(tmp_path, ("spacing = 0.15", "spacing = 1e-4"), ("diameter = 0.012", "diameter = 1e-4\nmargin = 0.012"))
     import kembla.adjust.design.preanalysis  # noqa: F401  imports (scipy.stats) and the mesh code warm:
     from kembla.adjust.design.design_file import load_design
     load_design(STUDY)  # the time is the refusal's own

@@ -288,3 +288,38 @@ def reliability(sol, cf=None, alpha0: float = 0.001, beta0: float = 0.8, estimat
                        control_reliability(sol, cf, delta0, estimated_sigma0),
                        auxiliary_reliability(sol, cf, delta0, estimated_sigma0), ok)
 
+
+
+def readmission_tests(sol, excluded, cf=None, alpha0: float = 0.001, beta0: float = 0.8,
+                      estimated_sigma0: bool = False):
+    """Baarda's w (and Pope's τ) that the observations of the network ``excluded`` —
+    ``sol.net`` with other image observations of its images and points, left out of
+    ``sol`` — would each have if it alone were added back to the solution.
+
+    Adding one observation with whitened Jacobian J_i and predicted whitened residual
+    e_i to a least-squares solution of cofactor Q changes it by the sequential update
+    (sequential least squares; Mikhail & Ackermann 1976, the sequential adjustment) with
+    S_i = I + J_i Q J_iᵀ: the observation's residual becomes S_i⁻¹ e_i and its residual
+    cofactor R_i = S_i⁻¹, and its w-test is that of ``whitened_tests`` with them. J_i Q J_iᵀ
+    comes from ``residual_cofactor_blocks`` (R = I − J Q Jᵀ evaluated for observations
+    that are not in the solution). Pope's τ uses σ̂0 with the observation in,
+    (v'Pv + e_iᵀ S_i⁻¹ e_i) / (r + 2), and the boundary of r + 2. Exact for a linear
+    model; for the bundle, to first order at the solution. Returns (statistic (k, 2),
+    0 where not testable; the boundary)."""
+    from types import SimpleNamespace
+
+    from .collinearity import image_equations, whitening
+    cf = cf or sol.cofactors
+    st = sol.lin_state if sol.lin_state is not None else sol.state
+    obs_xy, obs_cov = excluded.observations_mm()
+    img = image_equations(st.io, st.R, st.X0, st.xyz, excluded.image_block[excluded.obs_image],
+                          excluded.obs_image, excluded.obs_point, obs_xy, obs_cov, space=excluded.residual_space)
+    R, _ = residual_cofactor_blocks(SimpleNamespace(net=excluded, lin=SimpleNamespace(image=img)), cf)
+    S_inv = np.linalg.inv(2.0 * np.eye(2) - R)            # S = I + J Q Jᵀ = 2 I − R
+    e_in = np.einsum("kab,kb->ka", S_inv, img["e"])
+    _, w, _, ok = whitened_tests(S_inv, whitening(obs_cov), e_in)
+    k, _, _ = critical_values(alpha0, beta0, sol.redundancy)
+    if not estimated_sigma0:
+        return np.nan_to_num(np.abs(w), nan=0.0), k
+    s0 = np.sqrt((sol.cost + np.einsum("ka,ka->k", img["e"], e_in)) / (sol.redundancy + 2))
+    return np.nan_to_num(np.abs(w) / s0[:, None], nan=0.0), critical_values(alpha0, beta0, sol.redundancy + 2)[2]

@@ -24,7 +24,7 @@ from .project_schema import CameraTable, ProjectFile
 from .rotation import rotation_from_atk, rotation_from_opk
 from .schema import validate
 from .size_limits import check_network_size
-from .tables import first_row, is_number, read_table, refuse_repeats
+from .tables import first_row, is_number, read_table, refuse_repeats, refuse_unknown
 from .toml_fields import TomlFields, load_toml
 
 
@@ -207,12 +207,7 @@ def read_images(ctx: TomlFields, doc: ProjectFile, ofile: Path, obs: dict) -> tu
     for k, c in enumerate(img_cams):
         if c not in doc.camera_ids:
             raise InputError(f"{ifile}:{imgs['_line'][k]}: field 'camera': unknown camera '{c}'")
-    listed = set(image_ids)
-    unknown = [k for k, i in enumerate(obs["image"]) if i not in listed]
-    if unknown:
-        k = unknown[0]
-        raise InputError(f"{ofile}:{obs['_line'][k]}: field 'image': unknown image '{obs['image'][k]}' "
-                         f"(not in {ifile.name})")
+    refuse_unknown(ofile, obs, "image", set(image_ids), lambda i: f"unknown image '{i}' (not in {ifile.name})")
     return image_ids, img_cams
 
 
@@ -332,12 +327,8 @@ def _check_exterior_rows(ctx: TomlFields, efile, eo: dict, image_ids: list, obse
     """Every row of the [exterior] file orients an observed image, once; observed
     orientations need their sigma columns."""
     refuse_repeats(efile, eo, "image", "image")
-    seen = set(image_ids)
-    unknown = [k for k, i in enumerate(eo["image"]) if i not in seen]
-    if unknown:
-        k = unknown[0]
-        raise InputError(f"{efile}:{eo['_line'][k]}: field 'image': image '{eo['image'][k]}' is not observed "
-                         f"(an orientation for no image: a typing error?)")
+    refuse_unknown(efile, eo, "image", set(image_ids),
+                   lambda i: f"image '{i}' is not observed (an orientation for no image: a typing error?)")
     if observed_flag and "sigma_xyz" not in eo and "sigma_deg" not in eo:
         ctx.fail("[exterior]", f"field 'observed': true needs the columns sigma_xyz and sigma_deg in {efile.name}")
 

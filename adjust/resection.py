@@ -617,21 +617,3 @@ def resect_many(xyz: np.ndarray, xn: np.ndarray, mask: np.ndarray, what: str = "
     R[oriented], X0[oriented] = refine_normalised_many(Rc[found, best[found]], X0c[found, best[found]],
                                                        xyz[oriented], xn[oriented], mask[oriented])
     return R, X0, why
-    g = np.flatnonzero(go)
-    Rc, X0c, ok = three_point_candidates_many(xyz[g], xn[g], mask[g])
-    Rl, X0l, okl = resect_linear_many(xyz[g], xn[g], mask[g], centre[g], sv[g], Vt[g])
-    Rc, X0c = np.concatenate([Rc, Rl[:, None]], axis=1), np.concatenate([X0c, X0l[:, None]], axis=1)
-    ok = np.concatenate([ok, okl[:, None]], axis=1)
-    first = np.argsort(~ok, axis=1, kind="stable")[:, :max(int(ok.sum(axis=1).max()), 1)]  # the candidates found
-    Rc, X0c = np.take_along_axis(Rc, first[..., None, None], axis=1), np.take_along_axis(X0c, first[..., None], axis=1)
-    ok = np.take_along_axis(ok, first, axis=1)
-    cost = np.where(ok, reprojection_costs(Rc, X0c, xyz[g], xn[g], mask[g]), np.inf)
-    best = np.argmin(cost, axis=1)
-    found = np.isfinite(cost[np.arange(len(g)), best])
-    for i in g[~found]:  # a loop over the images that failed, for their messages
-        why[i] = (f"no orientation puts the {count[i]} {what} points in front of the camera "
-                  f"(are they identified correctly?)")
-    f = g[found]
-    pick = best[found]
-    R[f], X0[f] = refine_normalised_many(Rc[found, pick], X0c[found, pick], xyz[f], xn[f], mask[f])
-    return R, X0, why

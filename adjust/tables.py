@@ -166,6 +166,15 @@ def refuse_repeats(path, table: dict, field: str, what: str) -> None:
         first[i] = k
 
 
+def refuse_unknown(path, table: dict, field: str, known, what) -> None:
+    """A row naming an id that is not among ``known`` is refused on its line;
+    ``what(id)`` ends the message (say which list it is not in)."""
+    unknown = [k for k, i in enumerate(table[field]) if i not in known]
+    if unknown:
+        k = unknown[0]
+        raise InputError(f"{path}:{table['_line'][k]}: field '{field}': {what(table[field][k])}")
+
+
 def _no_column_twice(path, line: int, header: list[str], names, aliases) -> None:
     """A header that names a column twice (``x_px`` twice, or ``x`` and ``x_px``) is
     refused: which of them was meant cannot be known."""

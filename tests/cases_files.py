@@ -43,11 +43,14 @@ def _extra_column_on_images(d):
     return ADJUST
 
 
-def _unlisted_point(d):
-    copy_example(d)
-    (d / "points.txt").write_text("# id, X, Y, Z\n2, 0.28, 1.14, 0\n")
-    append(d / "project.toml", '\n[points]\nfile = "points.txt"\n')
-    return ADJUST
+def _points_file(text):
+    """A prepare: the DBAT example with a [points] file of ``text``."""
+    def prepare(d):
+        copy_example(d)
+        (d / "points.txt").write_text(text)
+        append(d / "project.toml", '\n[points]\nfile = "points.txt"\n')
+        return ADJUST
+    return prepare
 
 
 def _missing(name):
@@ -129,7 +132,7 @@ CASES = [
          _project((" 1,    3, 1217.8557", " 1,    3, ")), "kembla adjust: error: markpts.txt:4: field 'x_px' is empty"),
     Case("an unknown image id in the observations", "adjust", _project((" 1,    3, 1217.8557", "99,    3, 1217.8557")),
          "kembla adjust: error: markpts.txt:4: field 'image': unknown image '99' (not in images.txt)"),
-    Case("an unknown point id (a points file that does not list it)", "adjust", _unlisted_point, "kembla adjust: error: markpts.txt:4: field 'point': unknown point '3' (not in points.txt or the control file)"),
+    Case("an unknown point id (a points file that does not list it)", "adjust", _points_file("# id, X, Y, Z\n2, 0.28, 1.14, 0\n"), "kembla adjust: error: markpts.txt:4: field 'point': unknown point '3' (not in points.txt or the control file)"),
     Case("nan in an observation table", "adjust", _project(("1456.1798", "nan")), "kembla adjust: error: markpts.txt:4: field 'y_px': nan is not finite"),
     Case("a negative image sigma", "adjust", _project(("1456.1798, 0.1", "1456.1798, -0.1")), "kembla adjust: error: markpts.txt:4: field 'sigma_px': must be positive, got -0.1"),
     Case("a duplicated observation", "adjust", _project(text=" 1,    3, 1217.9, 1456.2, 0.1\n"), "kembla adjust: error: markpts.txt:2077: duplicated observation of point '3' in image '1' (also line 4)"),
@@ -258,13 +261,6 @@ def _exterior(rows, observed=False):
     return prepare
 
 
-def _repeated_point(d):
-    copy_example(d)
-    (d / "points.txt").write_text("id, X, Y, Z\n2, 0.28, 1.14, 0\n2, 5, 5, 5\n")
-    append(d / "project.toml", '\n[points]\nfile = "points.txt"\n')
-    return ADJUST
-
-
 def _numeric_labels(d):
     copy_example(d)
     lines = [ln for ln in (d / "control-fixed.txt").read_text().splitlines() if not ln.startswith("#")]
@@ -294,7 +290,7 @@ CASES += [
          _project((" 1,    3, 1217.8557", ' 1,    "q3, 1217.8557')), 'kembla adjust: error: markpts.txt:4: field \'point\': \'"q3\' holds a quote ("), which CSV readers take for quoting'),
     Case("a control file of 5 numeric columns without a header, with fixed control (the label read as X)",
          "adjust", _numeric_labels, 'kembla adjust: error: control-fixed.txt: 5 numeric columns without a header: the second could be a label or the fifth a sigma; name them in a header line (id, label, X, Y, Z or id, X, Y, Z, sigma)'),
-    Case("an approximate point listed twice in `[points]`", "adjust", _repeated_point, "kembla adjust: error: points.txt:3: field 'id': point '2' is listed twice (also line 2)"),
+    Case("an approximate point listed twice in `[points]`", "adjust", _points_file("id, X, Y, Z\n2, 0.28, 1.14, 0\n2, 5, 5, 5\n"), "kembla adjust: error: points.txt:3: field 'id': point '2' is listed twice (also line 2)"),
     Case("an image of the `[exterior]` file that is not observed (ignored without a word)", "adjust",
          _exterior([EO_ROW, "99, 0, 0, 1, 0, 0, 0"]), "kembla adjust: error: eo.txt:3: field 'image': image '99' is not observed (an orientation for no image: a typing error?)"),
     Case("an image listed twice in the `[exterior]` file", "adjust", _exterior([EO_ROW, EO_ROW]), "kembla adjust: error: eo.txt:3: field 'image': image '1' is listed twice (also line 2)"),

@@ -123,3 +123,16 @@ def ring(n=6, distance=2.5, tilt_deg=35.0):
     az = np.linspace(0, 2 * np.pi, n, endpoint=False)
     t = np.radians(tilt_deg)
     return distance * np.stack([np.cos(az) * np.cos(t), np.sin(az) * np.cos(t), np.full(n, np.sin(t))], 1)
+
+
+def random_view(rng, xyz):
+    """A camera at 2.5-6 units from the points' centre, looking roughly at it, with an
+    arbitrary roll: any rotation, large ones included. (R_cam_world, X0, the points'
+    noiseless normalised image coordinates)."""
+    from kembla.adjust.rotation import rotation_from_vector
+    while True:
+        R = rotation_from_vector(rng.uniform(-1, 1, 3) * rng.uniform(0, np.pi) / np.sqrt(3))
+        X0 = xyz.mean(axis=0) + R.T @ np.array([0.0, 0.0, rng.uniform(2.5, 6.0)]) + rng.normal(0, 0.3, 3)
+        Xc = (xyz - X0) @ R.T
+        if np.all(Xc[:, 2] < -0.5):
+            return R, X0, -Xc[:, :2] / Xc[:, 2:3]

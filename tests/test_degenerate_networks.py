@@ -25,20 +25,11 @@ from kembla.adjust.simulate import convergent_network, look_at, simulate_observa
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cases_degenerate import (network_with_a_narrow_point, start_orientations, three_control_points,  # noqa: E402
                               write_network_project)
-from networks import write_project_files  # noqa: E402
+from networks import random_view, write_project_files  # noqa: E402
 
 
 # -- resection -------------------------------------------------------------------------
 
-def random_view(rng, xyz):
-    """A camera at 2.5-6 units from the points' centre, looking roughly at it, with an
-    arbitrary roll: any rotation, large ones included. (R_cam_world, X0)."""
-    while True:
-        R = rotation_from_vector(rng.uniform(-1, 1, 3) * rng.uniform(0, np.pi) / np.sqrt(3))
-        X0 = xyz.mean(axis=0) + R.T @ np.array([0.0, 0.0, rng.uniform(2.5, 6.0)]) + rng.normal(0, 0.3, 3)
-        Xc = (xyz - X0) @ R.T
-        if np.all(Xc[:, 2] < -0.5):
-            return R, X0, -Xc[:, :2] / Xc[:, 2:3]
 
 
 @pytest.mark.parametrize("n", [4, 5, 6])

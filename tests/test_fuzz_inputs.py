@@ -15,6 +15,7 @@ import os
 import re
 import shutil
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -137,11 +138,17 @@ def _mutate_toml(text: str, data, fields: list) -> str:
             lines.insert(k, data.draw(hs.sampled_from(["[camera]", "[[camera]]", "[study]", "[render]", "[x]",
                                                        "[[ring]]", "[datum]", "[]", "[[]]", "[render.sensor]"])))
         text = "\n".join(lines) + "\n"
-        if what == "cut":
-            text = text[:data.draw(hs.integers(0, len(text)))]
-        elif what == "junk":
-            at = data.draw(hs.integers(0, len(text)))
-            text = text[:at] + data.draw(hs.sampled_from(JUNK)) + text[at:]
+        text = _cut_or_junk(text, what, data)
+    return text
+
+
+def _cut_or_junk(text: str, what: str, data) -> str:
+    """The text cut short at a random place, or with junk put in at one ("cut", "junk")."""
+    if what == "cut":
+        return text[:data.draw(hs.integers(0, len(text)))]
+    if what == "junk":
+        at = data.draw(hs.integers(0, len(text)))
+        return text[:at] + data.draw(hs.sampled_from(JUNK)) + text[at:]
     return text
 
 
@@ -174,11 +181,7 @@ def _mutate_table(text: str, data) -> str:
         elif what == "only_comments":
             rows = [r for r in rows if r.startswith("#")]
         text = "\n".join(rows)
-        if what == "cut":
-            text = text[:data.draw(hs.integers(0, len(text)))]
-        elif what == "junk":
-            at = data.draw(hs.integers(0, len(text)))
-            text = text[:at] + data.draw(hs.sampled_from(JUNK)) + text[at:]
+        text = _cut_or_junk(text, what, data)
     return text
 
 
@@ -219,8 +222,14 @@ def work(tmp_path_factory):
     return tmp_path_factory.mktemp("fuzz")
 
 
-def _example_folder(work: Path) -> Path:
-    return Path(tempfile.mkdtemp(dir=work))
+@contextmanager
+def _example_folder(work: Path):
+    """A fresh folder under ``work`` for one example, removed after it."""
+    folder = Path(tempfile.mkdtemp(dir=work))
+    try:
+        yield folder
+    finally:
+        shutil.rmtree(folder)
 
 
 def _dbat(folder: Path) -> Path:
@@ -233,38 +242,29 @@ def _dbat(folder: Path) -> Path:
 @FUZZ
 @given(data=hs.data())
 def test_fuzzed_project_files(work, capfd, data):
-    folder = _example_folder(work)
-    try:
+    with _example_folder(work) as folder:
         project = _dbat(folder)
         _write(project, _mutate_toml(project.read_text(), data, PROJECT_FIELDS), data)
         _answer(capfd, "adjust", ["adjust", project, "--out", folder / "out", "--quiet"])
-    finally:
-        shutil.rmtree(folder)
 
 
 @FUZZ
 @given(data=hs.data())
 def test_fuzzed_observation_tables(work, capfd, data):
-    folder = _example_folder(work)
-    try:
+    with _example_folder(work) as folder:
         project = _dbat(folder)
         table = folder / data.draw(hs.sampled_from(["markpts.txt", "markpts.txt", "images.txt", "control-fixed.txt"]))
         _write(table, _mutate_table(table.read_text(), data), data)
         _answer(capfd, "adjust", ["adjust", project, "--out", folder / "out", "--quiet"])
-    finally:
-        shutil.rmtree(folder)
 
 
 @FUZZ
 @given(data=hs.data())
 def test_fuzzed_design_files(work, capfd, data):
-    folder = _example_folder(work)
-    try:
+    with _example_folder(work) as folder:
         design = folder / "design.toml"
         _write(design, _mutate_toml(STUDY.read_text(), data, DESIGN_FIELDS), data)
         _answer(capfd, "design", ["design", design, "--out", folder / "out", "--no-pictures", "--quiet"])
-    finally:
-        shutil.rmtree(folder)
 
 
 class _AboutToRender(Exception):
@@ -292,8 +292,7 @@ def _checks_before_rendering(study_path, out, noiseless=False, progress=None):
 def test_fuzzed_study_files(work, capfd, monkeypatch, data):
     import kembla.render.photographs as photographs
     monkeypatch.setattr(photographs, "render_study", _checks_before_rendering)
-    folder = _example_folder(work)
-    try:
+    with _example_folder(work) as folder:
         study = folder / "study.toml"
         text = STUDY.read_text() + "\n[study]\ndraws = 0\n\n[measure.centre]\nestimator = \"centroid\"\n"
         _write(study, _mutate_toml(text, data, STUDY_FIELDS), data)
@@ -303,8 +302,6 @@ def test_fuzzed_study_files(work, capfd, monkeypatch, data):
             err = capfd.readouterr().err
             assert "Traceback" not in err and not [ln for ln in err.splitlines() if not ln.startswith("  ")], err
             _log("study", "render", "about to render")
-    finally:
-        shutil.rmtree(folder)
 
 
 @pytest.fixture(scope="module")
@@ -349,13 +346,10 @@ def _measure_folder(folder: Path, rendered: Path, image: bytes | None = None) ->
 @FUZZ
 @given(data=hs.data())
 def test_fuzzed_measure_files(work, rendered, capfd, data):
-    folder = _example_folder(work)
-    try:
+    with _example_folder(work) as folder:
         measure = _measure_folder(folder, rendered)
         _write(measure, _mutate_toml(measure.read_text(), data, MEASURE_FIELDS), data)
         _answer(capfd, "measure", ["measure", measure, "--out", folder / "out", "--quiet"])
-    finally:
-        shutil.rmtree(folder)
 
 
 BROKEN = ["random", "truncated", "flipped", "header_only"]
@@ -443,10 +437,7 @@ def _fuzzed_png(data, good: bytes) -> bytes:
 @FUZZ
 @given(data=hs.data())
 def test_fuzzed_images(work, rendered, capfd, data):
-    folder = _example_folder(work)
-    try:
+    with _example_folder(work) as folder:
         png = _fuzzed_png(data, (rendered / "images" / "R1.1.png").read_bytes())
         measure = _measure_folder(folder, rendered, png)
         _answer(capfd, "measure", ["measure", measure, "--out", folder / "out", "--quiet"])
-    finally:
-        shutil.rmtree(folder)

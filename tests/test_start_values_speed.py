@@ -21,16 +21,7 @@ from kembla.adjust.simulate import convergent_network
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cases_degenerate import start_orientations, three_control_points  # noqa: E402
-
-
-def random_view(rng, xyz):
-    """A camera 2.5-6 units from the points, any rotation: (R, X0, noiseless xn)."""
-    while True:
-        R = rotation_from_vector(rng.uniform(-1, 1, 3) * rng.uniform(0, np.pi) / np.sqrt(3))
-        X0 = xyz.mean(axis=0) + R.T @ np.array([0.0, 0.0, rng.uniform(2.5, 6.0)]) + rng.normal(0, 0.3, 3)
-        Xc = (xyz - X0) @ R.T
-        if np.all(Xc[:, 2] < -0.5):
-            return R, X0, -Xc[:, :2] / Xc[:, 2:3]
+from networks import random_view  # noqa: E402
 
 
 def padded(sets):

@@ -9,7 +9,7 @@ import pytest
 SLOW_FILES = {
     "test_study.py", "test_render.py", "test_measure.py", "test_measure_dbat.py", "test_report.py",
     "test_printed_targets.py", "test_blunders.py", "test_blunders_dbat.py", "test_variance_components.py",
-    "test_install.py",
+    "test_install.py", "test_snooping_speed.py",
 }
 SLOW_TESTS = {"test_the_rendered_study_example_runs", "test_a_rendered_study_with_a_scale_bar_and_held_control"}
 

@@ -45,6 +45,7 @@ class Project:
     distance_pairs: list = field(default_factory=list)
     reliability: dict = field(default_factory=dict)   # [reliability] (docs/project-file.md)
     variance_components: dict | None = None            # [variance_components], None: not estimated
+    warnings: list = field(default_factory=list)       # lines about inputs read but not used
 
 
 @dataclass
@@ -109,7 +110,22 @@ def load_project(path) -> Project:
     return Project(path, net, known_xyz, known, initial_eo, datum,
                    SolverOptions(max_iterations=doc.solver.max_iterations, tolerance=doc.solver.tolerance),
                    doc.observations.space, doc.output.covariance, joint, held.check_points, doc.project.units,
-                   pairs, doc.reliability.model_dump(), variance_components(doc))
+                   pairs, doc.reliability.model_dump(), variance_components(doc),
+                   unobserved_control(control, seen, doc))
+
+
+def unobserved_control(control: dict | None, seen: Observed, doc: ProjectFile) -> list[str]:
+    """A warning naming the control points no image observes: a control file may list
+    more points than a project uses, but a misspelt id costs a control point without a
+    word otherwise."""
+    if control is None:
+        return []
+    missing = [p for p in control["id"] if p not in seen.point_index]
+    if not missing:
+        return []
+    more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
+    return [f"warning: {len(missing)} control point(s) of {Path(doc.control.file).name} observed in no image: "
+            f"{', '.join(missing[:5])}{more}; they take no part in the adjustment"]
 
 
 def camera_setup(t: CameraTable, cid: str) -> CameraSetup:

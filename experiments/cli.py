@@ -28,6 +28,8 @@ def _adjust(args) -> int:
     say = console.info
     say(f"kembla adjust: {project.net.n_images} images, {project.net.n_points} points, "
         f"{len(project.net.obs_point)} image observations")
+    for line in project.warnings:
+        console.warn(f"  {line}")
     result = adjust_project(project, log=lambda line: (console.warn if line.startswith("warning:") else say)(f"  {line}"))
     res = build_results(result)
     sol, comp = result.solution, result.variance_components

@@ -310,3 +310,15 @@ CASES += [
     Case("no `--out` (argparse's usage and the error: three lines)", "adjust", lambda d: ["adjust", "project.toml"],
          'kembla adjust: error: the following arguments are required: --out (see kembla adjust --help)'),
 ]
+
+
+def _unobserved_control(d):
+    copy_example(d)
+    append(d / "control-fixed.txt", "9999,CPX,0.5,0.5,0\n")
+    return ADJUST
+
+
+CASES += [
+    Case("a control point that no image observes (a misspelt id lost a control point without a word)", "adjust",
+         _unobserved_control, '  warning: 1 control point(s) of control-fixed.txt observed in no image: 9999; they take no part in the adjustment', exit=0),
+]

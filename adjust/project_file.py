@@ -24,7 +24,7 @@ from .project_schema import CameraTable, ProjectFile
 from .rotation import rotation_from_atk, rotation_from_opk
 from .schema import validate
 from .size_limits import check_network_size
-from .tables import first_row, is_number, read_table, refuse_repeats, refuse_unknown
+from .tables import first_row, is_number, read_table, refuse_repeats, refuse_unknown, shown
 from .toml_fields import TomlFields, load_toml
 
 
@@ -223,7 +223,7 @@ def read_images(ctx: TomlFields, doc: ProjectFile, ofile: Path, obs: dict) -> tu
     for k, c in enumerate(img_cams):
         if c not in doc.camera_ids:
             raise InputError(f"{ifile}:{imgs['_line'][k]}: field 'camera': unknown camera '{c}'")
-    refuse_unknown(ofile, obs, "image", set(image_ids), lambda i: f"unknown image '{i}' (not in {ifile.name})")
+    refuse_unknown(ofile, obs, "image", set(image_ids), lambda i: f"unknown image {shown(i)} (not in {ifile.name})")
     return image_ids, img_cams
 
 
@@ -259,7 +259,7 @@ def read_points(ctx: TomlFields, doc: ProjectFile, control: dict | None, ofile: 
     unknown = [k for k, p in enumerate(obs["point"]) if p not in listed]
     if unknown:
         k = unknown[0]
-        raise InputError(f"{ofile}:{obs['_line'][k]}: field 'point': unknown point '{obs['point'][k]}' "
+        raise InputError(f"{ofile}:{obs['_line'][k]}: field 'point': unknown point {shown(obs['point'][k])} "
                          f"(not in {pfile.name} or the control file)")
     return approx
 
@@ -344,7 +344,7 @@ def _check_exterior_rows(ctx: TomlFields, efile, eo: dict, image_ids: list, obse
     orientations need their sigma columns."""
     refuse_repeats(efile, eo, "image", "image")
     refuse_unknown(efile, eo, "image", set(image_ids),
-                   lambda i: f"image '{i}' is not observed (an orientation for no image: a typing error?)")
+                   lambda i: f"image {shown(i)} is not observed (an orientation for no image: a typing error?)")
     if observed_flag and "sigma_xyz" not in eo and "sigma_deg" not in eo:
         ctx.fail("[exterior]", f"field 'observed': true needs the columns sigma_xyz and sigma_deg in {efile.name}")
 

@@ -51,6 +51,13 @@ def regular_file(path) -> Path:
     return path
 
 
+def shown(value: str, limit: int = 40) -> str:
+    """A field's text for an error line, quoted, cut at ``limit`` characters (a 2 MB id
+    is not echoed whole)."""
+    value = str(value)
+    return repr(value) if len(value) <= limit else repr(value[:limit]) + f"… ({len(value)} characters)"
+
+
 def is_number(s: str) -> bool:
     try:
         float(s)
@@ -77,11 +84,13 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
         raise InputError(f"{path}: file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read: {exc}") from None
-    rows, lines = [], []
+    rows, lines, commented = [], [], set()
     for n, raw in enumerate(text.splitlines(), start=1):
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
+        if "#" in raw:
+            commented.add(n)   # the rest of the line after '#' is a comment
         rows.append([f.strip() for f in line.split(",")])
         lines.append(n)
     names = [c for c, _ in columns]
@@ -114,7 +123,7 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
     out: dict[str, list] = {name: [] for name in names}
     present = {name: order[i] is not None for i, name in enumerate(names)}
     if order == list(range(len(names))):
-        width = _common_width(path, rows, lines)
+        width = _common_width(path, rows, lines, commented)
         for i, name in enumerate(names):
             present[name] = i < width and name not in by_name_only
     for row, n in zip(rows, lines):
@@ -132,7 +141,7 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
                 try:
                     x = float(val)
                 except ValueError:
-                    what = "is empty" if not val else f"'{val}' is not a number"
+                    what = "is empty" if not val else f"{shown(val)} is not a number"
                     raise InputError(f"{path}:{n}: field '{name}' {what}" if not val
                                      else f"{path}:{n}: field '{name}': {what}") from None
                 if not math.isfinite(x):
@@ -142,7 +151,7 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
                 if not val:
                     raise InputError(f"{path}:{n}: field '{name}' is empty")
                 if '"' in val:  # the tables kembla writes would not read back
-                    raise InputError(f"{path}:{n}: field '{name}': {val[:40]!r} holds a quote (\"), which CSV "
+                    raise InputError(f"{path}:{n}: field '{name}': {shown(val)} holds a quote (\"), which CSV "
                                      "readers take for quoting")
                 out[name].append(val)
     result = {}
@@ -161,7 +170,7 @@ def refuse_repeats(path, table: dict, field: str, what: str) -> None:
     first: dict = {}
     for k, i in enumerate(ids):  # a loop over rows of a list, for the first repeat only
         if i in first:
-            raise InputError(f"{path}:{table['_line'][k]}: field '{field}': {what} '{i}' is listed twice "
+            raise InputError(f"{path}:{table['_line'][k]}: field '{field}': {what} {shown(i)} is listed twice "
                              f"(also line {table['_line'][first[i]]})")
         first[i] = k
 
@@ -189,18 +198,19 @@ def _no_column_twice(path, line: int, header: list[str], names, aliases) -> None
                              f"{' and '.join(repr(s) for s in spellings)})")
 
 
-def _common_width(path, rows, lines) -> int:
+def _common_width(path, rows, lines, commented=frozenset()) -> int:
     """The number of fields of a table without a header: every row must have the same
     (an extra or a missing column on one row is reported on that row, not later as a
-    missing field on another)."""
+    missing field on another; a '#' on it, which starts a comment, is named)."""
     widths = np.array([len(r) for r in rows])
     values, counts = np.unique(widths, return_counts=True)
     width = int(values[np.argmax(counts)])
     odd = np.flatnonzero(widths != width)
     if len(odd):
         k = int(odd[0])
+        hint = " (a '#' on this line starts a comment)" if lines[k] in commented else ""
         raise InputError(f"{path}:{lines[k]}: {widths[k]} fields where the other rows have {width}: "
-                         f"{'an extra' if widths[k] > width else 'a missing'} column?")
+                         f"{'an extra' if widths[k] > width else 'a missing'} column?{hint}")
     return width
 
 

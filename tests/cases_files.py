@@ -322,3 +322,11 @@ CASES += [
     Case("a control point that no image observes (a misspelt id lost a control point without a word)", "adjust",
          _unobserved_control, '  warning: 1 control point(s) of control-fixed.txt observed in no image: 9999; they take no part in the adjustment', exit=0),
 ]
+
+
+CASES += [
+    Case("a `#` inside an id (\"a missing column?\", without saying why)", "adjust",
+         _project((" 1,    3, 1217.8557", " 1,  a#3, 1217.8557")), "kembla adjust: error: markpts.txt:4: 2 fields where the other rows have 5: a missing column? (a '#' on this line starts a comment)"),
+    Case("a 100,000-character field (echoed whole in the error line)", "adjust",
+         _project((" 1,    3, 1217.8557", " 1,    3, 1217.8557" + "x" * 100000)), "kembla adjust: error: markpts.txt:4: field 'x_px': '1217.8557xxxxxxxxxxxxxxxxxxxxxxxxxxxxxxx'… (100009 characters) is not a number"),
+]

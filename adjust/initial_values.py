@@ -220,7 +220,10 @@ def resect_images_together(net: Network, io, rays, xyz, have, images, what="know
 def intersect(net: Network, R, X0, io, oriented: np.ndarray, rays: np.ndarray):
     """Least-squares intersection of all rays of every point from oriented images.
 
-    Returns xyz (n_points, 3) and a mask of points with at least two rays."""
+    Returns xyz (n_points, 3) and a mask of the points intersected: at least two rays,
+    well conditioned, and in front of every camera whose ray it is on (two images from
+    nearly one place put a noisy intersection behind them; such a point would mislead
+    the resections that start from it)."""
     sel = oriented[net.obs_image]
     j, p = net.obs_image[sel], net.obs_point[sel]
     d_cam = np.c_[rays[sel], -np.ones(sel.sum())]  # (xn, yn, -1) ∝ Xc
@@ -236,6 +239,10 @@ def intersect(net: Network, R, X0, io, oriented: np.ndarray, rays: np.ndarray):
     xyz = np.full((net.n_points, 3), np.nan)
     good = ok & (np.linalg.cond(A + (~ok)[:, None, None] * np.eye(3)) < 1e8)
     xyz[good] = np.linalg.solve(A[good], b[good][..., None])[..., 0]
+    depth = np.einsum("ma,ma->m", np.nan_to_num(xyz[p]) - X0[j], d)
+    behind = np.bincount(p, weights=(depth <= 0) & good[p], minlength=net.n_points) > 0
+    good &= ~behind
+    xyz[behind] = np.nan
     return xyz, good
 
 

@@ -47,12 +47,16 @@ class Cofactors:
         Q11 = np.zeros((n1, n1))
         Q11[np.ix_(m, m)] = Qc
         npts = net.n_points
-        E = np.zeros((npts, 3, n1))
         Mp = np.zeros((npts, 3, 3))
         slots = ix.slot_points
-        E_unc = np.zeros((len(slots), 3, n1))
-        E_unc[:, :, m] = -sol._red.B
-        E[slots] = E_unc
+        # E_j = -N2_j⁻¹ N̄_jᵀ, formed from N̄'s non-zero blocks straight into the columns of ix
+        E_unc = sol._red.coupling.inverse_times_transpose(sol._red.M, m, n1)
+        np.negative(E_unc, out=E_unc)
+        if np.array_equal(slots, np.arange(npts)):
+            E = E_unc
+        else:
+            E = np.zeros((npts, 3, n1))
+            E[slots] = E_unc
         free_mask = ~ix.point_fixed[slots]
         Mp[slots] = sol._red.M * free_mask[:, :, None] * free_mask[:, None, :]
         sel = ix.point_x1 >= 0

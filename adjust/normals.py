@@ -16,7 +16,7 @@ from per-observation Jacobians with vectorised scatter-adds; N̄ is held dense
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -66,8 +66,10 @@ def _structure(net: Network, ix: UnknownIndex) -> dict:
     blk = net.image_block[img_u]
     st = {"slot": slot, "up": up, "all_up": bool(up.all()), "su": su, "img_u": img_u,
           "order": order, "starts": starts, "order_u": order_u, "starts_u": starts_u,
-          "by_point": indicator(su, ix.n2), "by_block_point": indicator(blk * ix.n2 + su, net.n_blocks * ix.n2),
-          "idx_img": np.concatenate([ix.io[net.image_block], ix.eo], axis=1)}
+          "by_point": indicator(su, ix.n2), "idx_img": np.concatenate([ix.io[net.image_block], ix.eo], axis=1)}
+    # the (IO block, point) pairs that occur: one interior row-block of N̄ each
+    bp_keys, bp_of_obs = np.unique(blk * ix.n2 + su, return_inverse=True)
+    st.update(bp_keys=bp_keys, by_block_point=indicator(bp_of_obs.ravel(), len(bp_keys)))
     ix.cache["structure"] = st
     return st
 
@@ -85,11 +87,130 @@ def _image_segments(net: Network):
 
 
 @dataclass
+class CouplingPart:
+    """Row-blocks of N̄ of one kind: entry e is the (w, 3) block ``blocks[e]`` at the rows
+    ``group_rows[group[e]]`` (-1: not an unknown) and the columns of point slot ``slot[e]``."""
+
+    slot: np.ndarray        # (n_e,)
+    group: np.ndarray       # (n_e,) an image (exterior rows) or an IO block (interior rows)
+    group_rows: np.ndarray  # (n_groups, w)
+    blocks: np.ndarray      # (n_e, w, 3)
+
+    @property
+    def rows(self) -> np.ndarray:
+        return self.group_rows[self.group]
+
+
+PAIR_CHUNK = 1 << 16  # pairs of row-blocks multiplied at a time (bounds the temporaries)
+
+
+@dataclass
+class Coupling:
+    """N̄ (n1 x 3 n2, Marshall 1989 eq. 4.10) held by its non-zero row-blocks: with few
+    rays per point it is mostly zeros. ``cache`` keeps index structures of the pairs."""
+
+    n1: int
+    n2: int
+    parts: list             # CouplingPart: exterior rows per observation, interior per (block, point)
+    cache: dict = field(default_factory=dict, repr=False)
+
+    def dense(self) -> np.ndarray:
+        """N̄ as the dense (n1, 3 n2) matrix."""
+        out = np.zeros(self.n1 * self.n2 * 3)
+        for p in self.parts:
+            rows = p.rows
+            idx = (rows[:, :, None] * self.n2 + p.slot[:, None, None]) * 3 + np.arange(3)
+            ok = np.broadcast_to(rows[:, :, None] >= 0, idx.shape)
+            np.add.at(out, idx[ok], p.blocks[ok])
+        return out.reshape(self.n1, 3 * self.n2)
+
+    def inverse_times_transpose(self, M: np.ndarray, column_of_row: np.ndarray | None = None,
+                                n_columns: int | None = None) -> np.ndarray:
+        """B = N2_j⁻¹ N̄_jᵀ for every slot j, dense (n2, 3, n_columns), from the blocks
+        M_j C_eᵀ of each row-block; row r of N̄ lands in column ``column_of_row[r]``
+        (default r, n_columns n1)."""
+        n_columns = self.n1 if n_columns is None else n_columns
+        cols = np.arange(self.n1) if column_of_row is None else np.asarray(column_of_row)
+        out = np.zeros(self.n2 * 3 * n_columns)
+        for p in self.parts:
+            W = M[p.slot] @ np.swapaxes(p.blocks, 1, 2)  # (n_e, 3, w)
+            rows = p.rows
+            idx = ((p.slot[:, None, None] * 3 + np.arange(3)[:, None]) * n_columns
+                   + cols[np.where(rows >= 0, rows, 0)][:, None, :])
+            ok = np.broadcast_to((rows >= 0)[:, None, :], idx.shape)
+            np.add.at(out, idx[ok], W[ok])
+        return out.reshape(self.n2, 3, n_columns)
+
+    def times_points(self, y: np.ndarray) -> np.ndarray:
+        """N̄ y for y (n2, 3): (n1,)."""
+        out = np.zeros(self.n1 + 1)
+        for p in self.parts:
+            v = np.einsum("ewa,ea->ew", p.blocks, y[p.slot])
+            rows = np.where(p.rows >= 0, p.rows, self.n1)
+            out += np.bincount(rows.ravel(), weights=v.ravel(), minlength=self.n1 + 1)
+        return out[:self.n1]
+
+    def transpose_times(self, x: np.ndarray) -> np.ndarray:
+        """N̄ᵀ x for x (n1,): (n2, 3)."""
+        xp = np.append(x, 0.0)
+        out = np.zeros((self.n2, 3))
+        for p in self.parts:
+            v = np.einsum("ewa,ew->ea", p.blocks, xp[np.where(p.rows >= 0, p.rows, self.n1)])
+            out += group_sum(p.slot, self.n2, v)
+        return out
+
+    def pair_work(self) -> int:
+        """Multiplications of the blockwise reduction: Σ over pairs of row-blocks of one point."""
+        counts = [np.bincount(p.slot, minlength=self.n2) for p in self.parts]
+        widths = [p.blocks.shape[1] for p in self.parts]
+        return int(sum(3 * widths[a] * widths[b] * (counts[a] * counts[b]).sum()
+                       for a in range(len(self.parts)) for b in range(len(self.parts))))
+
+    def _pairs(self, a: int, b: int):
+        """Every (entry of part a, entry of part b) of one point slot, and the label of its
+        (group of a, group of b) with the (n_keys, n_pairs) indicator summing by label."""
+        if (a, b) in self.cache:
+            return self.cache[(a, b)]
+        pa, pb = self.parts[a], self.parts[b]
+        order_b, starts_b = _segments(pb.slot, self.n2)
+        cb = np.diff(starts_b)[pa.slot]
+        left = np.repeat(np.arange(len(pa.slot)), cb)
+        offset = np.arange(len(left)) - np.repeat(np.cumsum(cb) - cb, cb)
+        right = order_b[starts_b[pa.slot][left] + offset]
+        keys, label = np.unique(pa.group[left] * len(pb.group_rows) + pb.group[right], return_inverse=True)
+        out = (left, right, keys // len(pb.group_rows), keys % len(pb.group_rows), label.ravel())
+        self.cache[(a, b)] = out
+        return out
+
+    def reduction(self, M: np.ndarray) -> np.ndarray:
+        """N̄ M N̄ᵀ (n1, n1) for the point blocks M (n2, 3, 3), blockwise: the pairs of
+        row-blocks of one point, summed by (group, group), then scattered once."""
+        out = np.zeros((self.n1 + 1, self.n1 + 1))
+        for a in range(len(self.parts)):
+            for b in range(a, len(self.parts)):
+                pa, pb = self.parts[a], self.parts[b]
+                left, right, ga, gb, label = self._pairs(a, b)
+                T = pa.blocks @ M[pa.slot]  # (n_a, w_a, 3)
+                BtT = np.swapaxes(pb.blocks, 1, 2)
+                sums = np.zeros((len(ga), pa.blocks.shape[1], pb.blocks.shape[1]))
+                for c in range(0, len(left), PAIR_CHUNK):  # a loop over chunks of pairs
+                    sl = slice(c, c + PAIR_CHUNK)
+                    prod = T[left[sl]] @ BtT[right[sl]]
+                    sums += group_sum(indicator(label[sl], len(ga)), len(ga), prod)
+                ra = np.where(pa.group_rows[ga] >= 0, pa.group_rows[ga], self.n1)
+                rb = np.where(pb.group_rows[gb] >= 0, pb.group_rows[gb], self.n1)
+                part = np.bincount((ra[:, :, None] * (self.n1 + 1) + rb[:, None, :]).ravel(),
+                                   weights=sums.ravel(), minlength=(self.n1 + 1) ** 2).reshape(out.shape)
+                out += part if a == b else part + part.T
+        return out[:self.n1, :self.n1]
+
+
+@dataclass
 class Linearisation:
     """Everything the solver and the covariance need from one linearisation."""
 
     N1: np.ndarray      # (n1, n1)
-    Nbar: np.ndarray    # (n1, 3 n2)
+    coupling: Coupling  # N̄ (n1, 3 n2) by its non-zero blocks; ``Nbar`` the dense matrix
     N2: np.ndarray      # (n2, 3, 3)
     rhs1: np.ndarray    # (n1,) right-hand side of the camera block
     rhs2: np.ndarray    # (n2, 3) right-hand sides of the point blocks
@@ -97,6 +218,11 @@ class Linearisation:
     image: dict         # output of collinearity.image_equations
     groups: list        # auxiliary Group list
     control_e: np.ndarray  # whitened residuals of control on X2 blocks
+
+    @property
+    def Nbar(self) -> np.ndarray | None:
+        """N̄ as the dense (n1, 3 n2) matrix (formed on each call)."""
+        return None if self.coupling is None else self.coupling.dense()
 
 
 @dataclass
@@ -184,21 +310,15 @@ def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
     diag[fixed_slots] = 1.0  # held coordinates: identity rows, zero right-hand side
     rhs2[fixed_slots] = 0.0
     cross = JT[:, :16, :] @ Jp  # (m_u, 16, 3)
-    # exterior rows: unique per (image, point) pair, so they are assigned, image by image
-    Nbar = np.zeros((n1, n2, 3))
-    order_u, starts_u = struct["order_u"], struct["starts_u"]
-    for j in range(net.n_images):  # a loop over images, not observations
-        sel = order_u[starts_u[j]:starts_u[j + 1]]
-        rows = ix.eo[j]
-        keep = np.flatnonzero(rows >= 0)
-        Nbar[rows[keep][:, None], su[sel][None, :]] = np.transpose(cross[sel][:, 10 + keep, :], (1, 0, 2))
-    # interior rows: shared by the images of an IO block, summed per (block, point)
-    io_sum = group_sum(struct["by_block_point"], net.n_blocks * n2, cross[:, :10, :]).reshape(net.n_blocks, n2, 10, 3)
-    for b in range(net.n_blocks):  # a loop over IO blocks
-        kk = np.flatnonzero(ix.io[b] >= 0)
-        Nbar[ix.io[b, kk]] += np.transpose(io_sum[b][:, kk, :], (1, 0, 2))
-    Nbar = Nbar.reshape(n1, 3 * n2)
-    return Linearisation(N1, Nbar, N2, rhs1, rhs2, cost, img, groups, ce)
+    # N̄ by its non-zero row-blocks: the exterior rows of each observation's image, and
+    # the interior rows of each (IO block, point) pair, summed over its observations
+    bp_keys = struct["bp_keys"]
+    coupling = Coupling(n1, n2, [
+        CouplingPart(su, struct["img_u"], ix.eo, cross[:, 10:, :]),
+        CouplingPart(bp_keys % n2, bp_keys // n2, ix.io,
+                     group_sum(struct["by_block_point"], len(bp_keys), cross[:, :10, :]))],
+                        cache=struct.setdefault("coupling_pairs", {}))
+    return Linearisation(N1, coupling, N2, rhs1, rhs2, cost, img, groups, ce)
 
 
 class SingularPointBlocks(ValueError):
@@ -222,13 +342,28 @@ class Reduced:
     S: np.ndarray       # reduced normals (n1, n1)
     k: np.ndarray       # reduced right-hand side (n1,)
     M: np.ndarray       # (n2, 3, 3) inverses of the point blocks
-    B: np.ndarray       # (n2, 3, n1) = N2_j⁻¹ N̄_jᵀ
+    coupling: Coupling  # N̄
+    _B: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def B(self) -> np.ndarray:
+        """(n2, 3, n1) = N2_j⁻¹ N̄_jᵀ, dense, formed once on first use."""
+        if self._B is None:
+            self._B = self.coupling.inverse_times_transpose(self.M)
+        return self._B
 
 
-def reduce_normals(lin: Linearisation, damping: float = 0.0) -> Reduced:
+# the blockwise reduction wins when its work is below this fraction of the dense product's
+BLOCKWISE_BELOW = 0.25
+
+
+def reduce_normals(lin: Linearisation, damping: float = 0.0, method: str = "auto") -> Reduced:
     """Eliminate the point blocks (Marshall 1989 eq. 4.11): S = N1 - N̄ N2⁻¹ N̄ᵀ.
 
     ``damping`` adds λ·diag to every diagonal element of N1 and N2 (Marquardt).
+    ``method``: "dense" (one matrix product with the dense N̄), "blocks" (the pairs of
+    non-zero row-blocks of each point, ``Coupling.reduction``) or "auto": the blocks
+    where their work is below ``BLOCKWISE_BELOW`` of the dense product's.
     """
     N1, N2 = lin.N1, lin.N2
     if damping:
@@ -239,15 +374,21 @@ def reduce_normals(lin: Linearisation, damping: float = 0.0) -> Reduced:
     if len(bad):
         raise SingularPointBlocks(bad)
     M = np.linalg.inv(N2)
-    Nb = lin.Nbar.reshape(n1, n2, 3)
-    B = M @ np.transpose(Nb, (1, 2, 0))  # (n2, 3, n1) = N2_j⁻¹ N̄_jᵀ
-    S = N1 - lin.Nbar @ B.reshape(3 * n2, n1)
+    cp = lin.coupling
+    if method == "auto":
+        method = "blocks" if cp.pair_work() < BLOCKWISE_BELOW * 3 * n1 * n1 * n2 else "dense"
     M_rhs2 = np.einsum("kab,kb->ka", M, lin.rhs2)
-    k = lin.rhs1 - lin.Nbar @ M_rhs2.ravel()
-    return Reduced(S, k, M, B)
+    if method == "dense":
+        Nbar = cp.dense()
+        B = M @ np.transpose(Nbar.reshape(n1, n2, 3), (1, 2, 0))  # (n2, 3, n1) = N2_j⁻¹ N̄_jᵀ
+        S = N1 - Nbar @ B.reshape(3 * n2, n1)
+        k = lin.rhs1 - Nbar @ M_rhs2.ravel()
+        return Reduced(S, k, M, cp, B)
+    S = N1 - cp.reduction(M)
+    k = lin.rhs1 - cp.times_points(M_rhs2)
+    return Reduced(S, k, M, cp)
 
 
 def back_substitute(lin: Linearisation, red: Reduced, dx1: np.ndarray) -> np.ndarray:
     """Point corrections X2_j = N2_j⁻¹ (rhs2_j - N̄_jᵀ X1) (Marshall 1989 eq. 4.12), (n2, 3)."""
-    M_rhs2 = np.einsum("kab,kb->ka", red.M, lin.rhs2)
-    return M_rhs2 - np.einsum("kap,p->ka", red.B, dx1)
+    return np.einsum("kab,kb->ka", red.M, lin.rhs2 - lin.coupling.transpose_times(dx1))

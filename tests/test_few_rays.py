@@ -1,0 +1,110 @@
+"""The blockwise reduction of the normal equations (N̄ by its non-zero row-blocks,
+adjust.normals.Coupling) against the dense path and the dense loop-by-loop Jacobian of
+tests/dense.py: on a network with 3–4 rays per point and on the shared test networks."""
+
+import numpy as np
+import pytest
+
+from kembla.adjust import normals
+from kembla.adjust.bundle import solve_bundle
+from kembla.adjust.camera import Camera
+from kembla.adjust.datum import computational_base
+from kembla.adjust.network import CameraSetup, Network, State
+from kembla.adjust.normals import back_substitute, linearise, reduce_normals
+from kembla.adjust.simulate import look_at, perturbed, simulate_observations
+from kembla.adjust.unknowns import build_unknown_index
+
+from dense import analytic_jacobian
+from networks import free_network, kitchen_sink
+
+
+def few_rays(rng, n_images=16, n_points=300):
+    """A ring of images, each point seen by the 3 or 4 consecutive images nearest its
+    azimuth; c, xp, yp, K1, K2 free. Returns (net, initial)."""
+    cam = Camera(c=24.0, width_px=5616, height_px=3744, pixel_pitch_mm=(0.0064, 0.0064),
+                 xp=0.05, yp=-0.03, K1=-1.5e-4, K2=2.0e-7)
+    az = np.linspace(0.0, 2 * np.pi, n_images, endpoint=False)
+    X0 = np.stack([3.0 * np.cos(az), 3.0 * np.sin(az), np.where(np.arange(n_images) % 2, -0.4, 0.8)], 1)
+    R = np.stack([look_at(X0[j], np.zeros(3), kappa=np.radians(90.0 * (j % 2))) for j in range(n_images)])
+    rays = rng.integers(3, 5, n_points)
+    first = rng.integers(0, n_images, n_points)
+    theta = az[first] + (rays - 1) / 2 * (2 * np.pi / n_images)
+    r = rng.uniform(0.2, 1.0, n_points)
+    xyz = np.stack([r * np.cos(theta), r * np.sin(theta), rng.uniform(-0.5, 0.5, n_points)], 1)
+    pt = np.repeat(np.arange(n_points), rays)
+    img = (first[pt] + np.arange(len(pt)) - np.repeat(np.cumsum(rays) - rays, rays)) % n_images
+    setup = CameraSetup.self_calibrating(cam, free=("c", "xp", "yp", "K1", "K2"))
+    template = Network([setup], [f"{j}" for j in range(n_images)], np.zeros(n_images, int),
+                       [f"{i}" for i in range(n_points)], img, pt, np.zeros((len(img), 2)), np.full(len(img), 0.2))
+    truth = State.from_network(template, R, X0, xyz)
+    net, _ = simulate_observations(template, truth, [cam], 0.2, rng)
+    return net, perturbed(truth, rng, 1e-3, 2.0)
+
+
+def _cases(rng):
+    net, initial = few_rays(rng)
+    yield "few rays", net, initial, computational_base(net, initial, False)
+    sim = free_network(rng)
+    yield "free network", sim.net, sim.initial, computational_base(sim.net, sim.initial, False)
+    net, _, initial, _ = kitchen_sink(rng)
+    yield "kitchen sink", net, initial, None
+
+
+def _close(a, b, what):
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(np.abs(b).max(), 1e-300), err_msg=what)
+
+
+@pytest.mark.parametrize("damping", [0.0, 1e-3])
+def test_blockwise_reduction_equals_dense(rng, damping):
+    for name, net, initial, fixed in _cases(rng):
+        ix = build_unknown_index(net, fixed)
+        lin = linearise(net, initial, ix, *net.observations_mm())
+        blocks = reduce_normals(lin, damping, method="blocks")
+        dense = reduce_normals(lin, damping, method="dense")
+        _close(blocks.S, dense.S, f"{name}: S")
+        _close(blocks.k, dense.k, f"{name}: k")
+        _close(blocks.B, dense.B, f"{name}: B")
+        dx1 = np.linalg.solve(dense.S, dense.k)
+        # the former back-substitution, from the dense B: M rhs2 - B dx1
+        ref = np.einsum("kab,kb->ka", dense.M, lin.rhs2) - np.einsum("kap,p->ka", dense.B, dx1)
+        _close(back_substitute(lin, blocks, dx1), ref, f"{name}: back-substitution")
+
+
+def test_coupling_equals_dense_jacobian(rng):
+    """N̄ from its blocks is the camera x point part of JᵀJ of the loop-by-loop Jacobian."""
+    net, initial = few_rays(rng, n_images=8, n_points=40)
+    ix = build_unknown_index(net, computational_base(net, initial, False))
+    xy, cov = net.observations_mm()
+    lin = linearise(net, initial, ix, xy, cov)
+    J = analytic_jacobian(net, initial, ix, xy, cov)
+    N = J.T @ J
+    _close(lin.Nbar, N[:ix.n1, ix.n1:], "N̄")
+    _close(lin.N1, N[:ix.n1, :ix.n1], "N1")
+
+
+def test_automatic_choice_by_sparsity(rng):
+    net, initial = few_rays(rng, n_images=30, n_points=600)
+    ix = build_unknown_index(net, computational_base(net, initial, False))
+    lin = linearise(net, initial, ix, *net.observations_mm())
+    assert lin.coupling.pair_work() < normals.BLOCKWISE_BELOW * 3 * ix.n1 ** 2 * ix.n2  # blockwise
+    sim = free_network(rng)  # every point in nearly every image: the dense product
+    ix = build_unknown_index(sim.net, computational_base(sim.net, sim.initial, False))
+    lin = linearise(sim.net, sim.initial, ix, *sim.net.observations_mm())
+    assert lin.coupling.pair_work() > normals.BLOCKWISE_BELOW * 3 * ix.n1 ** 2 * ix.n2
+
+
+def test_solution_and_cofactors_equal_on_both_paths(rng, monkeypatch):
+    """The whole adjustment and every cofactor block, the reduction forced each way."""
+    net, initial = few_rays(rng)
+    solved = {}
+    for name, below in (("dense", 0.0), ("blocks", np.inf)):
+        monkeypatch.setattr(normals, "BLOCKWISE_BELOW", below)
+        sol = solve_bundle(net, initial)
+        solved[name] = (sol, sol.cofactors.params(), sol.cofactors.point_blocks())
+    (a, pa, qa), (b, pb, qb) = solved["blocks"], solved["dense"]
+    assert a.iterations == b.iterations and a.converged
+    _close(a.state.xyz, b.state.xyz, "points")
+    _close(a.state.io, b.state.io, "interior")
+    assert a.sigma0 == pytest.approx(b.sigma0, rel=1e-10)
+    _close(pa, pb, "parameter cofactors")
+    _close(qa, qb, "point cofactors")

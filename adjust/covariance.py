@@ -63,6 +63,7 @@ class Cofactors:
         pi, ai = np.nonzero(sel)
         E[pi, ai, ix.point_x1[sel]] = 1.0
         self.E, self.M = E, Mp
+        self._columns, self._selector = m, (pi, ai, ix.point_x1[sel])
         self.Q11 = Q11
         self.G1 = None
         if free:
@@ -98,6 +99,26 @@ class Cofactors:
             if np.all(rows >= 0):
                 T1[np.ix_(rows, rows)] = F
         self.T1 = T1
+
+    # -- products with E, from the blocks of N̄ -----------------------------------------
+    def E_times(self, z: np.ndarray) -> np.ndarray:
+        """E z (n_points, 3) for z (n1,): E_j z = -N2_j⁻¹ N̄_jᵀ z over N̄'s non-zero blocks
+        (the same as ``(E.reshape(-1, n1) @ z)``, without reading the dense E)."""
+        red, slots = self.sol._red, self.ix.slot_points
+        out = np.zeros((self.E.shape[0], 3))
+        out[slots] = -np.einsum("kab,kb->ka", red.M, red.coupling.transpose_times(z[self._columns]))
+        pi, ai, cols = self._selector
+        out[pi, ai] = z[cols]
+        return out
+
+    def E_transpose_times(self, x: np.ndarray) -> np.ndarray:
+        """Eᵀ x (n1,) for x (n_points, 3): -N̄ N2⁻¹ x over N̄'s non-zero blocks."""
+        red, slots = self.sol._red, self.ix.slot_points
+        out = np.zeros(self.Q11.shape[0])
+        out[self._columns] = -red.coupling.times_points(np.einsum("kab,kb->ka", red.M, x[slots]))
+        pi, ai, cols = self._selector
+        np.add.at(out, cols, x[pi, ai])
+        return out
 
     # -- blocks ---------------------------------------------------------------------
     def _out(self, Q: np.ndarray) -> np.ndarray:

@@ -74,11 +74,9 @@ def lambda_max(cofactors, variance_factor: float) -> float:
     n = E.shape[0]
     G = cofactors.Gp if cofactors.G1 is not None else None
 
-    E2 = E.reshape(3 * n, -1)  # E as one (3n, n1) matrix: its products are BLAS matrix-vector products
-
-    def matvec(x):
-        y = (E2 @ (Q11 @ (E2.T @ x))).reshape(n, 3)
+    def matvec(x):  # E Q11 Eᵀ x from the blocks of N̄ (adjust.covariance.Cofactors.E_times)
         x = x.reshape(n, 3)
+        y = cofactors.E_times(Q11 @ cofactors.E_transpose_times(x))
         y += np.einsum("kab,kb->ka", M, x)
         if G is not None:
             U, V = cofactors.U, cofactors.V

@@ -108,3 +108,22 @@ def test_solution_and_cofactors_equal_on_both_paths(rng, monkeypatch):
     assert a.sigma0 == pytest.approx(b.sigma0, rel=1e-10)
     _close(pa, pb, "parameter cofactors")
     _close(qa, qb, "point cofactors")
+
+
+def test_products_with_E_equal_the_dense_E(rng):
+    """Cofactors.E_times / E_transpose_times against the dense E, with coupled points
+    (the kitchen sink's distances) and a free network's column map; λ_max by Lanczos
+    on them against the eigenvalues of the dense joint covariance."""
+    from kembla.adjust.datum import DatumSpec
+    from kembla.adjust.precision import lambda_max
+    net, initial = few_rays(rng, n_points=150)
+    ks, _, ks_initial, _ = kitchen_sink(rng)
+    for sol in (solve_bundle(net, initial), solve_bundle(ks, ks_initial, DatumSpec(kind="control"))):
+        cf = sol.cofactors
+        n, n1 = cf.E.shape[0], cf.E.shape[2]
+        z, x = rng.normal(size=n1), rng.normal(size=(n, 3))
+        _close(cf.E_times(z), (cf.E.reshape(-1, n1) @ z).reshape(n, 3), "E z")
+        _close(cf.E_transpose_times(x), cf.E.reshape(-1, n1).T @ x.ravel(), "Eᵀ x")
+    cf = solve_bundle(net, initial).cofactors  # 150 points: λ_max by Lanczos, not the dense matrix
+    dense = np.linalg.eigvalsh(cf.joint(np.arange(net.n_points))).max()
+    assert lambda_max(cf, 1.0) == pytest.approx(dense, rel=1e-6)

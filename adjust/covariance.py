@@ -49,9 +49,14 @@ class Cofactors:
         npts = net.n_points
         Mp = np.zeros((npts, 3, 3))
         slots = ix.slot_points
-        # E_j = -N2_j⁻¹ N̄_jᵀ, formed from N̄'s non-zero blocks straight into the columns of ix
-        E_unc = sol._red.coupling.inverse_times_transpose(sol._red.M, m, n1)
-        np.negative(E_unc, out=E_unc)
+        # E_j = -N2_j⁻¹ N̄_jᵀ: from the dense reduction's B where it has one, else from
+        # N̄'s non-zero blocks straight into the columns of ix
+        if sol._red._B is not None:
+            E_unc = np.zeros((len(slots), 3, n1))
+            E_unc[:, :, m] = -sol._red._B
+        else:
+            E_unc = sol._red.coupling.inverse_times_transpose(sol._red.M, m, n1)
+            np.negative(E_unc, out=E_unc)
         if np.array_equal(slots, np.arange(npts)):
             E = E_unc
         else:
@@ -101,6 +106,12 @@ class Cofactors:
         self.T1 = T1
 
     # -- products with E, from the blocks of N̄ -----------------------------------------
+    def E_is_sparse(self) -> bool:
+        """Whether N̄'s non-zero blocks hold under a quarter of the dense E's elements
+        (few rays per point): then :meth:`E_times` beats a dense product."""
+        stored = sum(p.blocks.size for p in self.sol._red.coupling.parts)
+        return stored < self.E.size / 4
+
     def E_times(self, z: np.ndarray) -> np.ndarray:
         """E z (n_points, 3) for z (n1,): E_j z = -N2_j⁻¹ N̄_jᵀ z over N̄'s non-zero blocks
         (the same as ``(E.reshape(-1, n1) @ z)``, without reading the dense E)."""

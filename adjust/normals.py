@@ -96,9 +96,8 @@ class CouplingPart:
     group_rows: np.ndarray  # (n_groups, w)
     blocks: np.ndarray      # (n_e, w, 3)
 
-    @property
-    def rows(self) -> np.ndarray:
-        return self.group_rows[self.group]
+    def __post_init__(self):
+        self.rows = self.group_rows[self.group]  # (n_e, w)
 
 
 PAIR_CHUNK = 1 << 16  # pairs of row-blocks multiplied at a time (bounds the temporaries)
@@ -114,15 +113,29 @@ class Coupling:
     parts: list             # CouplingPart: exterior rows per observation, interior per (block, point)
     cache: dict = field(default_factory=dict, repr=False)
 
+    def __post_init__(self):
+        # rows with -1 sent to a sink row n1, and the indicators summing entries by slot
+        self.sink_rows = [np.where(p.rows >= 0, p.rows, self.n1) for p in self.parts]
+        if "by_slot" not in self.cache:
+            self.cache["by_slot"] = [indicator(p.slot, self.n2) for p in self.parts]
+            # each (group, slot) once: no two entries of a part share an element (else a
+            # point observed twice in one image); the groups of a part have disjoint rows
+            self.cache["distinct"] = all(len(np.unique(p.group * self.n2 + p.slot)) == len(p.slot)
+                                         for p in self.parts)
+
+    def _scatter(self, out: np.ndarray, index: tuple, values: np.ndarray) -> None:
+        """out[index] += values, by assignment where every element is written once."""
+        if self.cache["distinct"]:
+            out[index] = values
+        else:
+            np.add.at(out, index, values)
+
     def dense(self) -> np.ndarray:
         """N̄ as the dense (n1, 3 n2) matrix."""
-        out = np.zeros(self.n1 * self.n2 * 3)
-        for p in self.parts:
-            rows = p.rows
-            idx = (rows[:, :, None] * self.n2 + p.slot[:, None, None]) * 3 + np.arange(3)
-            ok = np.broadcast_to(rows[:, :, None] >= 0, idx.shape)
-            np.add.at(out, idx[ok], p.blocks[ok])
-        return out.reshape(self.n1, 3 * self.n2)
+        out = np.zeros((self.n1 + 1, self.n2, 3))  # row n1: a sink for the rows that are no unknowns
+        for p, rows in zip(self.parts, self.sink_rows):
+            self._scatter(out, (rows, p.slot[:, None]), p.blocks)
+        return out[:self.n1].reshape(self.n1, 3 * self.n2)
 
     def inverse_times_transpose(self, M: np.ndarray, column_of_row: np.ndarray | None = None,
                                 n_columns: int | None = None) -> np.ndarray:
@@ -131,22 +144,20 @@ class Coupling:
         (default r, n_columns n1)."""
         n_columns = self.n1 if n_columns is None else n_columns
         cols = np.arange(self.n1) if column_of_row is None else np.asarray(column_of_row)
-        out = np.zeros(self.n2 * 3 * n_columns)
+        size = self.n2 * 3 * n_columns
+        out = np.zeros(size + 1)  # the last element: a sink for the rows that are no unknowns
         for p in self.parts:
-            W = M[p.slot] @ np.swapaxes(p.blocks, 1, 2)  # (n_e, 3, w)
-            rows = p.rows
-            idx = ((p.slot[:, None, None] * 3 + np.arange(3)[:, None]) * n_columns
-                   + cols[np.where(rows >= 0, rows, 0)][:, None, :])
-            ok = np.broadcast_to((rows >= 0)[:, None, :], idx.shape)
-            np.add.at(out, idx[ok], W[ok])
-        return out.reshape(self.n2, 3, n_columns)
+            W = M[p.slot] @ np.swapaxes(p.blocks, 1, 2)  # (n_e, 3, w) = M_j C_eᵀ
+            idx = (p.slot[:, None, None] * 3 + np.arange(3)[:, None]) * n_columns + cols[p.rows][:, None, :]
+            idx[np.broadcast_to((p.rows < 0)[:, None, :], idx.shape)] = size
+            self._scatter(out, idx, W)
+        return out[:size].reshape(self.n2, 3, n_columns)
 
     def times_points(self, y: np.ndarray) -> np.ndarray:
         """N̄ y for y (n2, 3): (n1,)."""
         out = np.zeros(self.n1 + 1)
-        for p in self.parts:
+        for p, rows in zip(self.parts, self.sink_rows):
             v = np.einsum("ewa,ea->ew", p.blocks, y[p.slot])
-            rows = np.where(p.rows >= 0, p.rows, self.n1)
             out += np.bincount(rows.ravel(), weights=v.ravel(), minlength=self.n1 + 1)
         return out[:self.n1]
 
@@ -154,9 +165,9 @@ class Coupling:
         """N̄ᵀ x for x (n1,): (n2, 3)."""
         xp = np.append(x, 0.0)
         out = np.zeros((self.n2, 3))
-        for p in self.parts:
-            v = np.einsum("ewa,ew->ea", p.blocks, xp[np.where(p.rows >= 0, p.rows, self.n1)])
-            out += group_sum(p.slot, self.n2, v)
+        for p, rows, by_slot in zip(self.parts, self.sink_rows, self.cache["by_slot"]):
+            v = np.einsum("ewa,ew->ea", p.blocks, xp[rows])
+            out += group_sum(by_slot, self.n2, v)
         return out
 
     def pair_work(self) -> int:
@@ -353,8 +364,10 @@ class Reduced:
         return self._B
 
 
-# the blockwise reduction wins when its work is below this fraction of the dense product's
-BLOCKWISE_BELOW = 0.25
+# the blockwise reduction wins when its work is below this fraction of the dense product's:
+# its small batched products run about 40 times slower per multiplication than the dense
+# product's BLAS (bench/bench_sparse_network.py and bench/bench_adjust.py's networks, 2026)
+BLOCKWISE_BELOW = 0.025
 
 
 def reduce_normals(lin: Linearisation, damping: float = 0.0, method: str = "auto") -> Reduced:
@@ -391,4 +404,6 @@ def reduce_normals(lin: Linearisation, damping: float = 0.0, method: str = "auto
 
 def back_substitute(lin: Linearisation, red: Reduced, dx1: np.ndarray) -> np.ndarray:
     """Point corrections X2_j = N2_j⁻¹ (rhs2_j - N̄_jᵀ X1) (Marshall 1989 eq. 4.12), (n2, 3)."""
+    if red._B is not None:  # the dense reduction's B = N2⁻¹ N̄ᵀ at hand
+        return np.einsum("kab,kb->ka", red.M, lin.rhs2) - np.einsum("kap,p->ka", red._B, dx1)
     return np.einsum("kab,kb->ka", red.M, lin.rhs2 - lin.coupling.transpose_times(dx1))

@@ -74,9 +74,15 @@ def lambda_max(cofactors, variance_factor: float) -> float:
     n = E.shape[0]
     G = cofactors.Gp if cofactors.G1 is not None else None
 
-    def matvec(x):  # E Q11 Eᵀ x from the blocks of N̄ (adjust.covariance.Cofactors.E_times)
+    E2 = E.reshape(3 * n, -1)
+    sparse = cofactors.E_is_sparse()
+
+    def matvec(x):  # E Q11 Eᵀ x: from the blocks of N̄ where E is mostly zeros, else by BLAS
         x = x.reshape(n, 3)
-        y = cofactors.E_times(Q11 @ cofactors.E_transpose_times(x))
+        if sparse:
+            y = cofactors.E_times(Q11 @ cofactors.E_transpose_times(x))
+        else:
+            y = (E2 @ (Q11 @ (E2.T @ x.ravel()))).reshape(n, 3)
         y += np.einsum("kab,kb->ka", M, x)
         if G is not None:
             U, V = cofactors.U, cofactors.V

@@ -83,7 +83,7 @@ def test_coupling_equals_dense_jacobian(rng):
 
 
 def test_automatic_choice_by_sparsity(rng):
-    net, initial = few_rays(rng, n_images=30, n_points=600)
+    net, initial = few_rays(rng, n_images=60, n_points=600)
     ix = build_unknown_index(net, computational_base(net, initial, False))
     lin = linearise(net, initial, ix, *net.observations_mm())
     assert lin.coupling.pair_work() < normals.BLOCKWISE_BELOW * 3 * ix.n1 ** 2 * ix.n2  # blockwise

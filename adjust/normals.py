@@ -178,8 +178,10 @@ class Coupling:
                        for a in range(len(self.parts)) for b in range(len(self.parts))))
 
     def _pairs(self, a: int, b: int):
-        """Every (entry of part a, entry of part b) of one point slot, and the label of its
-        (group of a, group of b) with the (n_keys, n_pairs) indicator summing by label."""
+        """Every (entry of part a, entry of part b) of one point slot (within one part each
+        unordered pair once), and per chunk of ``PAIR_CHUNK`` pairs the sparse matrix
+        summing their products by (group of a, group of b), weight ½ on a pair of an
+        entry with itself (the sum is folded with its transpose)."""
         if (a, b) in self.cache:
             return self.cache[(a, b)]
         pa, pb = self.parts[a], self.parts[b]
@@ -188,31 +190,42 @@ class Coupling:
         left = np.repeat(np.arange(len(pa.slot)), cb)
         offset = np.arange(len(left)) - np.repeat(np.cumsum(cb) - cb, cb)
         right = order_b[starts_b[pa.slot][left] + offset]
+        weight = np.ones(len(left))
+        if a == b:
+            keep = left <= right
+            left, right = left[keep], right[keep]
+            weight = np.where(left == right, 0.5, 1.0)
         keys, label = np.unique(pa.group[left] * len(pb.group_rows) + pb.group[right], return_inverse=True)
-        out = (left, right, keys // len(pb.group_rows), keys % len(pb.group_rows), label.ravel())
+        label = label.ravel()
+        sums = []
+        for c in range(0, len(left), PAIR_CHUNK):  # a loop over chunks of pairs
+            lab = label[c:c + PAIR_CHUNK]
+            sums.append(sp.csr_matrix((weight[c:c + PAIR_CHUNK], (lab, np.arange(len(lab)))),
+                                      shape=(len(keys), len(lab))))
+        out = (left, right, keys // len(pb.group_rows), keys % len(pb.group_rows), sums)
         self.cache[(a, b)] = out
         return out
 
     def reduction(self, M: np.ndarray) -> np.ndarray:
         """N̄ M N̄ᵀ (n1, n1) for the point blocks M (n2, 3, 3), blockwise: the pairs of
-        row-blocks of one point, summed by (group, group), then scattered once."""
+        row-blocks of one point, summed by (group, group), then scattered once and folded
+        with the transpose (each unordered pair was formed once)."""
         out = np.zeros((self.n1 + 1, self.n1 + 1))
         for a in range(len(self.parts)):
             for b in range(a, len(self.parts)):
                 pa, pb = self.parts[a], self.parts[b]
-                left, right, ga, gb, label = self._pairs(a, b)
+                left, right, ga, gb, chunk_sums = self._pairs(a, b)
                 T = pa.blocks @ M[pa.slot]  # (n_a, w_a, 3)
                 BtT = np.swapaxes(pb.blocks, 1, 2)
                 sums = np.zeros((len(ga), pa.blocks.shape[1], pb.blocks.shape[1]))
-                for c in range(0, len(left), PAIR_CHUNK):  # a loop over chunks of pairs
-                    sl = slice(c, c + PAIR_CHUNK)
-                    prod = T[left[sl]] @ BtT[right[sl]]
-                    sums += group_sum(indicator(label[sl], len(ga)), len(ga), prod)
+                for c, by_key in zip(range(0, len(left), PAIR_CHUNK), chunk_sums):  # chunks of pairs
+                    prod = T[left[c:c + PAIR_CHUNK]] @ BtT[right[c:c + PAIR_CHUNK]]
+                    sums += group_sum(by_key, len(ga), prod)
                 ra = np.where(pa.group_rows[ga] >= 0, pa.group_rows[ga], self.n1)
                 rb = np.where(pb.group_rows[gb] >= 0, pb.group_rows[gb], self.n1)
                 part = np.bincount((ra[:, :, None] * (self.n1 + 1) + rb[:, None, :]).ravel(),
                                    weights=sums.ravel(), minlength=(self.n1 + 1) ** 2).reshape(out.shape)
-                out += part if a == b else part + part.T
+                out += part + part.T
         return out[:self.n1, :self.n1]
 
 

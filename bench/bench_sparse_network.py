@@ -102,7 +102,8 @@ def main():
         print(f"  run {r + 1}: adjustment {row['adjustment_s']:.2f} s ({row['iterations']} iterations), covariance "
               f"and measures {row['covariance_s']:.2f} s, total {row['total_s']:.2f} s, peak RSS "
               f"{row['peak_rss_mib']:.0f} MiB; sigma0 {row['sigma0']:.4f}, sigma_c {row['sigma_c']:.3e}")
-    med = {k: float(np.median([row[k] for row in rows])) for k in ("adjustment_s", "covariance_s", "total_s", "peak_rss_mib")}
+    med = {k: float(np.median([row[k] for row in rows]))
+           for k in ("adjustment_s", "covariance_s", "total_s", "peak_rss_mib")}
     print(f"  median: adjustment {med['adjustment_s']:.2f} s, covariance and measures {med['covariance_s']:.2f} s, "
           f"total {med['total_s']:.2f} s (target < 3 s), peak RSS {med['peak_rss_mib']:.0f} MiB (target < 1024 MiB)")
 

@@ -84,10 +84,15 @@ class Cofactors:
             Gp[slots] = G2
             Gp[pi, ai] = G1[ix.point_x1[sel]]
             Gc = Gp * chosen[:, None, None]
-            Zu = np.einsum("kag,kap->gp", Gc, E)  # Σ_chosen G_kᵀ E_k
+            sparse = self.E_is_sparse()  # products with E from the blocks of N̄, one datum column at a time
+            ng = Gc.shape[2]
+            Zu = (np.stack([self.E_transpose_times(Gc[:, :, g]) for g in range(ng)]) if sparse
+                  else np.einsum("kag,kap->gp", Gc, E))  # Σ_chosen G_kᵀ E_k
             Y = Zu @ Q11
             E7 = np.linalg.inv(np.einsum("kag,kah->gh", Gc, Gc))
-            CQ = np.einsum("gp,kap->kga", Y, E) + np.einsum("kag,kab->kgb", Gc, Mp)
+            EY = (np.stack([self.E_times(Y[g]) for g in range(ng)], axis=1) if sparse
+                  else np.einsum("gp,kap->kga", Y, E))  # (n_points, 7, 3)
+            CQ = EY + np.einsum("kag,kab->kgb", Gc, Mp)
             CQC = Y @ Zu.T + np.einsum("kag,kab,kbh->gh", Gc, Mp, Gc)
             self.U = np.einsum("gh,khb->kgb", E7, CQ)  # (npts, 7, 3)
             self.U1 = E7 @ Y

@@ -127,3 +127,20 @@ def test_products_with_E_equal_the_dense_E(rng):
     cf = solve_bundle(net, initial).cofactors  # 150 points: λ_max by Lanczos, not the dense matrix
     dense = np.linalg.eigvalsh(cf.joint(np.arange(net.n_points))).max()
     assert lambda_max(cf, 1.0) == pytest.approx(dense, rel=1e-6)
+
+
+def test_cofactors_from_blocks_equal_the_dense_products(rng, monkeypatch):
+    """The free network's S-transformation and λ_max with E's products from the blocks
+    of N̄ against the same with the dense E."""
+    from kembla.adjust.covariance import Cofactors
+    from kembla.adjust.precision import lambda_max
+    net, initial = few_rays(rng, n_points=150)
+    sol = solve_bundle(net, initial)
+    out = {}
+    for sparse in (True, False):
+        monkeypatch.setattr(Cofactors, "E_is_sparse", lambda self, s=sparse: s)
+        cf = Cofactors(sol)
+        out[sparse] = (cf.params(), cf.point_blocks(), cf.U, cf.V, lambda_max(cf, 1.0))
+    for what, a, b in zip(("parameters", "points", "U", "V"), out[True], out[False]):
+        _close(a, b, what)
+    assert out[True][4] == pytest.approx(out[False][4], rel=1e-8)

@@ -152,8 +152,22 @@ class Cofactors:
     def point_blocks(self) -> np.ndarray:
         """(n_points, 3, 3) cofactors of every object point (total error propagation)."""
         E = self.E
-        T = (E.reshape(-1, E.shape[2]) @ self.Q11).reshape(E.shape)
-        Q = np.einsum("kap,kbp->kab", T, E) + self.M
+        slots = self.ix.slot_points
+        pi = self._selector[0]
+        if self.E_is_sparse() and not np.isin(pi, slots).any():
+            # E_j Q11 E_jᵀ = M_j (N̄_jᵀ Q N̄_j) M_j with Q in the solver's columns, from the
+            # blocks of N̄; the coupled points' rows of E (selectors) by the dense product
+            red, m = self.sol._red, self._columns
+            Mj = red.M
+            Q = np.zeros((E.shape[0], 3, 3))
+            Q[slots] = Mj @ red.coupling.quadratic_per_point(self.Q11[np.ix_(m, m)]) @ Mj
+            rest = np.setdiff1d(np.arange(E.shape[0]), slots)
+            T = (E[rest].reshape(-1, E.shape[2]) @ self.Q11).reshape(E[rest].shape)
+            Q[rest] = np.einsum("kap,kbp->kab", T, E[rest])
+            Q += self.M
+        else:
+            T = (E.reshape(-1, E.shape[2]) @ self.Q11).reshape(E.shape)
+            Q = np.einsum("kap,kbp->kab", T, E) + self.M
         if self.G1 is not None:
             GU = np.einsum("kag,kgb->kab", self.Gp, self.U)
             Q = Q - GU - np.swapaxes(GU, 1, 2) + np.einsum("kag,gh,kbh->kab", self.Gp, self.V, self.Gp)

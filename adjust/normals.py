@@ -202,7 +202,7 @@ class Coupling:
             lab = label[c:c + PAIR_CHUNK]
             sums.append(sp.csr_matrix((weight[c:c + PAIR_CHUNK], (lab, np.arange(len(lab)))),
                                       shape=(len(keys), len(lab))))
-        out = (left, right, keys // len(pb.group_rows), keys % len(pb.group_rows), sums)
+        out = (left, right, keys // len(pb.group_rows), keys % len(pb.group_rows), sums, weight)
         self.cache[(a, b)] = out
         return out
 
@@ -214,7 +214,7 @@ class Coupling:
         for a in range(len(self.parts)):
             for b in range(a, len(self.parts)):
                 pa, pb = self.parts[a], self.parts[b]
-                left, right, ga, gb, chunk_sums = self._pairs(a, b)
+                left, right, ga, gb, chunk_sums, _ = self._pairs(a, b)
                 T = pa.blocks @ M[pa.slot]  # (n_a, w_a, 3)
                 BtT = np.swapaxes(pb.blocks, 1, 2)
                 sums = np.zeros((len(ga), pa.blocks.shape[1], pb.blocks.shape[1]))
@@ -227,6 +227,25 @@ class Coupling:
                                    weights=sums.ravel(), minlength=(self.n1 + 1) ** 2).reshape(out.shape)
                 out += part + part.T
         return out[:self.n1, :self.n1]
+
+
+    def quadratic_per_point(self, Q: np.ndarray) -> np.ndarray:
+        """N̄_jᵀ Q N̄_j (n2, 3, 3) for every slot j and a symmetric Q (n1, n1), over the
+        pairs of row-blocks of each point (Q's elements gathered per pair, never E Q)."""
+        Qp = np.zeros((self.n1 + 1, self.n1 + 1))
+        Qp[:self.n1, :self.n1] = Q
+        out = np.zeros((self.n2, 3, 3))
+        for a in range(len(self.parts)):
+            for b in range(a, len(self.parts)):
+                pa, pb = self.parts[a], self.parts[b]
+                left, right, _, _, _, weight = self._pairs(a, b)
+                CaT = np.swapaxes(pa.blocks, 1, 2)
+                for c in range(0, len(left), PAIR_CHUNK):  # a loop over chunks of pairs
+                    l, r = left[c:c + PAIR_CHUNK], right[c:c + PAIR_CHUNK]
+                    Qab = Qp[self.sink_rows[a][l][:, :, None], self.sink_rows[b][r][:, None, :]]
+                    X = (CaT[l] @ Qab @ pb.blocks[r]) * weight[c:c + PAIR_CHUNK, None, None]
+                    out += group_sum(pa.slot[l], self.n2, X + np.swapaxes(X, 1, 2))
+        return out
 
 
 @dataclass

@@ -129,18 +129,26 @@ def test_products_with_E_equal_the_dense_E(rng):
     assert lambda_max(cf, 1.0) == pytest.approx(dense, rel=1e-6)
 
 
-def test_cofactors_from_blocks_equal_the_dense_products(rng, monkeypatch):
-    """The free network's S-transformation and λ_max with E's products from the blocks
-    of N̄ against the same with the dense E."""
+@pytest.mark.parametrize("network", ["few rays", "kitchen sink"])
+def test_cofactors_from_blocks_equal_the_dense_products(rng, monkeypatch, network):
+    """The point cofactors, the free network's S-transformation and λ_max with E's
+    products from the blocks of N̄ against the same with the dense E; the kitchen
+    sink has coupled points (distances) and control."""
     from kembla.adjust.covariance import Cofactors
+    from kembla.adjust.datum import DatumSpec
     from kembla.adjust.precision import lambda_max
-    net, initial = few_rays(rng, n_points=150)
-    sol = solve_bundle(net, initial)
+    if network == "few rays":
+        sol = solve_bundle(*few_rays(rng, n_points=150))
+    else:
+        net, _, initial, _ = kitchen_sink(rng, n_points=120)
+        sol = solve_bundle(net, initial, DatumSpec(kind="control"))
     out = {}
     for sparse in (True, False):
         monkeypatch.setattr(Cofactors, "E_is_sparse", lambda self, s=sparse: s)
         cf = Cofactors(sol)
-        out[sparse] = (cf.params(), cf.point_blocks(), cf.U, cf.V, lambda_max(cf, 1.0))
+        free = cf.G1 is not None
+        out[sparse] = (cf.params(), cf.point_blocks(), cf.U if free else 0.0, cf.V if free else 0.0,
+                       lambda_max(cf, 1.0))
     for what, a, b in zip(("parameters", "points", "U", "V"), out[True], out[False]):
-        _close(a, b, what)
+        _close(np.asarray(a), np.asarray(b), what)
     assert out[True][4] == pytest.approx(out[False][4], rel=1e-8)

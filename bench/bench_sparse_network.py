@@ -11,7 +11,7 @@ covariance and measures (its own ``timing_s``), and the peak memory of each run 
 the maximum resident set size of a fresh subprocess. Target: adjustment plus full
 covariance under 3 s and 1 GiB.
 
-    .venv/bin/python bench/bench_sparse_network.py [--points 26000] [--repeat 3]
+    .venv/bin/python bench/bench_sparse_network.py [--points 26000] [--repeat 3] [--no-reliability]
 """
 
 import argparse
@@ -61,12 +61,12 @@ def few_rays_network(rng, n_images=60, n_points=26000, sigma_px=0.2, perturb=1e-
     return net, initial
 
 
-def one_run(n_points: int, seed: int) -> dict:
+def one_run(n_points: int, seed: int, reliability: str) -> dict:
     """One adjustment with its covariance and measures; times and the peak RSS."""
-    from kembla.adjust.run import run_adjustment
+    from kembla.adjust.run import ReliabilityOptions, run_adjustment
     net, initial = few_rays_network(np.random.default_rng(seed), n_points=n_points)
     t0 = time.perf_counter()
-    result = run_adjustment(net, initial=initial)
+    result = run_adjustment(net, initial=initial, reliability=ReliabilityOptions(test=reliability))
     total = time.perf_counter() - t0
     sol = result.solution
     return {"images": net.n_images, "points": net.n_points, "observations": int(len(net.obs_point)),
@@ -82,17 +82,19 @@ def main():
     ap.add_argument("--points", type=int, default=26000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--no-reliability", action="store_true", help="without Baarda's test (redundancy numbers, MDBs)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        print(json.dumps(one_run(args.points, args.seed)))
+        print(json.dumps(one_run(args.points, args.seed, "none" if args.no_reliability else "baarda")))
         return
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"numpy {np.__version__}, OMP/OPENBLAS threads {os.environ.get('OPENBLAS_NUM_THREADS', 'default')}")
     rows = []
     for r in range(args.repeat):  # every run in a fresh process: its own peak memory
-        out = subprocess.run([sys.executable, __file__, "--child", "--points", str(args.points),
-                              "--seed", str(args.seed)], check=True, capture_output=True, text=True)
+        child = [sys.executable, __file__, "--child", "--points", str(args.points), "--seed", str(args.seed)]
+        child += ["--no-reliability"] * args.no_reliability
+        out = subprocess.run(child, check=True, capture_output=True, text=True)
         row = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(row)
         if r == 0:

@@ -223,13 +223,90 @@ def critical_values(alpha0: float, beta0: float, redundancy: int) -> tuple[float
     return k, delta0, tau
 
 
-def residual_cofactor_blocks(sol, cf):
+def _camera_point_cofactors_dense(cf, net, idx_img):
+    """(m, 3, 16) Q(point, camera) = (E_k Q11)[:, c_j] of every observation (point k,
+    image j, its 16 camera columns c_j), and the (n_points, 3, 3) point cofactors
+    E_k Q11 E_kᵀ + M_k, from the dense product E Q11 (Marshall 1989 eq. 4.13)."""
+    E, n1 = cf.E, cf.Q11.shape[0]
+    FE = (E.reshape(-1, n1) @ cf.Q11).reshape(E.shape)              # E_k Q11 = Q(point k, X1)
+    FEp = np.concatenate([FE, np.zeros((len(E), 3, 1))], axis=2)
+    Qk = np.einsum("kap,kbp->kab", FE, E) + cf.M
+    return FEp[net.obs_point[:, None], :, idx_img[net.obs_image]].transpose(0, 2, 1), Qk
+
+
+def _observation_entry_pairs(obs_slot: np.ndarray, entry_slot: np.ndarray, n2: int):
+    """Every (observation, row-block of N̄) pair of one point slot: (observation, entry)."""
+    from .normals import _segments
+    order, starts = _segments(entry_slot, n2)
+    obs = np.flatnonzero(obs_slot >= 0)
+    counts = np.diff(starts)[obs_slot[obs]]
+    left = np.repeat(obs, counts)
+    offset = np.arange(len(left)) - np.repeat(np.cumsum(counts) - counts, counts)
+    return left, order[starts[obs_slot[left]] + offset]
+
+
+def _camera_point_times_A_blocks(cf, net, idx_img, A):
+    """(m, 3, 2) Q(point, camera) A_iᵀ and the (n_points, 3, 3) point cofactors from the
+    blocks of N̄ (where E is mostly zeros). For an eliminated point E_k = -N2_k⁻¹ N̄_kᵀ
+    (Marshall 1989 eq. 4.13), so (E_k Q11)[:, c_j] A_iᵀ = -M_k Σ_e C_eᵀ (Q11[:, c_j] A_iᵀ)[rows_e]
+    over the row-blocks C_e of N̄ of point k: Q11[:, c_j] A_iᵀ is one matrix product per
+    image, of which each pair (observation, row-block) gathers its w x 2 rows;
+    E_k Q11 E_kᵀ = M_k (N̄_kᵀ Q11 N̄_k) M_k (``Coupling.quadratic_per_point``). Coupled
+    points (E a selector of X1 rows) by their dense rows of E."""
+    from .normals import _segments, group_sum
+    red, ix, m_cols = cf.sol._red, cf.ix, cf._columns
+    n1, m = cf.Q11.shape[0], len(net.obs_point)
+    Qp = np.zeros((n1 + 1, n1 + 1))
+    Qp[:n1, :n1] = cf.Q11
+    cols_p = np.append(m_cols, n1)                     # solver row -> cofactor column, sink n1
+    obs_slot = ix.point_slot[net.obs_point]
+    order, starts = _segments(net.obs_image, net.n_images)
+    position = np.empty(m, int)                        # an observation's place in its image
+    position[order] = np.arange(m) - np.repeat(starts[:-1], np.diff(starts))
+    pairs = []  # per part of N̄: (observation, entry) pairs sorted by image, where each image starts
+    for p, rows in zip(red.coupling.parts, red.coupling.sink_rows):
+        obs, entry = _observation_entry_pairs(obs_slot, p.slot, red.coupling.n2)
+        by_image, image_starts = _segments(net.obs_image[obs], net.n_images)
+        pairs.append((obs[by_image], entry[by_image], image_starts, cols_p[rows], p.blocks))
+    products = [np.empty((len(obs), 3, 2)) for obs, *_ in pairs]  # C_eᵀ (Q11[:, c_j] A_iᵀ)[rows_e]
+    for j in range(net.n_images):  # a loop over images, not observations
+        sel = order[starts[j]:starts[j + 1]]
+        T = (Qp[:, idx_img[j]] @ A[sel].reshape(-1, 16).T).reshape(n1 + 1, len(sel), 2)
+        for (obs, entry, image_starts, rows, blocks), X in zip(pairs, products):
+            o, e = obs[image_starts[j]:image_starts[j + 1]], entry[image_starts[j]:image_starts[j + 1]]
+            G = T[rows[e], position[o][:, None]]       # (pairs, w, 2)
+            X[image_starts[j]:image_starts[j + 1]] = np.einsum("ewa,ewb->eab", blocks[e], G)
+    S = sum(group_sum(obs, m, X) for (obs, *_), X in zip(pairs, products))
+    up = obs_slot >= 0
+    PA = np.zeros((m, 3, 2))
+    PA[up] = -(red.M[obs_slot[up]] @ S[up])
+    slots = ix.slot_points
+    Qk = np.zeros((cf.E.shape[0], 3, 3))
+    Qk[slots] = red.M @ red.coupling.quadratic_per_point(cf.Q11[np.ix_(m_cols, m_cols)]) @ red.M
+    rest = np.setdiff1d(np.arange(cf.E.shape[0]), slots)
+    if len(rest):                                      # coupled points: E_k selects their X1 rows
+        Er = cf.E[rest]
+        FE = np.concatenate([(Er.reshape(-1, n1) @ cf.Q11).reshape(Er.shape), np.zeros((len(rest), 3, 1))], axis=2)
+        Qk[rest] = np.einsum("kap,kbp->kab", FE[:, :, :n1], Er)
+        where = np.full(cf.E.shape[0], -1)
+        where[rest] = np.arange(len(rest))
+        o = np.flatnonzero(~up)
+        QPC = FE[where[net.obs_point[o]][:, None], :, idx_img[net.obs_image[o]]].transpose(0, 2, 1)
+        PA[o] = QPC @ np.swapaxes(A[o], 1, 2)
+    return PA, Qk + cf.M
+
+
+def residual_cofactor_blocks(sol, cf, method: str = "auto"):
     """(m, 2, 2) whitened residual cofactor blocks R_i = I − J_i Q J_iᵀ and the (m, 3, 2)
     rows Q_{point,·} J_iᵀ for the external reliability.
 
-    The observations of one image share their 16 camera columns, so the camera part
-    A Q_cc Aᵀ is one matrix product per image (a loop over images, not observations);
-    the point parts are vectorised over all observations."""
+    With J_i = [A_i B_i] (16 camera columns of its image, 3 of its point k):
+    J_i Q J_iᵀ = A_i Q_cc A_iᵀ + B_i Q_kc A_iᵀ + (B_i Q_kc A_iᵀ)ᵀ + B_i Q_kk B_iᵀ
+    (Marshall 1989 eq. 4.13 for the blocks of Q). The camera part is one matrix product
+    per image (a loop over images, not observations). ``method``: "dense" (Q_kc from
+    the dense E Q11), "blocks" (from the blocks of N̄, ``_camera_point_times_A_blocks``)
+    or "auto": the blocks where E is mostly zeros (``Cofactors.E_is_sparse``) and no
+    point is both eliminated and coupled."""
     net = sol.net
     ix = cf.ix
     J = sol.lin.image["J"]
@@ -237,17 +314,20 @@ def residual_cofactor_blocks(sol, cf):
     n1 = cf.Q11.shape[0]
     Qp = np.zeros((n1 + 1, n1 + 1))
     Qp[:n1, :n1] = cf.Q11
-    E, M = cf.E, cf.M  # (n_points, 3, n1), (n_points, 3, 3), computational base
-    FE = (E.reshape(-1, n1) @ cf.Q11).reshape(E.shape)              # E_k Q11 = Q(point k, X1)
-    FEp = np.concatenate([FE, np.zeros((len(E), 3, 1))], axis=2)
-    Qk = np.einsum("kap,kbp->kab", FE, E) + M                          # E_k Q11 E_kᵀ + M_k
     idx_img = np.concatenate([ix.io[net.image_block], ix.eo], axis=1)   # (n_images, 16)
     idx_img = np.where(idx_img >= 0, idx_img, n1)
     fixed = ix.point_fixed[net.obs_point] if ix.point_fixed.size else np.zeros((m, 3), bool)
     A = J[:, :, :16]
     B = J[:, :, 16:] * (~fixed)[:, None, :]
+    if method == "auto":
+        mixed = np.isin(cf._selector[0], ix.slot_points).any()
+        method = "blocks" if cf.E_is_sparse() and not mixed else "dense"
+    if method == "blocks":
+        PA, Qk = _camera_point_times_A_blocks(cf, net, idx_img, A)
+    else:
+        QPC, Qk = _camera_point_cofactors_dense(cf, net, idx_img)
+        PA = QPC @ np.swapaxes(A, 1, 2)                                 # Q(point, camera) Aᵀ
     AQA = np.empty((m, 2, 2))
-    PA = np.empty((m, 3, 2))                                            # Q(point, camera) Aᵀ
     order = np.argsort(net.obs_image, kind="stable")
     starts = np.searchsorted(net.obs_image[order], np.arange(net.n_images + 1))
     for j in range(net.n_images):  # a loop over images, not observations
@@ -255,9 +335,7 @@ def residual_cofactor_blocks(sol, cf):
         c = idx_img[j]
         Aj = A[sel]
         AQ = (Aj.reshape(-1, 16) @ Qp[np.ix_(c, c)]).reshape(Aj.shape)
-        AjT = np.swapaxes(Aj, 1, 2)
-        AQA[sel] = AQ @ AjT
-        PA[sel] = FEp[net.obs_point[sel]][:, :, c] @ AjT
+        AQA[sel] = AQ @ np.swapaxes(Aj, 1, 2)
     Bt = np.swapaxes(B, 1, 2)
     BPA = B @ PA                                                        # B Q(point, camera) Aᵀ
     QkBt = Qk[net.obs_point] @ Bt

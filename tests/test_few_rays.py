@@ -152,3 +152,58 @@ def test_cofactors_from_blocks_equal_the_dense_products(rng, monkeypatch, networ
     for what, a, b in zip(("parameters", "points", "U", "V"), out[True], out[False]):
         _close(np.asarray(a), np.asarray(b), what)
     assert out[True][4] == pytest.approx(out[False][4], rel=1e-8)
+
+
+@pytest.mark.parametrize("network", ["few rays", "kitchen sink"])
+def test_residual_cofactor_blocks_from_N_bar_equal_the_dense_E(rng, network):
+    """The image observations' residual cofactor blocks R_i and rows Q_{point,·} J_iᵀ
+    from the blocks of N̄ against those from the dense E Q11 product (free network; the
+    kitchen sink's coupled points and control), and the observations left out of a
+    solution (``readmission_tests``' path)."""
+    from types import SimpleNamespace
+
+    from kembla.adjust.collinearity import image_equations
+    from kembla.adjust.datum import DatumSpec
+    from kembla.adjust.reliability import residual_cofactor_blocks
+    if network == "few rays":
+        sol = solve_bundle(*few_rays(rng, n_points=150))
+    else:
+        net, _, initial, _ = kitchen_sink(rng, n_points=120)
+        sol = solve_bundle(net, initial, DatumSpec(kind="control"))
+    cf = sol.cofactors
+    if network == "kitchen sink":  # coupled points are eliminated by no block of N̄
+        assert not np.isin(cf._selector[0], cf.ix.slot_points).any() and len(cf._selector[0])
+    Rb, Pb = residual_cofactor_blocks(sol, cf, method="blocks")
+    Rd, Pd = residual_cofactor_blocks(sol, cf, method="dense")
+    _close(Rb, Rd, "R")
+    _close(Pb, Pd, "Q_{point,·} Jᵀ")
+    # observations outside the solution: the same observations, the linearisation redone
+    net, st = sol.net, sol.lin_state if sol.lin_state is not None else sol.state
+    xy, cov = net.observations_mm()
+    img = image_equations(st.io, st.R, st.X0, st.xyz, net.image_block[net.obs_image], net.obs_image,
+                          net.obs_point, xy, cov, space=net.residual_space)
+    other = SimpleNamespace(net=net, lin=SimpleNamespace(image=img))
+    _close(residual_cofactor_blocks(other, cf, method="blocks")[0],
+           residual_cofactor_blocks(other, cf, method="dense")[0], "R, outside")
+
+
+def test_residual_cofactor_blocks_choice(rng):
+    """"auto" takes the blocks of N̄ where E is mostly zeros, the dense E otherwise."""
+    from kembla.adjust import reliability
+    from kembla.adjust.covariance import Cofactors
+    sol = solve_bundle(*few_rays(rng, n_points=150))
+    chosen = []
+    original = reliability._camera_point_times_A_blocks
+
+    def spy(*args):
+        chosen.append("blocks")
+        return original(*args)
+    for sparse in (True, False):
+        cf = Cofactors(sol)
+        cf.E_is_sparse = lambda s=sparse: s
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(reliability, "_camera_point_times_A_blocks", spy)
+            R = reliability.residual_cofactor_blocks(sol, cf)[0]
+        chosen.append(sparse)
+        _close(R, reliability.residual_cofactor_blocks(sol, cf, method="dense")[0], "R")
+    assert chosen == ["blocks", True, False]

@@ -166,13 +166,13 @@ def read_table(path, columns: list[tuple[str, str]], optional: tuple[str, ...] =
 def refuse_repeats(path, table: dict, field: str, what: str) -> None:
     """An id listed twice in a table (a point, an image) is refused on its second line,
     naming the first: which of the two rows was meant cannot be known."""
-    ids = list(table[field])
-    first: dict = {}
-    for k, i in enumerate(ids):  # a loop over rows of a list, for the first repeat only
-        if i in first:
-            raise InputError(f"{path}:{table['_line'][k]}: field '{field}': {what} {shown(i)} is listed twice "
-                             f"(also line {table['_line'][first[i]]})")
-        first[i] = k
+    ids = np.asarray(table[field])
+    _, first, inverse = np.unique(ids, return_index=True, return_inverse=True)
+    repeats = np.flatnonzero(first[inverse.ravel()] != np.arange(len(ids)))
+    if len(repeats):
+        k = int(repeats[0])
+        raise InputError(f"{path}:{table['_line'][k]}: field '{field}': {what} {shown(ids[k])} is listed twice "
+                         f"(also line {table['_line'][first[inverse.ravel()[k]]]})")
 
 
 def refuse_unknown(path, table: dict, field: str, known, what) -> None:

@@ -149,14 +149,17 @@ def _has_files(root: Path, keep) -> bool:
 def _refuse_the_working_folder(shown, out: Path) -> None:
     """``--out .`` (or a folder above it): replacing it would leave the shell in a
     deleted folder."""
-    here = Path(os.path.abspath(os.getcwd()))
-    if here == out or out in here.parents:
+    here, target = Path.cwd().resolve(), out.resolve()   # the same folder under another name too
+    if here == target or target in here.parents:
         raise InputError(f"--out {shown}: is the current folder or holds it; give a folder below it")
 
 
 def _inputs_inside(out: Path) -> list[str]:
-    """The inputs of this run (``adjust.tables.INPUTS_READ``) inside ``out``, relative to it."""
-    return sorted(os.path.relpath(p, out) for p in INPUTS_READ if Path(p).is_relative_to(out))
+    """The inputs of this run (``adjust.tables.INPUTS_READ``) inside ``out``, relative to
+    it; paths compared with their links resolved (an input may be named through one)."""
+    out = out.resolve()
+    inside = [Path(p).resolve() for p in INPUTS_READ]
+    return sorted(os.path.relpath(p, out) for p in inside if p.is_relative_to(out))
 
 
 @contextmanager

@@ -97,3 +97,21 @@ def test_a_measure_run_in_which_every_image_fails_keeps_the_earlier_results(tmp_
                                          "(each said why above)"]
     assert "wrote" not in captured.out
     assert (out / "observations.csv").read_text() == "earlier\n"
+
+
+def test_an_input_reached_through_a_link_inside_out_is_still_refused(tmp_path, capsys, monkeypatch):
+    """--out named through a symbolic link to the folder that holds an input: the
+    check compares the resolved paths, so the input is not deleted by the run."""
+    import shutil
+    example = ROOT / "examples" / "dbat-camcal"
+    real = tmp_path / "real"
+    real.mkdir()
+    for name in ("project.toml", "markpts.txt", "images.txt", "control-fixed.txt"):
+        shutil.copy(example / name, real / name)
+    (real / ".kembla-output").write_text("")
+    (tmp_path / "link").symlink_to(real)
+    monkeypatch.chdir(tmp_path)
+    assert main(["adjust", "real/project.toml", "--out", "link", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "an input of this run" in err[0], err
+    assert (real / "markpts.txt").exists()

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from . import normal_kernels
 from .auxiliary_observations import auxiliary_groups, control_blocks
 from .collinearity import add_image_jacobians, image_residuals
 from .network import Network, State
@@ -69,7 +70,10 @@ def _structure(net: Network, ix: UnknownIndex) -> dict:
           "by_point": indicator(su, ix.n2), "idx_img": np.concatenate([ix.io[net.image_block], ix.eo], axis=1)}
     # the (IO block, point) pairs that occur: one interior row-block of N̄ each
     bp_keys, bp_of_obs = np.unique(blk * ix.n2 + su, return_inverse=True)
-    st.update(bp_keys=bp_keys, by_block_point=indicator(bp_of_obs.ravel(), len(bp_keys)))
+    obs_pair = np.full(len(slot), -1, dtype=np.int64)
+    obs_pair[up] = bp_of_obs.ravel()
+    st.update(bp_keys=bp_keys, obs_pair=obs_pair, obs_slot=slot.astype(np.int64),
+              obs_image=np.ascontiguousarray(net.obs_image, dtype=np.int64))
     ix.cache["structure"] = st
     return st
 
@@ -98,9 +102,6 @@ class CouplingPart:
 
     def __post_init__(self):
         self.rows = self.group_rows[self.group]  # (n_e, w)
-
-
-PAIR_CHUNK = 1 << 16  # pairs of row-blocks multiplied at a time (bounds the temporaries)
 
 
 @dataclass
@@ -177,75 +178,39 @@ class Coupling:
         return int(sum(3 * widths[a] * widths[b] * (counts[a] * counts[b]).sum()
                        for a in range(len(self.parts)) for b in range(len(self.parts))))
 
-    def _pairs(self, a: int, b: int):
-        """Every (entry of part a, entry of part b) of one point slot (within one part each
-        unordered pair once), and per chunk of ``PAIR_CHUNK`` pairs the sparse matrix
-        summing their products by (group of a, group of b), weight ½ on a pair of an
-        entry with itself (the sum is folded with its transpose)."""
-        if (a, b) in self.cache:
-            return self.cache[(a, b)]
-        pa, pb = self.parts[a], self.parts[b]
-        order_b, starts_b = _segments(pb.slot, self.n2)
-        cb = np.diff(starts_b)[pa.slot]
-        left = np.repeat(np.arange(len(pa.slot)), cb)
-        offset = np.arange(len(left)) - np.repeat(np.cumsum(cb) - cb, cb)
-        right = order_b[starts_b[pa.slot][left] + offset]
-        weight = np.ones(len(left))
-        if a == b:
-            keep = left <= right
-            left, right = left[keep], right[keep]
-            weight = np.where(left == right, 0.5, 1.0)
-        keys, label = np.unique(pa.group[left] * len(pb.group_rows) + pb.group[right], return_inverse=True)
-        label = label.ravel()
-        sums = []
-        for c in range(0, len(left), PAIR_CHUNK):  # a loop over chunks of pairs
-            lab = label[c:c + PAIR_CHUNK]
-            sums.append(sp.csr_matrix((weight[c:c + PAIR_CHUNK], (lab, np.arange(len(lab)))),
-                                      shape=(len(keys), len(lab))))
-        out = (left, right, keys // len(pb.group_rows), keys % len(pb.group_rows), sums, weight)
-        self.cache[(a, b)] = out
+    def kernel_parts(self) -> tuple:
+        """Both parts' rows, blocks and their entries sorted by point slot (order, starts),
+        as ``adjust.normal_kernels`` takes them, and the most entries of one point."""
+        if len(self.parts) != 2:
+            raise ValueError("the kernels take N̄ in two parts (exterior and interior rows)")
+        if "slot_order" not in self.cache:
+            self.cache["slot_order"] = [_segments(p.slot, self.n2) for p in self.parts]
+        args, counts = [], 0
+        for p, rows, (order, starts) in zip(self.parts, self.sink_rows, self.cache["slot_order"]):
+            args += [np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(p.blocks, dtype=np.float64),
+                     order.astype(np.int64), starts.astype(np.int64)]
+            counts = counts + np.diff(starts)
+        return tuple(args) + (max(int(np.max(counts, initial=0)), 1),)
+
+    def subtract_reduction(self, S: np.ndarray, M: np.ndarray) -> np.ndarray:
+        """S - N̄ M N̄ᵀ for S (n1, n1) and the point blocks M (n2, 3, 3), point by point
+        over the pairs of row-blocks of each point (``normal_kernels.subtract_reduction``)."""
+        H = np.zeros((self.n1 + 1, self.n1 + 1))  # row and column n1: a sink for the rows that are no unknowns
+        normal_kernels.half_reduction(H, np.ascontiguousarray(M), *self.kernel_parts())
+        out = S + H[:self.n1, :self.n1]
+        out += H[:self.n1, :self.n1].T
         return out
 
     def reduction(self, M: np.ndarray) -> np.ndarray:
-        """N̄ M N̄ᵀ (n1, n1) for the point blocks M (n2, 3, 3), blockwise: the pairs of
-        row-blocks of one point, summed by (group, group), then scattered once and folded
-        with the transpose (each unordered pair was formed once)."""
-        out = np.zeros((self.n1 + 1, self.n1 + 1))
-        for a in range(len(self.parts)):
-            for b in range(a, len(self.parts)):
-                pa, pb = self.parts[a], self.parts[b]
-                left, right, ga, gb, chunk_sums, _ = self._pairs(a, b)
-                T = pa.blocks @ M[pa.slot]  # (n_a, w_a, 3)
-                BtT = np.swapaxes(pb.blocks, 1, 2)
-                sums = np.zeros((len(ga), pa.blocks.shape[1], pb.blocks.shape[1]))
-                for c, by_key in zip(range(0, len(left), PAIR_CHUNK), chunk_sums):  # chunks of pairs
-                    prod = T[left[c:c + PAIR_CHUNK]] @ BtT[right[c:c + PAIR_CHUNK]]
-                    sums += group_sum(by_key, len(ga), prod)
-                ra = np.where(pa.group_rows[ga] >= 0, pa.group_rows[ga], self.n1)
-                rb = np.where(pb.group_rows[gb] >= 0, pb.group_rows[gb], self.n1)
-                part = np.bincount((ra[:, :, None] * (self.n1 + 1) + rb[:, None, :]).ravel(),
-                                   weights=sums.ravel(), minlength=(self.n1 + 1) ** 2).reshape(out.shape)
-                out += part + part.T
-        return out[:self.n1, :self.n1]
-
+        """N̄ M N̄ᵀ (n1, n1) for the point blocks M (n2, 3, 3), blockwise."""
+        return -self.subtract_reduction(np.zeros((self.n1, self.n1)), M)
 
     def quadratic_per_point(self, Q: np.ndarray) -> np.ndarray:
         """N̄_jᵀ Q N̄_j (n2, 3, 3) for every slot j and a symmetric Q (n1, n1), over the
-        pairs of row-blocks of each point (Q's elements gathered per pair, never E Q)."""
-        Qp = np.zeros((self.n1 + 1, self.n1 + 1))
+        pairs of row-blocks of each point (Q's elements read per pair, never E Q)."""
+        Qp = np.zeros((self.n1 + 1, self.n1 + 1))  # row and column n1: the sink of the rows that are no unknowns
         Qp[:self.n1, :self.n1] = Q
-        out = np.zeros((self.n2, 3, 3))
-        for a in range(len(self.parts)):
-            for b in range(a, len(self.parts)):
-                pa, pb = self.parts[a], self.parts[b]
-                left, right, _, _, _, weight = self._pairs(a, b)
-                CaT = np.swapaxes(pa.blocks, 1, 2)
-                for c in range(0, len(left), PAIR_CHUNK):  # a loop over chunks of pairs
-                    l, r = left[c:c + PAIR_CHUNK], right[c:c + PAIR_CHUNK]
-                    Qab = Qp[self.sink_rows[a][l][:, :, None], self.sink_rows[b][r][:, None, :]]
-                    X = (CaT[l] @ Qab @ pb.blocks[r]) * weight[c:c + PAIR_CHUNK, None, None]
-                    out += group_sum(pa.slot[l], self.n2, X + np.swapaxes(X, 1, 2))
-        return out
+        return normal_kernels.point_quadratics(Qp, self.n2, *self.kernel_parts())
 
 
 @dataclass
@@ -313,16 +278,10 @@ def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
         J = J.copy()
         J[:, :, 16:] *= (~ix.point_fixed[net.obs_point])[:, None, :]
     idx_img = struct["idx_img"]  # (n_img, 16)
-    # N1, camera-camera part: one BLAS product per image (observations sorted by image)
-    order, starts = struct["order"], struct["starts"]
-    Js = J[order].reshape(-1, 19)
-    es = e[order].ravel()
-    JtJ = np.empty((net.n_images, 16, 16))
-    Jte = np.empty((net.n_images, 16))
-    for j in range(net.n_images):  # a loop over images, not observations
-        seg = Js[2 * starts[j]:2 * starts[j + 1], :16]
-        JtJ[j] = seg.T @ seg
-        Jte[j] = seg.T @ es[2 * starts[j]:2 * starts[j + 1]]
+    # one pass over the observations: N1's camera blocks per image, N2, and N̄'s blocks
+    JtJ, Jte, N2, Jte2, cross_eo, cross_io = normal_kernels.accumulate(
+        np.ascontiguousarray(J), np.ascontiguousarray(e), struct["obs_image"], struct["obs_slot"],
+        struct["obs_pair"], net.n_images, n2, len(struct["bp_keys"]))
     N1 = scatter_square(n1, idx_img, JtJ)
     rhs1 = -scatter_vector(n1, idx_img.ravel(), Jte.ravel())
     # observations of coupled points: their point columns live in X1
@@ -338,13 +297,7 @@ def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
     for g in groups:
         N1 += scatter_square(n1, g.idx, np.einsum("kri,krj->kij", g.J, g.J))
         rhs1 -= scatter_vector(n1, g.idx.ravel(), np.einsum("kri,kr->ki", g.J, g.e).ravel())
-    # point blocks Σ J_ptᵀ J_pt and N̄ = Σ J16ᵀ J_pt, from one transposed copy
-    up, su = struct["up"], struct["su"]
-    Ju, eu = (J, e) if struct["all_up"] else (J[up], e[up])
-    JT = np.swapaxes(Ju, 1, 2)  # (m_u, 19, 2), a view
-    Jp = Ju[:, :, 16:]
-    N2 = group_sum(struct["by_point"], n2, JT[:, 16:, :] @ Jp)
-    rhs2 = -group_sum(struct["by_point"], n2, (JT[:, 16:, :] @ eu[:, :, None])[:, :, 0])
+    rhs2 = -Jte2
     if len(cslots):
         N2 += group_sum(cslots, n2, np.einsum("kri,krj->kij", cJ, cJ))
         rhs2 -= group_sum(cslots, n2, np.einsum("kri,kr->ki", cJ, ce))
@@ -352,14 +305,12 @@ def linearise(net: Network, st: State, ix: UnknownIndex, obs_xy, obs_cov,
     diag = np.einsum("kii->ki", N2)
     diag[fixed_slots] = 1.0  # held coordinates: identity rows, zero right-hand side
     rhs2[fixed_slots] = 0.0
-    cross = JT[:, :16, :] @ Jp  # (m_u, 16, 3)
     # N̄ by its non-zero row-blocks: the exterior rows of each observation's image, and
     # the interior rows of each (IO block, point) pair, summed over its observations
-    bp_keys = struct["bp_keys"]
+    up, su, bp_keys = struct["up"], struct["su"], struct["bp_keys"]
     coupling = Coupling(n1, n2, [
-        CouplingPart(su, struct["img_u"], ix.eo, cross[:, 10:, :]),
-        CouplingPart(bp_keys % n2, bp_keys // n2, ix.io,
-                     group_sum(struct["by_block_point"], len(bp_keys), cross[:, :10, :]))],
+        CouplingPart(su, struct["img_u"], ix.eo, cross_eo if struct["all_up"] else cross_eo[up]),
+        CouplingPart(bp_keys % n2, bp_keys // n2, ix.io, cross_io)],
                         cache=struct.setdefault("coupling_pairs", {}))
     return Linearisation(N1, coupling, N2, rhs1, rhs2, cost, img, groups, ce)
 
@@ -397,9 +348,10 @@ class Reduced:
 
 
 # the blockwise reduction wins when its work is below this fraction of the dense product's:
-# its small batched products run about 40 times slower per multiplication than the dense
-# product's BLAS (bench/bench_sparse_network.py and bench/bench_adjust.py's networks, 2026)
-BLOCKWISE_BELOW = 0.025
+# its compiled loops run about 4 times slower per multiplication than the dense product's
+# BLAS, which also pays for forming the dense N̄ (even at 0.20 on bench/bench_adjust.py's
+# 41k network, 3.5 times slower at 1.0 on its 100k one, one thread, 2026)
+BLOCKWISE_BELOW = 0.25
 
 
 def reduce_normals(lin: Linearisation, damping: float = 0.0, method: str = "auto") -> Reduced:
@@ -429,7 +381,7 @@ def reduce_normals(lin: Linearisation, damping: float = 0.0, method: str = "auto
         S = N1 - Nbar @ B.reshape(3 * n2, n1)
         k = lin.rhs1 - Nbar @ M_rhs2.ravel()
         return Reduced(S, k, M, cp, B)
-    S = N1 - cp.reduction(M)
+    S = cp.subtract_reduction(N1, M)
     k = lin.rhs1 - cp.times_points(M_rhs2)
     return Reduced(S, k, M, cp)
 

@@ -1,0 +1,199 @@
+"""Fused per-observation kernels of the collinearity equations (numba).
+
+One pass over the observations computes what ``adjust.collinearity`` documents: the
+camera frame Xc = R (X - X0), the ideal point x_ideal = -c (Xc, Yc)/Zc, the Newton
+inverse of the correction (image space) or the correction at the measured point
+(corrected space), the residual v, its whitening by the observation covariance and, in
+a second pass from the same evaluation point, the whitened Jacobian (m, 2, 19). Written
+as scalar loops compiled by numba, so that no (m, ...) temporaries are formed: numpy
+array arithmetic needed some thirty of them per observation, which made these
+equations about half of a solve's time and most of its memory per observation.
+
+The formulas are those of Marshall (1989) eq. 2.11-2.12 with Fraser's correction
+(eq. 2.15 plus the affinity B1, B2), differentiated as in ``adjust.collinearity``;
+tests/test_image_kernels.py checks them against finite differences and against an
+independent array implementation.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+SPACE_CODE = {"image": 0, "corrected": 1}
+NEWTON_TOLERANCE = 1e-13  # mm: the Newton inverse stops when its step is below this
+NEWTON_MAX_ITERATIONS = 20
+
+_jit = numba.njit(cache=True, fastmath=False, nogil=True)
+
+
+@_jit
+def _correction(xb, yb, k):
+    """Fraser's Δ(x̄, ȳ) and its partial derivatives (``camera.correction`` and
+    ``camera.correction_jacobian``)."""
+    K1, K2, K3, P1, P2, B1, B2 = k[0], k[1], k[2], k[3], k[4], k[5], k[6]
+    r2 = xb * xb + yb * yb
+    radial = r2 * (K1 + r2 * (K2 + r2 * K3))
+    dradial = K1 + r2 * (2.0 * K2 + 3.0 * r2 * K3)
+    xy2 = 2.0 * xb * yb
+    dx = xb * radial + P1 * (r2 + 2.0 * xb * xb) + P2 * xy2 + B1 * xb + B2 * yb
+    dy = yb * radial + P2 * (r2 + 2.0 * yb * yb) + P1 * xy2
+    a11 = radial + 2.0 * xb * xb * dradial + 6.0 * P1 * xb + 2.0 * P2 * yb + B1
+    a12 = 2.0 * xb * yb * dradial + 2.0 * P1 * yb + 2.0 * P2 * xb + B2
+    a21 = 2.0 * xb * yb * dradial + 2.0 * P2 * xb + 2.0 * P1 * yb
+    a22 = radial + 2.0 * yb * yb * dradial + 6.0 * P2 * yb + 2.0 * P1 * xb
+    return dx, dy, a11, a12, a21, a22
+
+
+@_jit
+def _whitening(S):
+    """C⁻¹ of Σ = C Cᵀ, C lower triangular: (c00, c10, c11)."""
+    a = np.sqrt(S[0, 0])
+    b = S[1, 0] / a
+    d = np.sqrt(S[1, 1] - b * b)
+    return 1.0 / a, -b / (a * d), 1.0 / d
+
+
+@_jit
+def _camera_point(R, X0, xyz, j, p):
+    d0 = xyz[p, 0] - X0[j, 0]
+    d1 = xyz[p, 1] - X0[j, 1]
+    d2 = xyz[p, 2] - X0[j, 2]
+    xc = R[j, 0, 0] * d0 + R[j, 0, 1] * d1 + R[j, 0, 2] * d2
+    yc = R[j, 1, 0] * d0 + R[j, 1, 1] * d1 + R[j, 1, 2] * d2
+    zc = R[j, 2, 0] * d0 + R[j, 2, 1] * d1 + R[j, 2, 2] * d2
+    return xc, yc, zc
+
+
+@_jit
+def residuals(io, R, X0, xyz, obs_block, obs_image, obs_point, obs_xy, obs_cov, space):
+    """Whitened residuals e (m, 2), residuals v (m, 2) in mm, camera depths zc (m,), and
+    the evaluation point (x̄, ȳ) (m, 2) the Jacobians are taken at."""
+    m = obs_image.shape[0]
+    e = np.empty((m, 2))
+    v = np.empty((m, 2))
+    zc_out = np.empty(m)
+    at = np.empty((m, 2))
+    for i in range(m):
+        b, j, p = obs_block[i], obs_image[i], obs_point[i]
+        c, xp, yp = io[b, 0], io[b, 1], io[b, 2]
+        k = io[b, 3:10]
+        xc, yc, zc = _camera_point(R, X0, xyz, j, p)
+        xi = -c * xc / zc
+        yi = -c * yc / zc
+        xb = obs_xy[i, 0] - xp
+        yb = obs_xy[i, 1] - yp
+        if space == 0:  # Newton from the measured point, within the residual of the answer
+            for _ in range(NEWTON_MAX_ITERATIONS):
+                dx, dy, a11, a12, a21, a22 = _correction(xb, yb, k)
+                fx = xb + dx - xi
+                fy = yb + dy - yi
+                a11 += 1.0
+                a22 += 1.0
+                det = a11 * a22 - a12 * a21
+                sx = (a22 * fx - a12 * fy) / det
+                sy = (a11 * fy - a21 * fx) / det
+                xb -= sx
+                yb -= sy
+                if max(abs(sx), abs(sy)) < NEWTON_TOLERANCE:
+                    break
+            v0 = xb + xp - obs_xy[i, 0]
+            v1 = yb + yp - obs_xy[i, 1]
+        else:
+            dx, dy, a11, a12, a21, a22 = _correction(xb, yb, k)
+            v0 = xb + dx - xi
+            v1 = yb + dy - yi
+        c00, c10, c11 = _whitening(obs_cov[i])
+        v[i, 0] = v0
+        v[i, 1] = v1
+        e[i, 0] = c00 * v0
+        e[i, 1] = c10 * v0 + c11 * v1
+        zc_out[i] = zc
+        at[i, 0] = xb
+        at[i, 1] = yb
+    return e, v, zc_out, at
+
+
+@_jit
+def jacobians(io, R, X0, xyz, obs_block, obs_image, obs_point, obs_cov, at, space):
+    """The whitened Jacobian (m, 2, 19) at the evaluation points ``at`` of
+    :func:`residuals`: interior 0-9, rotation increment 10-12, X0 13-15, X 16-18."""
+    m = obs_image.shape[0]
+    J = np.zeros((m, 2, 19))
+    D0 = np.empty(19)
+    D1 = np.empty(19)
+    gx = np.empty(6)
+    gy = np.empty(6)
+    for i in range(m):
+        b, j, p = obs_block[i], obs_image[i], obs_point[i]
+        c = io[b, 0]
+        k = io[b, 3:10]
+        xc, yc, zc = _camera_point(R, X0, xyz, j, p)
+        xb, yb = at[i, 0], at[i, 1]
+        _, _, a11, a12, a21, a22 = _correction(xb, yb, k)
+        a11 += 1.0
+        a22 += 1.0
+        r2 = xb * xb + yb * yb
+        r4 = r2 * r2
+        xy2 = 2.0 * xb * yb
+        # ∂Δ/∂(K1 K2 K3 P1 P2 B1 B2) at (x̄, ȳ)
+        bx0, bx1, bx2, bx3, bx4, bx5, bx6 = xb * r2, xb * r4, xb * r4 * r2, r2 + 2.0 * xb * xb, xy2, xb, yb
+        by0, by1, by2, by3, by4 = yb * r2, yb * r4, yb * r4 * r2, xy2, r2 + 2.0 * yb * yb
+        iz = 1.0 / zc
+        ux = xc * iz
+        uy = yc * iz
+        s = -c * iz
+        # rows of P [Xc]× and of P R, P = ∂x_ideal/∂Xc = s [[1, 0, -ux], [0, 1, -uy]]
+        gx[0] = s * ux * yc
+        gx[1] = s * (-ux * xc - zc)
+        gx[2] = s * yc
+        gy[0] = s * (zc + uy * yc)
+        gy[1] = s * (-uy * xc)
+        gy[2] = s * (-xc)
+        for a in range(3):
+            gx[3 + a] = s * (R[j, 0, a] - ux * R[j, 2, a])
+            gy[3 + a] = s * (R[j, 1, a] - uy * R[j, 2, a])
+        if space == 0:  # dx_pred = dxp + A⁻¹ (dx_ideal - ∂Δ/∂k dk)
+            det = a11 * a22 - a12 * a21
+            i11, i12, i21, i22 = a22 / det, -a12 / det, -a21 / det, a11 / det
+            D0[0] = -(i11 * ux + i12 * uy)
+            D1[0] = -(i21 * ux + i22 * uy)
+            D0[1], D0[2], D1[1], D1[2] = 1.0, 0.0, 0.0, 1.0
+            D0[3] = -(i11 * bx0 + i12 * by0)
+            D0[4] = -(i11 * bx1 + i12 * by1)
+            D0[5] = -(i11 * bx2 + i12 * by2)
+            D0[6] = -(i11 * bx3 + i12 * by3)
+            D0[7] = -(i11 * bx4 + i12 * by4)
+            D0[8] = -i11 * bx5
+            D0[9] = -i11 * bx6
+            D1[3] = -(i21 * bx0 + i22 * by0)
+            D1[4] = -(i21 * bx1 + i22 * by1)
+            D1[5] = -(i21 * bx2 + i22 * by2)
+            D1[6] = -(i21 * bx3 + i22 * by3)
+            D1[7] = -(i21 * bx4 + i22 * by4)
+            D1[8] = -i21 * bx5
+            D1[9] = -i21 * bx6
+            for a in range(6):
+                Gx = i11 * gx[a] + i12 * gy[a]
+                Gy = i21 * gx[a] + i22 * gy[a]
+                gx[a] = Gx
+                gy[a] = Gy
+        else:  # F = x̄ + Δ(x̄) - x_ideal
+            D0[0], D1[0] = ux, uy
+            D0[1], D1[1] = -a11, -a21
+            D0[2], D1[2] = -a12, -a22
+            D0[3], D0[4], D0[5], D0[6], D0[7], D0[8], D0[9] = bx0, bx1, bx2, bx3, bx4, bx5, bx6
+            D1[3], D1[4], D1[5], D1[6], D1[7], D1[8], D1[9] = by0, by1, by2, by3, by4, 0.0, 0.0
+            for a in range(6):
+                gx[a] = -gx[a]
+                gy[a] = -gy[a]
+        # δθ: -g_rot, X0: -g_R, X: +g_R (dXc = -[Xc]× δθ - R dX0 + R dX)
+        for a in range(3):
+            D0[10 + a], D1[10 + a] = -gx[a], -gy[a]
+            D0[13 + a], D1[13 + a] = -gx[3 + a], -gy[3 + a]
+            D0[16 + a], D1[16 + a] = gx[3 + a], gy[3 + a]
+        c00, c10, c11 = _whitening(obs_cov[i])
+        for a in range(19):
+            J[i, 0, a] = c00 * D0[a]
+            J[i, 1, a] = c10 * D0[a] + c11 * D1[a]
+    return J

@@ -1,0 +1,155 @@
+"""Fused kernels of the normal equations (numba): accumulation from the Jacobians, and
+the blockwise reduction and point quadratics over the non-zero blocks of N̄.
+
+The normal equations are Brown's partitioned form (Marshall 1989 eq. 4.10; Ali &
+Brandenberger 1981 eq. 29-30), the reduction eq. 4.11. These kernels run one pass over
+the observations, then one over the points, with small fixed-size products in
+registers: no per-observation temporaries, and no dense N̄ (n1 x 3 n2), which with few
+rays per point is mostly zeros and with many points does not fit in memory.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def accumulate(J, e, obs_image, obs_slot, obs_pair, n_images, n_slots, n_pairs):
+    """Sums of one pass over the observations (whitened J (m, 2, 19), e (m, 2)):
+
+    * ``JtJ`` (n_images, 16, 16), ``Jte`` (n_images, 16): camera-camera part of N1 and
+      its right-hand side, Σ over the image's observations of J16ᵀ J16 and J16ᵀ e;
+    * ``N2`` (n_slots, 3, 3), ``Jte2`` (n_slots, 3): Σ J_ptᵀ J_pt and J_ptᵀ e per point slot;
+    * ``cross_eo`` (m, 6, 3): each observation's J_eoᵀ J_pt, the exterior row-block of N̄;
+    * ``cross_io`` (n_pairs, 10, 3): Σ J_ioᵀ J_pt per (IO block, point) pair ``obs_pair``.
+
+    Observations with ``obs_slot`` < 0 (points among the X1 unknowns) add only to the
+    camera part.
+    """
+    m = obs_image.shape[0]
+    JtJ = np.zeros((n_images, 16, 16))
+    Jte = np.zeros((n_images, 16))
+    N2 = np.zeros((n_slots, 3, 3))
+    Jte2 = np.zeros((n_slots, 3))
+    cross_eo = np.zeros((m, 6, 3))
+    cross_io = np.zeros((n_pairs, 10, 3))
+    for i in range(m):
+        j = obs_image[i]
+        e0, e1 = e[i, 0], e[i, 1]
+        for a in range(16):
+            ja0, ja1 = J[i, 0, a], J[i, 1, a]
+            Jte[j, a] += ja0 * e0 + ja1 * e1
+            for b in range(a, 16):
+                JtJ[j, a, b] += ja0 * J[i, 0, b] + ja1 * J[i, 1, b]
+        s = obs_slot[i]
+        if s < 0:
+            continue
+        q = obs_pair[i]
+        for b in range(3):
+            pb0, pb1 = J[i, 0, 16 + b], J[i, 1, 16 + b]
+            Jte2[s, b] += pb0 * e0 + pb1 * e1
+            for a in range(3):
+                N2[s, a, b] += J[i, 0, 16 + a] * pb0 + J[i, 1, 16 + a] * pb1
+            for a in range(10):
+                cross_io[q, a, b] += J[i, 0, a] * pb0 + J[i, 1, a] * pb1
+            for a in range(6):
+                cross_eo[i, a, b] = J[i, 0, 10 + a] * pb0 + J[i, 1, 10 + a] * pb1
+    for j in range(n_images):  # the lower triangles
+        for a in range(16):
+            for b in range(a):
+                JtJ[j, a, b] = JtJ[j, b, a]
+    return JtJ, Jte, N2, Jte2, cross_eo, cross_io
+
+
+@_jit
+def _gather(slot, rows_a, blocks_a, order_a, starts_a, rows_b, blocks_b, order_b, starts_b, rows, blocks, width):
+    """The row-blocks of N̄ of one point slot, from both parts, into the scratch arrays;
+    returns their number."""
+    n = 0
+    for t in range(starts_a[slot], starts_a[slot + 1]):
+        e = order_a[t]
+        w = rows_a.shape[1]
+        width[n] = w
+        for r in range(w):
+            rows[n, r] = rows_a[e, r]
+            for c in range(3):
+                blocks[n, r, c] = blocks_a[e, r, c]
+        n += 1
+    for t in range(starts_b[slot], starts_b[slot + 1]):
+        e = order_b[t]
+        w = rows_b.shape[1]
+        width[n] = w
+        for r in range(w):
+            rows[n, r] = rows_b[e, r]
+            for c in range(3):
+                blocks[n, r, c] = blocks_b[e, r, c]
+        n += 1
+    return n
+
+
+@_jit
+def half_reduction(S, M, rows_a, blocks_a, order_a, starts_a, rows_b, blocks_b, order_b, starts_b, max_entries):
+    """S -= H in place, with H + Hᵀ = N̄ M N̄ᵀ (Marshall 1989 eq. 4.11), point by point:
+    for the row-blocks C_e, C_f (e < f) of point j, H[r_e, r_f] = C_e M_j C_fᵀ, and half
+    of it for e = f (each element written once, not twice). S has one row and column more
+    than there are unknowns: the rows of N̄ that are no unknowns are sent there."""
+    W = max(rows_a.shape[1], rows_b.shape[1])
+    rows = np.empty((max_entries, W), dtype=np.int64)
+    blocks = np.empty((max_entries, W, 3))
+    width = np.empty(max_entries, dtype=np.int64)
+    T = np.empty((max_entries, W, 3))
+    for j in range(M.shape[0]):
+        n = _gather(j, rows_a, blocks_a, order_a, starts_a, rows_b, blocks_b, order_b, starts_b, rows, blocks, width)
+        for e in range(n):
+            for r in range(width[e]):
+                for c in range(3):
+                    T[e, r, c] = blocks[e, r, 0] * M[j, 0, c] + blocks[e, r, 1] * M[j, 1, c] + blocks[e, r, 2] * M[j, 2, c]
+        for e in range(n):
+            for f in range(e, n):
+                wf = width[f]
+                half = 0.5 if f == e else 1.0
+                for r in range(width[e]):
+                    re = rows[e, r]
+                    t0, t1, t2 = half * T[e, r, 0], half * T[e, r, 1], half * T[e, r, 2]
+                    for q in range(wf):
+                        S[re, rows[f, q]] -= t0 * blocks[f, q, 0] + t1 * blocks[f, q, 1] + t2 * blocks[f, q, 2]
+
+
+@_jit
+def point_quadratics(Q, n_slots, rows_a, blocks_a, order_a, starts_a, rows_b, blocks_b, order_b, starts_b,
+                     max_entries):
+    """N̄_jᵀ Q N̄_j (n_slots, 3, 3) for a symmetric Q (n1 + 1, n1 + 1) whose last row and
+    column (the sink of the rows that are no unknowns) are zero, point by point over the
+    pairs of row-blocks of each point (Q's elements read per pair, never E Q)."""
+    W = max(rows_a.shape[1], rows_b.shape[1])
+    rows = np.empty((max_entries, W), dtype=np.int64)
+    blocks = np.empty((max_entries, W, 3))
+    width = np.empty(max_entries, dtype=np.int64)
+    QC = np.empty((W, 3))
+    out = np.zeros((n_slots, 3, 3))
+    X = np.empty((3, 3))
+    for j in range(n_slots):
+        n = _gather(j, rows_a, blocks_a, order_a, starts_a, rows_b, blocks_b, order_b, starts_b, rows, blocks, width)
+        for f in range(n):
+            for e in range(f + 1):  # X = C_eᵀ Q[r_e, r_f] C_f; the pair (f, e) gives Xᵀ
+                for r in range(width[e]):
+                    re = rows[e, r]
+                    for c in range(3):
+                        QC[r, c] = 0.0
+                    for q in range(width[f]):
+                        g = Q[re, rows[f, q]]
+                        for c in range(3):
+                            QC[r, c] += g * blocks[f, q, c]
+                for a in range(3):
+                    for c in range(3):
+                        acc = 0.0
+                        for r in range(width[e]):
+                            acc += blocks[e, r, a] * QC[r, c]
+                        X[a, c] = acc
+                for a in range(3):
+                    for c in range(3):
+                        out[j, a, c] += X[a, c] if e == f else X[a, c] + X[c, a]
+    return out

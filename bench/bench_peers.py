@@ -349,6 +349,7 @@ def compare(label: str, net: Network, st: State, repeat: int, ceres_repeat: int,
     solvers = {"kembla": lambda: solve_kembla(net, st, pp), "Ceres": lambda: solve_ceres(pp),
                "COLMAP": lambda: solve_colmap(pp, gauge)}
     runs = {name: [] for name in solvers}
+    solvers["kembla"]()  # once before timing: loads kembla's compiled kernels (numba's cache), once per process
     for r in range(repeat):  # paired: every solver once per repeat (Ceres in the first few)
         for name, solve in solvers.items():
             out = solve() if name != "Ceres" or r < ceres_repeat else None

@@ -49,25 +49,13 @@ class Cofactors:
         npts = net.n_points
         Mp = np.zeros((npts, 3, 3))
         slots = ix.slot_points
-        # E_j = -N2_j⁻¹ N̄_jᵀ: from the dense reduction's B where it has one, else from
-        # N̄'s non-zero blocks straight into the columns of ix
-        if sol._red._B is not None:
-            E_unc = np.zeros((len(slots), 3, n1))
-            E_unc[:, :, m] = -sol._red._B
-        else:
-            E_unc = sol._red.coupling.inverse_times_transpose(sol._red.M, m, n1)
-            np.negative(E_unc, out=E_unc)
-        if np.array_equal(slots, np.arange(npts)):
-            E = E_unc
-        else:
-            E = np.zeros((npts, 3, n1))
-            E[slots] = E_unc
         free_mask = ~ix.point_fixed[slots]
         Mp[slots] = sol._red.M * free_mask[:, :, None] * free_mask[:, None, :]
         sel = ix.point_x1 >= 0
         pi, ai = np.nonzero(sel)
-        E[pi, ai, ix.point_x1[sel]] = 1.0
-        self.E, self.M = E, Mp
+        self.n_points, self.n1 = npts, n1
+        self._E = None  # the dense E, formed only where asked for (``E``)
+        self.M = Mp
         self._columns, self._selector = m, (pi, ai, ix.point_x1[sel])
         self.Q11 = Q11
         self.G1 = None
@@ -87,11 +75,11 @@ class Cofactors:
             sparse = self.E_is_sparse()  # products with E from the blocks of N̄, one datum column at a time
             ng = Gc.shape[2]
             Zu = (np.stack([self.E_transpose_times(Gc[:, :, g]) for g in range(ng)]) if sparse
-                  else np.einsum("kag,kap->gp", Gc, E))  # Σ_chosen G_kᵀ E_k
+                  else np.einsum("kag,kap->gp", Gc, self.E))  # Σ_chosen G_kᵀ E_k
             Y = Zu @ Q11
             E7 = np.linalg.inv(np.einsum("kag,kah->gh", Gc, Gc))
             EY = (np.stack([self.E_times(Y[g]) for g in range(ng)], axis=1) if sparse
-                  else np.einsum("gp,kap->kga", Y, E))  # (n_points, 7, 3)
+                  else np.einsum("gp,kap->kga", Y, self.E))  # (n_points, 7, 3)
             CQ = EY + np.einsum("kag,kab->kgb", Gc, Mp)
             CQC = Y @ Zu.T + np.einsum("kag,kab,kbh->gh", Gc, Mp, Gc)
             self.U = np.einsum("gh,khb->kgb", E7, CQ)  # (npts, 7, 3)
@@ -110,18 +98,64 @@ class Cofactors:
                 T1[np.ix_(rows, rows)] = F
         self.T1 = T1
 
-    # -- products with E, from the blocks of N̄ -----------------------------------------
+    # -- E: dense where asked for, else products from the blocks of N̄ -----------------
+    @property
+    def E(self) -> np.ndarray:
+        """The dense (n_points, 3, n1) E of every point (module docstring), formed on first
+        use: with many points it does not fit in memory, and where E is mostly zeros
+        (:meth:`E_is_sparse`) the cofactors are formed from the blocks of N̄ instead."""
+        if self._E is None:
+            self._E = self.E_rows(np.arange(self.n_points))
+        return self._E
+
+    def E_rows(self, points) -> np.ndarray:
+        """(k, 3, n1) rows of E of the chosen points (indices): for an eliminated point
+        E_j = -N2_j⁻¹ N̄_jᵀ from the blocks of N̄ (or the dense reduction's B where it has
+        one), for a coupled point the selector of its X1 rows."""
+        points = np.asarray(points, dtype=int)
+        red, ix, m = self.sol._red, self.ix, self._columns
+        out = np.zeros((len(points), 3, self.n1))
+        slot = ix.point_slot[points]
+        el = np.flatnonzero(slot >= 0)
+        if red._B is not None:
+            out[el[:, None, None], np.arange(3)[:, None], m] = -red._B[slot[el]]
+        elif len(el) == ix.n2:  # every eliminated point: all slots at once, straight into the columns of ix
+            out[el] = -red.coupling.inverse_times_transpose(red.M, m, self.n1)[slot[el]]
+        elif len(el):
+            out[el] = self._eliminated_rows(slot[el])
+        pi, ai, cols = self._selector
+        where = np.full(self.n_points, -1)
+        where[points] = np.arange(len(points))
+        keep = where[pi] >= 0
+        out[where[pi[keep]], ai[keep], cols[keep]] = 1.0
+        return out
+
+    def _eliminated_rows(self, slots: np.ndarray) -> np.ndarray:
+        """(k, 3, n1) -N2_j⁻¹ N̄_jᵀ of the chosen point slots, from N̄'s non-zero blocks."""
+        red, m = self.sol._red, self._columns
+        cp = red.coupling
+        where = np.full(cp.n2, -1)
+        where[slots] = np.arange(len(slots))
+        NbT = np.zeros((len(slots), 3, cp.n1 + 1))  # N̄_jᵀ, column n1 a sink for the rows that are no unknowns
+        for p, rows in zip(cp.parts, cp.sink_rows):
+            e = np.flatnonzero(where[p.slot] >= 0)
+            np.add.at(NbT, (where[p.slot[e]][:, None, None], np.arange(3)[None, :, None], rows[e][:, None, :]),
+                      np.swapaxes(p.blocks[e], 1, 2))
+        out = np.zeros((len(slots), 3, self.n1))
+        out[:, :, m] = -(red.M[slots] @ NbT[:, :, :cp.n1])
+        return out
+
     def E_is_sparse(self) -> bool:
         """Whether N̄'s non-zero blocks hold under a quarter of the dense E's elements
         (few rays per point): then :meth:`E_times` beats a dense product."""
         stored = sum(p.blocks.size for p in self.sol._red.coupling.parts)
-        return stored < self.E.size / 4
+        return stored < self.n_points * 3 * self.n1 / 4
 
     def E_times(self, z: np.ndarray) -> np.ndarray:
         """E z (n_points, 3) for z (n1,): E_j z = -N2_j⁻¹ N̄_jᵀ z over N̄'s non-zero blocks
         (the same as ``(E.reshape(-1, n1) @ z)``, without reading the dense E)."""
         red, slots = self.sol._red, self.ix.slot_points
-        out = np.zeros((self.E.shape[0], 3))
+        out = np.zeros((self.n_points, 3))
         out[slots] = -np.einsum("kab,kb->ka", red.M, red.coupling.transpose_times(z[self._columns]))
         pi, ai, cols = self._selector
         out[pi, ai] = z[cols]
@@ -151,7 +185,6 @@ class Cofactors:
 
     def point_blocks(self) -> np.ndarray:
         """(n_points, 3, 3) cofactors of every object point (total error propagation)."""
-        E = self.E
         slots = self.ix.slot_points
         pi = self._selector[0]
         if self.E_is_sparse() and not np.isin(pi, slots).any():
@@ -159,13 +192,15 @@ class Cofactors:
             # blocks of N̄; the coupled points' rows of E (selectors) by the dense product
             red, m = self.sol._red, self._columns
             Mj = red.M
-            Q = np.zeros((E.shape[0], 3, 3))
+            Q = np.zeros((self.n_points, 3, 3))
             Q[slots] = Mj @ red.coupling.quadratic_per_point(self.Q11[np.ix_(m, m)]) @ Mj
-            rest = np.setdiff1d(np.arange(E.shape[0]), slots)
-            T = (E[rest].reshape(-1, E.shape[2]) @ self.Q11).reshape(E[rest].shape)
-            Q[rest] = np.einsum("kap,kbp->kab", T, E[rest])
+            rest = np.setdiff1d(np.arange(self.n_points), slots)
+            Er = self.E_rows(rest)
+            T = (Er.reshape(-1, self.n1) @ self.Q11).reshape(Er.shape)
+            Q[rest] = np.einsum("kap,kbp->kab", T, Er)
             Q += self.M
         else:
+            E = self.E
             T = (E.reshape(-1, E.shape[2]) @ self.Q11).reshape(E.shape)
             Q = np.einsum("kap,kbp->kab", T, E) + self.M
         if self.G1 is not None:
@@ -193,7 +228,7 @@ class Cofactors:
     def joint(self, points) -> np.ndarray:
         """Full (3k, 3k) cofactor matrix of the chosen points (indices), in order."""
         p = np.asarray(points, dtype=int)
-        E = self.E[p].reshape(-1, self.E.shape[2])
+        E = self.E_rows(p).reshape(-1, self.n1)
         Q = E @ self.Q11 @ E.T
         k = len(p)
         for a in range(k):  # private parts on the diagonal blocks (k small)
@@ -207,7 +242,7 @@ class Cofactors:
 
     def point_param_cross(self, point: int) -> np.ndarray:
         """(n1, 3) cofactors between the X1 unknowns and one object point."""
-        Q = self.Q11 @ self.E[point].T
+        Q = self.Q11 @ self.E_rows([point])[0].T
         if self.G1 is not None:
             G1, Gk, Uk = self.G1, self.Gp[point], self.U[point]
             Q = Q - G1 @ Uk - self.U1.T @ Gk.T + G1 @ self.V @ Gk.T

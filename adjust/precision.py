@@ -70,12 +70,11 @@ def global_measures(cov_points: np.ndarray, xyz: np.ndarray, free: np.ndarray | 
 def lambda_max(cofactors, variance_factor: float) -> float:
     """Largest eigenvalue of the joint covariance of all object points (Marshall
     §6.1.3), by Lanczos iteration on the blockwise cofactors (the matrix is never formed)."""
-    E, M, Q11 = cofactors.E, cofactors.M, cofactors.Q11
-    n = E.shape[0]
+    M, Q11 = cofactors.M, cofactors.Q11
+    n = cofactors.n_points
     G = cofactors.Gp if cofactors.G1 is not None else None
-
-    E2 = E.reshape(3 * n, -1)
     sparse = cofactors.E_is_sparse()
+    E2 = None if sparse else cofactors.E.reshape(3 * n, -1)
 
     def matvec(x):  # E Q11 Eᵀ x: from the blocks of N̄ where E is mostly zeros, else by BLAS
         x = x.reshape(n, 3)

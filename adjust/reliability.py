@@ -281,14 +281,14 @@ def _camera_point_times_A_blocks(cf, net, idx_img, A):
     PA = np.zeros((m, 3, 2))
     PA[up] = -(red.M[obs_slot[up]] @ S[up])
     slots = ix.slot_points
-    Qk = np.zeros((cf.E.shape[0], 3, 3))
+    Qk = np.zeros((cf.n_points, 3, 3))
     Qk[slots] = red.M @ red.coupling.quadratic_per_point(cf.Q11[np.ix_(m_cols, m_cols)]) @ red.M
-    rest = np.setdiff1d(np.arange(cf.E.shape[0]), slots)
+    rest = np.setdiff1d(np.arange(cf.n_points), slots)
     if len(rest):                                      # coupled points: E_k selects their X1 rows
-        Er = cf.E[rest]
+        Er = cf.E_rows(rest)
         FE = np.concatenate([(Er.reshape(-1, n1) @ cf.Q11).reshape(Er.shape), np.zeros((len(rest), 3, 1))], axis=2)
         Qk[rest] = np.einsum("kap,kbp->kab", FE[:, :, :n1], Er)
-        where = np.full(cf.E.shape[0], -1)
+        where = np.full(cf.n_points, -1)
         where[rest] = np.arange(len(rest))
         o = np.flatnonzero(~up)
         QPC = FE[where[net.obs_point[o]][:, None], :, idx_img[net.obs_image[o]]].transpose(0, 2, 1)

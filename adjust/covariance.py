@@ -156,7 +156,7 @@ class Cofactors:
         (the same as ``(E.reshape(-1, n1) @ z)``, without reading the dense E)."""
         red, slots = self.sol._red, self.ix.slot_points
         out = np.zeros((self.n_points, 3))
-        out[slots] = -np.einsum("kab,kb->ka", red.M, red.coupling.transpose_times(z[self._columns]))
+        out[slots] = -(red.M @ red.coupling.transpose_times(z[self._columns])[:, :, None])[:, :, 0]
         pi, ai, cols = self._selector
         out[pi, ai] = z[cols]
         return out
@@ -165,7 +165,7 @@ class Cofactors:
         """Eᵀ x (n1,) for x (n_points, 3): -N̄ N2⁻¹ x over N̄'s non-zero blocks."""
         red, slots = self.sol._red, self.ix.slot_points
         out = np.zeros(self.Q11.shape[0])
-        out[self._columns] = -red.coupling.times_points(np.einsum("kab,kb->ka", red.M, x[slots]))
+        out[self._columns] = -red.coupling.times_points((red.M @ x[slots][:, :, None])[:, :, 0])
         pi, ai, cols = self._selector
         np.add.at(out, cols, x[pi, ai])
         return out

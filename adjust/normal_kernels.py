@@ -153,3 +153,69 @@ def point_quadratics(Q, n_slots, rows_a, blocks_a, order_a, starts_a, rows_b, bl
                     for c in range(3):
                         out[j, a, c] += X[a, c] if e == f else X[a, c] + X[c, a]
     return out
+
+
+@_jit
+def add_times_points(out, rows, blocks, slot, y):
+    """out[rows_e] += C_e y[slot_e] over the row-blocks C_e (n_e, w, 3) of N̄: N̄ y."""
+    for e in range(slot.shape[0]):
+        s = slot[e]
+        y0, y1, y2 = y[s, 0], y[s, 1], y[s, 2]
+        for r in range(rows.shape[1]):
+            out[rows[e, r]] += blocks[e, r, 0] * y0 + blocks[e, r, 1] * y1 + blocks[e, r, 2] * y2
+
+
+@_jit
+def add_transpose_times(out, rows, blocks, slot, x):
+    """out[slot_e] += C_eᵀ x[rows_e] over the row-blocks C_e of N̄: N̄ᵀ x."""
+    for e in range(slot.shape[0]):
+        s = slot[e]
+        for r in range(rows.shape[1]):
+            xr = x[rows[e, r]]
+            for c in range(3):
+                out[s, c] += blocks[e, r, c] * xr
+
+
+@_jit
+def point_camera_times_A(Q, camera_columns, A, obs_image, obs_slot, M, rows_a, blocks_a, order_a, starts_a,
+                         rows_b, blocks_b, order_b, starts_b, max_entries):
+    """(m, 3, 2) Q(point k, camera of image j) A_iᵀ for every observation i of an
+    eliminated point (zero for the others), with E_k = -M_k N̄_kᵀ (Marshall 1989 eq. 4.13):
+    -M_k Σ_e C_eᵀ Q[r_e, c_j] A_iᵀ over the row-blocks C_e of N̄ of point k, c_j the 16
+    camera columns ``camera_columns[j]``. Q is (n1 + 1, n1 + 1), its last row and column
+    zero (the sink of the rows and columns that are no unknowns); the blocks' rows are in
+    Q's numbering."""
+    W = max(rows_a.shape[1], rows_b.shape[1])
+    rows = np.empty((max_entries, W), dtype=np.int64)
+    blocks = np.empty((max_entries, W, 3))
+    width = np.empty(max_entries, dtype=np.int64)
+    QA = np.empty((W, 2))
+    out = np.zeros((obs_image.shape[0], 3, 2))
+    for i in range(obs_image.shape[0]):
+        k = obs_slot[i]
+        if k < 0:
+            continue
+        c = camera_columns[obs_image[i]]
+        n = _gather(k, rows_a, blocks_a, order_a, starts_a, rows_b, blocks_b, order_b, starts_b, rows, blocks, width)
+        S = np.zeros((3, 2))
+        for e in range(n):
+            for r in range(width[e]):  # QA = Q[r_e, c_j] A_iᵀ
+                qa0 = 0.0
+                qa1 = 0.0
+                re = rows[e, r]
+                for t in range(16):
+                    g = Q[re, c[t]]
+                    qa0 += g * A[i, 0, t]
+                    qa1 += g * A[i, 1, t]
+                QA[r, 0] = qa0
+                QA[r, 1] = qa1
+            for a in range(3):
+                for b in range(2):
+                    acc = 0.0
+                    for r in range(width[e]):
+                        acc += blocks[e, r, a] * QA[r, b]
+                    S[a, b] += acc
+        for a in range(3):
+            for b in range(2):
+                out[i, a, b] = -(M[k, a, 0] * S[0, b] + M[k, a, 1] * S[1, b] + M[k, a, 2] * S[2, b])
+    return out

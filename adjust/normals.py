@@ -115,10 +115,13 @@ class Coupling:
     cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
-        # rows with -1 sent to a sink row n1, and the indicators summing entries by slot
-        self.sink_rows = [np.where(p.rows >= 0, p.rows, self.n1) for p in self.parts]
-        if "by_slot" not in self.cache:
-            self.cache["by_slot"] = [indicator(p.slot, self.n2) for p in self.parts]
+        # rows with -1 sent to a sink row n1, contiguous arrays for the kernels
+        self.sink_rows = [np.ascontiguousarray(np.where(p.rows >= 0, p.rows, self.n1), dtype=np.int64)
+                          for p in self.parts]
+        for p in self.parts:
+            p.slot = np.ascontiguousarray(p.slot, dtype=np.int64)
+            p.blocks = np.ascontiguousarray(p.blocks, dtype=np.float64)
+        if "distinct" not in self.cache:
             # each (group, slot) once: no two entries of a part share an element (else a
             # point observed twice in one image); the groups of a part have disjoint rows
             self.cache["distinct"] = all(len(np.unique(p.group * self.n2 + p.slot)) == len(p.slot)
@@ -157,18 +160,17 @@ class Coupling:
     def times_points(self, y: np.ndarray) -> np.ndarray:
         """N̄ y for y (n2, 3): (n1,)."""
         out = np.zeros(self.n1 + 1)
+        y = np.ascontiguousarray(y, dtype=np.float64)
         for p, rows in zip(self.parts, self.sink_rows):
-            v = np.einsum("ewa,ea->ew", p.blocks, y[p.slot])
-            out += np.bincount(rows.ravel(), weights=v.ravel(), minlength=self.n1 + 1)
+            normal_kernels.add_times_points(out, rows, p.blocks, p.slot, y)
         return out[:self.n1]
 
     def transpose_times(self, x: np.ndarray) -> np.ndarray:
         """N̄ᵀ x for x (n1,): (n2, 3)."""
-        xp = np.append(x, 0.0)
+        xp = np.append(np.asarray(x, dtype=np.float64), 0.0)
         out = np.zeros((self.n2, 3))
-        for p, rows, by_slot in zip(self.parts, self.sink_rows, self.cache["by_slot"]):
-            v = np.einsum("ewa,ew->ea", p.blocks, xp[rows])
-            out += group_sum(by_slot, self.n2, v)
+        for p, rows in zip(self.parts, self.sink_rows):
+            normal_kernels.add_transpose_times(out, rows, p.blocks, p.slot, xp)
         return out
 
     def pair_work(self) -> int:

@@ -76,20 +76,24 @@ def lambda_max(cofactors, variance_factor: float) -> float:
     sparse = cofactors.E_is_sparse()
     E2 = None if sparse else cofactors.E.reshape(3 * n, -1)
 
+    if G is not None:  # the datum's terms as (3n, g) matrices: matrix-vector products by BLAS
+        G2 = G.reshape(3 * n, -1)
+        U2 = np.swapaxes(cofactors.U, 1, 2).reshape(3 * n, -1)
+        V = cofactors.V
+
     def matvec(x):  # E Q11 Eᵀ x: from the blocks of N̄ where E is mostly zeros, else by BLAS
         x = x.reshape(n, 3)
         if sparse:
             y = cofactors.E_times(Q11 @ cofactors.E_transpose_times(x))
         else:
             y = (E2 @ (Q11 @ (E2.T @ x.ravel()))).reshape(n, 3)
-        y += np.einsum("kab,kb->ka", M, x)
+        y += (M @ x[:, :, None])[:, :, 0]
+        y = y.ravel()
         if G is not None:
-            U, V = cofactors.U, cofactors.V
-            Gx = np.einsum("kag,ka->g", G, x)
-            Ux = np.einsum("kgb,kb->g", U, x)
-            y -= np.einsum("kag,g->ka", G, Ux) + np.einsum("kgb,g->kb", U, Gx)
-            y += np.einsum("kag,g->ka", G, V @ Gx)
-        return y.ravel()
+            xr = x.ravel()
+            Gx, Ux = G2.T @ xr, U2.T @ xr
+            y -= G2 @ (Ux - V @ Gx) + U2 @ Gx
+        return y
 
     s2 = float(np.linalg.det(cofactors.F)) ** (2.0 / 3.0)
     if 3 * n <= 300:  # small: the dense matrix is cheap and ARPACK is not needed

@@ -234,52 +234,28 @@ def _camera_point_cofactors_dense(cf, net, idx_img):
     return FEp[net.obs_point[:, None], :, idx_img[net.obs_image]].transpose(0, 2, 1), Qk
 
 
-def _observation_entry_pairs(obs_slot: np.ndarray, entry_slot: np.ndarray, n2: int):
-    """Every (observation, row-block of N̄) pair of one point slot: (observation, entry)."""
-    from .normals import _segments
-    order, starts = _segments(entry_slot, n2)
-    obs = np.flatnonzero(obs_slot >= 0)
-    counts = np.diff(starts)[obs_slot[obs]]
-    left = np.repeat(obs, counts)
-    offset = np.arange(len(left)) - np.repeat(np.cumsum(counts) - counts, counts)
-    return left, order[starts[obs_slot[left]] + offset]
-
-
 def _camera_point_times_A_blocks(cf, net, idx_img, A):
     """(m, 3, 2) Q(point, camera) A_iᵀ and the (n_points, 3, 3) point cofactors from the
     blocks of N̄ (where E is mostly zeros). For an eliminated point E_k = -N2_k⁻¹ N̄_kᵀ
-    (Marshall 1989 eq. 4.13), so (E_k Q11)[:, c_j] A_iᵀ = -M_k Σ_e C_eᵀ (Q11[:, c_j] A_iᵀ)[rows_e]
-    over the row-blocks C_e of N̄ of point k: Q11[:, c_j] A_iᵀ is one matrix product per
-    image, of which each pair (observation, row-block) gathers its w x 2 rows;
+    (Marshall 1989 eq. 4.13), so (E_k Q11)[:, c_j] A_iᵀ = -M_k Σ_e C_eᵀ Q11[rows_e, c_j] A_iᵀ
+    over the row-blocks C_e of N̄ of point k (``normal_kernels.point_camera_times_A``, one
+    pass over the observations reading only those rows of Q11);
     E_k Q11 E_kᵀ = M_k (N̄_kᵀ Q11 N̄_k) M_k (``Coupling.quadratic_per_point``). Coupled
     points (E a selector of X1 rows) by their dense rows of E."""
-    from .normals import _segments, group_sum
+    from .normal_kernels import point_camera_times_A
     red, ix, m_cols = cf.sol._red, cf.ix, cf._columns
     n1, m = cf.Q11.shape[0], len(net.obs_point)
     Qp = np.zeros((n1 + 1, n1 + 1))
     Qp[:n1, :n1] = cf.Q11
     cols_p = np.append(m_cols, n1)                     # solver row -> cofactor column, sink n1
     obs_slot = ix.point_slot[net.obs_point]
-    order, starts = _segments(net.obs_image, net.n_images)
-    position = np.empty(m, int)                        # an observation's place in its image
-    position[order] = np.arange(m) - np.repeat(starts[:-1], np.diff(starts))
-    pairs = []  # per part of N̄: (observation, entry) pairs sorted by image, where each image starts
-    for p, rows in zip(red.coupling.parts, red.coupling.sink_rows):
-        obs, entry = _observation_entry_pairs(obs_slot, p.slot, red.coupling.n2)
-        by_image, image_starts = _segments(net.obs_image[obs], net.n_images)
-        pairs.append((obs[by_image], entry[by_image], image_starts, cols_p[rows], p.blocks))
-    products = [np.empty((len(obs), 3, 2)) for obs, *_ in pairs]  # C_eᵀ (Q11[:, c_j] A_iᵀ)[rows_e]
-    for j in range(net.n_images):  # a loop over images, not observations
-        sel = order[starts[j]:starts[j + 1]]
-        T = (Qp[:, idx_img[j]] @ A[sel].reshape(-1, 16).T).reshape(n1 + 1, len(sel), 2)
-        for (obs, entry, image_starts, rows, blocks), X in zip(pairs, products):
-            o, e = obs[image_starts[j]:image_starts[j + 1]], entry[image_starts[j]:image_starts[j + 1]]
-            G = T[rows[e], position[o][:, None]]       # (pairs, w, 2)
-            X[image_starts[j]:image_starts[j + 1]] = np.einsum("ewa,ewb->eab", blocks[e], G)
-    S = sum(group_sum(obs, m, X) for (obs, *_), X in zip(pairs, products))
+    parts = list(red.coupling.kernel_parts())
+    for at in (0, 4):                                  # the blocks' rows in the cofactors' numbering
+        parts[at] = np.ascontiguousarray(cols_p[parts[at]])
+    PA = point_camera_times_A(Qp, np.ascontiguousarray(idx_img, dtype=np.int64), np.ascontiguousarray(A),
+                              np.ascontiguousarray(net.obs_image, dtype=np.int64), obs_slot.astype(np.int64),
+                              np.ascontiguousarray(red.M), *parts)
     up = obs_slot >= 0
-    PA = np.zeros((m, 3, 2))
-    PA[up] = -(red.M[obs_slot[up]] @ S[up])
     slots = ix.slot_points
     Qk = np.zeros((cf.n_points, 3, 3))
     Qk[slots] = red.M @ red.coupling.quadratic_per_point(cf.Q11[np.ix_(m_cols, m_cols)]) @ red.M

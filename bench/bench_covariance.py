@@ -62,7 +62,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_peers import (FLIP, bal_problem, colmap_reconstruction, pinhole_problem,  # noqa: E402
+from bench_peers import (FLIP, _iterations, bal_problem, colmap_reconstruction, pinhole_problem,  # noqa: E402
                          self_calibrating_problem)
 
 from kembla.adjust.blas_threads import set_threads  # noqa: E402
@@ -106,7 +106,7 @@ def colmap_run(pp, pycolmap) -> dict:
     config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
     adjuster = pycolmap.create_default_ceres_bundle_adjuster(options, config, rec)
     t0 = time.perf_counter()
-    adjuster.solve()
+    summary = adjuster.solve()
     t1 = time.perf_counter()
     cov = pycolmap.estimate_ba_covariance(pycolmap.BACovarianceOptions(), rec, adjuster)
     if cov is None:
@@ -120,17 +120,22 @@ def colmap_run(pp, pycolmap) -> dict:
     t2 = time.perf_counter()
     held = [k for k, c in enumerate(poses) if c is None]
     partial = [k for k, c in enumerate(poses) if c is not None and c.shape != (6, 6)]
-    fixed_axis = None
+    fixed_axis, lever = None, None
     if partial:
         j = int(ids[partial[0]])
         unchanged = np.flatnonzero(rec.images[j].cam_from_world().translation == start_t[j])
         fixed_axis = int(unchanged[0])
+        # what holds scale: the held image's centre in the second's frame, along the held axis
+        c1 = rec.images[int(ids[held[0]])].projection_center()
+        b = rec.images[j].cam_from_world() * c1
+        lever = (abs(b[fixed_axis]), float(np.linalg.norm(b)))
     xyz = np.empty_like(pp.xyz)
     xyz[pids - 1] = np.stack([rec.points3D[int(i)].xyz for i in pids])
     return {"solve": t1 - t0, "covariance": t2 - t1, "seconds": t2 - t0, "points": points,
             "poses": [None if c is None else c * var for c in poses],
             "intrinsics": [None if c is None else c * var for c in intrinsics],
-            "held": held, "partial": partial, "fixed_axis": fixed_axis, "xyz": xyz}
+            "held": held, "partial": partial, "fixed_axis": fixed_axis, "lever": lever, "xyz": xyz,
+            "iterations": _iterations(summary.brief_report())}
 
 
 # -- one gauge -----------------------------------------------------------------------------
@@ -206,7 +211,8 @@ def compare_covariances(k: dict, c: dict) -> dict:
     free_pts, limiting = F @ k["points"] @ F.T, F @ k["conditional"] @ F.T
     held, partial = c["held"], c["partial"]
     print(f"  COLMAP's gauge: image {held[0] + 1} held and t[{c['fixed_axis']}] of image {partial[0] + 1}; "
-          f"its solution is kembla's scaled by {s:.3g}")
+          f"the baseline has {c['lever'][0]:.3g} of its {c['lever'][1]:.3g} along that axis; "
+          f"COLMAP's solution is kembla's scaled by {s:.3g}, {c['iterations']} iterations")
     g = kembla_in_colmap_gauge(sol, c)
     free = [j for j in range(len(c["poses"])) if j not in held + partial]
     rot = np.array([np.trace(g["poses"][j][:3, :3]) / np.trace(c["poses"][j][:3, :3]) for j in free])

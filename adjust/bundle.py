@@ -38,7 +38,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
 
 from .auxiliary_observations import apply_attitude_update
 from .blas_threads import blas_threads
@@ -46,6 +45,7 @@ from .datum import DatumSpec, computational_base, held_exterior, helmert_fit, tr
 from .network import Network, State
 from .diagnostics import explain_ill_conditioning, explain_singular, precheck
 from .errors import AdjustmentError
+from .reduced_factor import SingularReducedNormals, factor_scaled
 from .normals import (Linearisation, Reduced, SingularPointBlocks, back_substitute,
                       evaluate_residuals, linearise, reduce_normals)
 from .unknowns import UnknownIndex, build_unknown_index
@@ -78,7 +78,7 @@ class Solution:
     datum: DatumSpec
     lin: Linearisation
     _red: Reduced
-    _cho: tuple
+    _cho: object          # adjust.reduced_factor's DenseFactor or SparseFactor
     _scale: np.ndarray
     iterations: int
     converged: bool
@@ -149,19 +149,17 @@ def apply_step(st: State, ix: UnknownIndex, dx1: np.ndarray, dx2: np.ndarray) ->
 
 
 def factor(S: np.ndarray, ix: UnknownIndex, net: Network, what: str):
-    """Cholesky factor of the Jacobi-scaled reduced normals, or a clear error."""
+    """Cholesky factor of the Jacobi-scaled reduced normals (``adjust.reduced_factor``:
+    dense, or CHOLMOD's where S is large and sparse) and the scale d, or a clear error."""
     d = np.sqrt(np.maximum(np.diag(S), 0.0))
     if np.any(d <= 1e-300) or not np.all(np.isfinite(S)):
         raise AdjustmentError(explain_singular(S, ix, net, what))
-    Ss = S / d[:, None] / d[None, :]
+    Ss = S / d[:, None]
+    Ss /= d[None, :]
     try:
-        cho = sla.cho_factor(Ss, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
+        return factor_scaled(Ss), d
+    except SingularReducedNormals:
         raise AdjustmentError(explain_singular(S, ix, net, what)) from None
-    diag = np.abs(np.diag(cho[0]))
-    if diag.min() ** 2 < 1e-15 * diag.max() ** 2:
-        raise AdjustmentError(explain_singular(S, ix, net, what))
-    return cho, d
 
 
 def _solve(lin: Linearisation, ix, net, damping: float, what: str):
@@ -174,7 +172,7 @@ def _solve(lin: Linearisation, ix, net, damping: float, what: str):
                               f"are singular: their rays are parallel (images taken from the "
                               f"same place?) or too few") from None
     cho, d = factor(red.S, ix, net, what)
-    dx1 = sla.cho_solve(cho, red.k / d, check_finite=False) / d
+    dx1 = cho.solve(red.k / d) / d
     dx2 = back_substitute(lin, red, dx1)
     return red, cho, d, dx1, dx2
 

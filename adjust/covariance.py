@@ -37,7 +37,9 @@ class Cofactors:
         st = sol.lin_state if sol.lin_state is not None else sol.state
         self.sol = sol
         n1c = sol.ix.n1
-        Qc = sla.cho_solve(sol._cho, np.eye(n1c), check_finite=False) / sol._scale[:, None] / sol._scale[None, :]
+        Qc = sol._cho.inverse()
+        Qc /= sol._scale[:, None]
+        Qc /= sol._scale[None, :]
         free = sol.datum.kind == "free"
         ix = build_unknown_index(net, None) if free else sol.ix
         self.ix = ix
@@ -91,12 +93,8 @@ class Cofactors:
         # increments and interior parameters do not.
         F = np.asarray(sol.frame, float)
         self.F = F
-        T1 = np.eye(n1)
-        for rows in [ix.eo[j, 3:] for j in range(net.n_images)] + [ix.point_x1[i] for i in
-                                                                     np.unique(np.nonzero(sel)[0])]:
-            if np.all(rows >= 0):
-                T1[np.ix_(rows, rows)] = F
-        self.T1 = T1
+        triples = np.concatenate([ix.eo[:, 3:], ix.point_x1[np.unique(np.nonzero(sel)[0])]]).reshape(-1, 3)
+        self._position_rows = triples[np.all(triples >= 0, axis=1)]  # X1 rows that rotate with the frame
 
     # -- E: dense where asked for, else products from the blocks of N̄ -----------------
     @property
@@ -170,6 +168,14 @@ class Cofactors:
         np.add.at(out, cols, x[pi, ai])
         return out
 
+    def _into_frame(self, Q: np.ndarray) -> np.ndarray:
+        """T1 Q for Q (n1, k): the position rows (projection centres, coupled points)
+        multiplied by F, the other rows as they are (T1 is block diagonal, never formed)."""
+        out = np.array(Q, dtype=float, copy=True)
+        rows = self._position_rows
+        out[rows] = self.F @ Q[rows]
+        return out
+
     # -- blocks ---------------------------------------------------------------------
     def _out(self, Q: np.ndarray) -> np.ndarray:
         """(..., 3, 3) point cofactors into the output frame: F Q Fᵀ."""
@@ -178,10 +184,12 @@ class Cofactors:
     def params(self) -> np.ndarray:
         """Cofactors of the X1 unknowns (interior, exterior, coupled points)."""
         Q = self.Q11
-        if self.G1 is not None:
+        if self.G1 is not None:  # Q - G1 U1 - U1ᵀ G1ᵀ + G1 V G1ᵀ, one (n1, n1) temporary at a time
             G1, U1 = self.G1, self.U1
-            Q = Q - G1 @ U1 - U1.T @ G1.T + G1 @ self.V @ G1.T
-        return self.T1 @ Q @ self.T1.T
+            Q = Q - G1 @ U1
+            Q -= U1.T @ G1.T
+            Q += (G1 @ self.V) @ G1.T
+        return self._into_frame(self._into_frame(Q).T).T
 
     def point_blocks(self) -> np.ndarray:
         """(n_points, 3, 3) cofactors of every object point (total error propagation)."""
@@ -246,7 +254,7 @@ class Cofactors:
         if self.G1 is not None:
             G1, Gk, Uk = self.G1, self.Gp[point], self.U[point]
             Q = Q - G1 @ Uk - self.U1.T @ Gk.T + G1 @ self.V @ Gk.T
-        return self.T1 @ Q @ self.F.T
+        return self._into_frame(Q) @ self.F.T
 
 
 class Covariance:

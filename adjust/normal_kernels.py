@@ -219,3 +219,4 @@ def point_camera_times_A(Q, camera_columns, A, obs_image, obs_slot, M, rows_a, b
             for b in range(2):
                 out[i, a, b] = -(M[k, a, 0] * S[0, b] + M[k, a, 1] * S[1, b] + M[k, a, 2] * S[2, b])
     return out
+

@@ -196,7 +196,7 @@ class Coupling:
 
     def subtract_reduction(self, S: np.ndarray, M: np.ndarray) -> np.ndarray:
         """S - N̄ M N̄ᵀ for S (n1, n1) and the point blocks M (n2, 3, 3), point by point
-        over the pairs of row-blocks of each point (``normal_kernels.subtract_reduction``)."""
+        over the pairs of row-blocks of each point (``normal_kernels.half_reduction``)."""
         H = np.zeros((self.n1 + 1, self.n1 + 1))  # row and column n1: a sink for the rows that are no unknowns
         normal_kernels.half_reduction(H, np.ascontiguousarray(M), *self.kernel_parts())
         out = S + H[:self.n1, :self.n1]

@@ -101,6 +101,7 @@ def half_reduction(S, M, rows_a, blocks_a, order_a, starts_a, rows_b, blocks_b, 
     blocks = np.empty((max_entries, W, 3))
     width = np.empty(max_entries, dtype=np.int64)
     T = np.empty((max_entries, W, 3))
+    BT = np.empty((max_entries, 3, W))
     for j in range(M.shape[0]):
         n = _gather(j, rows_a, blocks_a, order_a, starts_a, rows_b, blocks_b, order_b, starts_b, rows, blocks, width)
         for e in range(n):
@@ -108,9 +109,32 @@ def half_reduction(S, M, rows_a, blocks_a, order_a, starts_a, rows_b, blocks_b, 
                 for c in range(3):
                     T[e, r, c] = blocks[e, r, 0] * M[j, 0, c] + blocks[e, r, 1] * M[j, 1, c] + blocks[e, r, 2] * M[j, 2, c]
         for e in range(n):
+            for r in range(width[e]):
+                for c in range(3):
+                    BT[e, c, r] = blocks[e, r, c]
+        n_six = 0  # the leading entries of width 6 (exterior rows): their pairs in fixed-size loops
+        while n_six < n and width[n_six] == 6:
+            n_six += 1
+        for e in range(n):
             for f in range(e, n):
-                wf = width[f]
                 half = 0.5 if f == e else 1.0
+                if f < n_six:
+                    f0 = rows[f, 0]
+                    if rows[f, 5] == f0 + 5 and rows[f, 1] == f0 + 1 and rows[f, 4] == f0 + 4:
+                        for r in range(6):  # consecutive rows (an image's six unknowns): contiguous stores
+                            Srow = S[rows[e, r], f0:f0 + 6]
+                            t0, t1, t2 = half * T[e, r, 0], half * T[e, r, 1], half * T[e, r, 2]
+                            b0, b1, b2 = BT[f, 0], BT[f, 1], BT[f, 2]
+                            for q in range(6):
+                                Srow[q] -= t0 * b0[q] + t1 * b1[q] + t2 * b2[q]
+                        continue
+                    for r in range(6):
+                        re = rows[e, r]
+                        t0, t1, t2 = half * T[e, r, 0], half * T[e, r, 1], half * T[e, r, 2]
+                        for q in range(6):
+                            S[re, rows[f, q]] -= t0 * blocks[f, q, 0] + t1 * blocks[f, q, 1] + t2 * blocks[f, q, 2]
+                    continue
+                wf = width[f]
                 for r in range(width[e]):
                     re = rows[e, r]
                     t0, t1, t2 = half * T[e, r, 0], half * T[e, r, 1], half * T[e, r, 2]

@@ -76,10 +76,8 @@ class Solution:
     initial: State
     ix: UnknownIndex
     datum: DatumSpec
-    lin: Linearisation
-    _red: Reduced
-    _cho: object          # adjust.reduced_factor's DenseFactor or SparseFactor
-    _scale: np.ndarray
+    _lin: object            # the Linearisation at ``lin_state``, or its Residuals until it is first needed
+    _factors: tuple | None  # (reduced normals, factor, scale) at ``lin``; None: formed on first use
     iterations: int
     converged: bool
     cost: float
@@ -93,6 +91,38 @@ class Solution:
     # work done: normal equations formed, and trial points judged by their residuals alone
     evaluations: dict = field(default_factory=lambda: {"linearisations": 0, "residual_evaluations": 0})
     _cofactors: object = field(default=None, repr=False, compare=False)
+
+    @property
+    def lin(self) -> Linearisation:
+        """The normal equations at the solution (``lin_state``), formed on first use: the
+        solve ends on the residuals of its last step (``adjust.normals.Residuals``)."""
+        if not isinstance(self._lin, Linearisation):
+            obs_xy, obs_cov = self.net.observations_mm()
+            self._lin = linearise(self.net, self.lin_state, self.ix, obs_xy, obs_cov, residuals=self._lin)
+            self.evaluations["linearisations"] = self.evaluations.get("linearisations", 0) + 1
+        return self._lin
+
+    def _final(self) -> tuple:
+        """The reduced normals at the solution, their factor (``adjust.reduced_factor``)
+        and Jacobi scale: formed when the covariance or a test first needs them, not by
+        the solve (its state does not depend on them)."""
+        if self._factors is None:
+            with blas_threads(self.ix.n1):
+                red, cho, d, _, _ = _solve(self.lin, self.ix, self.net, 0.0, "final solution")
+            self._factors = (red, cho, d)
+        return self._factors
+
+    @property
+    def _red(self) -> Reduced:
+        return self._final()[0]
+
+    @property
+    def _cho(self):
+        return self._final()[1]
+
+    @property
+    def _scale(self) -> np.ndarray:
+        return self._final()[2]
 
     @property
     def sigma0(self) -> float:
@@ -186,7 +216,8 @@ def depths(net: Network, st: State) -> np.ndarray:
     return np.einsum("mb,mb->m", st.R[net.obs_image][:, 2, :], d)
 
 
-def check_runaway(net: Network, initial: State, before: State, after: State, iteration: int) -> None:
+def check_runaway(net: Network, initial: State, before: State, after: State, iteration: int,
+                  after_depths: np.ndarray | None = None) -> None:
     """Name a point that an accepted step sent away: coordinates no longer finite,
     farther than ``RUNAWAY_FACTOR`` network radii from the centre of the approximate
     points (the radius: the largest distance of an approximate point or projection
@@ -194,22 +225,24 @@ def check_runaway(net: Network, initial: State, before: State, after: State, ite
     approximation was in front of all of them. Such a point has nearly parallel rays,
     or rays that do not meet because it is misidentified (a blunder); the normal
     equations would turn singular on it a few iterations later, or converge to a
-    point behind the cameras, with a message about another unknown."""
+    point behind the cameras, with a message about another unknown. ``after_depths``:
+    :func:`depths` at ``after`` where they are at hand (the residuals' camera depths)."""
     centre = initial.xyz.mean(axis=0)
     radius = max(np.linalg.norm(initial.xyz - centre, axis=1).max(),
                  np.linalg.norm(initial.X0 - centre, axis=1).max(), 1e-300)
     far = ~np.isfinite(after.xyz).all(axis=1) | (np.linalg.norm(after.xyz - centre, axis=1) > RUNAWAY_FACTOR * radius)
-    front = np.ones(net.n_points, bool)
-    np.logical_and.at(front, net.obs_point, depths(net, initial) < 0)
-    behind = np.zeros(net.n_points, bool)
-    np.logical_or.at(behind, net.obs_point, depths(net, after) >= 0)
-    bad = np.flatnonzero(far | (behind & front))
+    after_depths = depths(net, after) if after_depths is None else after_depths
+    behind_after = np.bincount(net.obs_point, weights=after_depths >= 0, minlength=net.n_points) > 0
+    if not (far.any() or behind_after.any()):
+        return
+    front = np.bincount(net.obs_point, weights=depths(net, initial) >= 0, minlength=net.n_points) == 0
+    bad = np.flatnonzero(far | (behind_after & front))
     if not len(bad):
         return
     k = int(bad[np.argmax(np.linalg.norm(np.nan_to_num(after.xyz[bad] - before.xyz[bad], nan=np.inf), axis=1))])
     moved = float(np.linalg.norm(after.xyz[k] - before.xyz[k]))
     obs = np.flatnonzero(net.obs_point == k)
-    ahead = obs[depths(net, after)[obs] >= 0]
+    ahead = obs[after_depths[obs] >= 0]
     where = (f"{moved:.2g} object units in one step, to {np.linalg.norm(after.xyz[k] - centre):.2g} from the "
              f"network's centre" if far[k] else
              f"{moved:.2g} object units in one step, to behind image {net.image_ids[net.obs_image[ahead[0]]]} "
@@ -264,6 +297,9 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
         n_unk = max(ix.n_unknowns, 1)
         while iterations < options.max_iterations:
             iterations += 1
+            if not isinstance(lin, Linearisation):  # the accepted step's normals, now that another step is needed
+                lin = linearise(net, st, ix, obs_xy, obs_cov, residuals=lin)
+                counts["linearisations"] += 1
             while True:
                 red, cho, d, dx1, dx2 = _solve(lin, ix, net, lam, f"iteration {iterations}")
                 new = apply_step(st, ix, dx1, dx2)
@@ -280,13 +316,10 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
                     raise AdjustmentError(f"iteration {iterations}: no step lowers the sum of squared residuals "
                                           + (f"({why})" if why else "(diverging; check approximate values)"))
                 lam = 1e-4 if lam == 0 else lam * 10
-            check_runaway(net, initial, st, new, iterations)
+            check_runaway(net, initial, st, new, iterations, trial.image["zc"])
             predicted = float(lin.rhs1 @ dx1 + (lin.rhs2 * dx2).sum())  # ΔᵀNΔ for λ = 0
             step = np.sqrt(max(predicted, 0.0) / n_unk)
-            if not isinstance(trial, Linearisation):
-                trial = linearise(net, new, ix, obs_xy, obs_cov, residuals=trial)
-                counts["linearisations"] += 1
-            st, lin = new, trial
+            st, lin = new, trial  # the residuals alone: the normals only if another step is needed
             history.append(lin.cost)
             if progress:
                 progress(iterations, lin.cost, step)
@@ -299,11 +332,16 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
             if lam == 0 and (step < options.tolerance or floor or (contracting and remaining < options.tolerance)):
                 converged = True
                 break
-        red, cho, d, _, _ = _solve(lin, ix, net, 0.0, "final solution")
-    if not converged:  # slow convergence is the mark of an ill-conditioned network: say so
-        why = explain_ill_conditioning(red.S, ix, net, initial.xyz, limit=0.9999)
-        if why:
-            raise AdjustmentError(f"not converged in {iterations} iterations: {why}")
+        factors = None  # the final reduced normals: formed on first use (Solution._final)
+        if not converged:  # slow convergence is the mark of an ill-conditioned network: say so
+            if not isinstance(lin, Linearisation):
+                lin = linearise(net, st, ix, obs_xy, obs_cov, residuals=lin)
+                counts["linearisations"] += 1
+            red, cho, d, _, _ = _solve(lin, ix, net, 0.0, "final solution")
+            factors = (red, cho, d)
+            why = explain_ill_conditioning(red.S, ix, net, initial.xyz, limit=0.9999)
+            if why:
+                raise AdjustmentError(f"not converged in {iterations} iterations: {why}")
     lin_state, frame = st, np.eye(3)
     if free:
         # move the solution onto the approximations of the chosen points; residuals are
@@ -315,7 +353,7 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
     n_obs = count_observations(net)
     defect = (6 if scale_defined else 7) if free else 0
     n_unknowns = ix.n_unknowns + (int(np.count_nonzero(ix.eo < 0)) if free else 0)
-    return Solution(net, st, initial, ix, datum, lin, red, cho, d, iterations, converged,
+    return Solution(net, st, initial, ix, datum, lin, factors, iterations, converged,
                     lin.cost, n_obs - n_unknowns + defect, n_obs, n_unknowns, defect, history,
                     lin_state, frame, evaluations=counts)
 

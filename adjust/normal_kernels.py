@@ -244,3 +244,15 @@ def point_camera_times_A(Q, camera_columns, A, obs_image, obs_slot, M, rows_a, b
                 out[i, a, b] = -(M[k, a, 0] * S[0, b] + M[k, a, 1] * S[1, b] + M[k, a, 2] * S[2, b])
     return out
 
+
+
+@_jit
+def add_scaled_blocks(U, rows, blocks, slot, L):
+    """U[rows_e, 3 slot_e : 3 slot_e + 3] += C_e L_{slot_e} over the row-blocks C_e of N̄:
+    U = N̄ diag(L_j), the dense (n1 + 1, 3 n2) factor of N̄ M N̄ᵀ = U Uᵀ for M_j = L_j L_jᵀ."""
+    for e in range(slot.shape[0]):
+        s = slot[e]
+        for r in range(rows.shape[1]):
+            row = rows[e, r]
+            for c in range(3):
+                U[row, 3 * s + c] += blocks[e, r, 0] * L[s, 0, c] + blocks[e, r, 1] * L[s, 1, c] + blocks[e, r, 2] * L[s, 2, c]

@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 
 from . import normal_kernels
@@ -349,20 +350,36 @@ class Reduced:
         return self._B
 
 
-# the blockwise reduction wins when its work is below this fraction of the dense product's:
-# its compiled loops run about 4 times slower per multiplication than the dense product's
-# BLAS, which also pays for forming the dense N̄ (even at 0.20 on bench/bench_adjust.py's
-# 41k network, 3.5 times slower at 1.0 on its 100k one, one thread, 2026)
-BLOCKWISE_BELOW = 0.25
+# the blockwise reduction wins when its work is below this fraction of the dense product's
+# (3 n1² n2): its compiled loops run some 8 times slower per multiplication than BLAS's
+# symmetric rank-k update (23 ms against 18 ms at 0.20 on bench/bench_adjust.py's 41k
+# network, 100 ms against 19 ms at 1.0 on its 100k one, one thread, 2026)
+BLOCKWISE_BELOW = 0.12
+DENSE_AT_MOST = 5e7  # elements of the dense U = N̄ diag(L_j) (400 MB): above, the blocks whatever the work
+
+
+def dense_reduction(N1: np.ndarray, M: np.ndarray, cp: Coupling) -> np.ndarray:
+    """S = N1 - U Uᵀ with U = N̄ diag(L_j), M_j = L_j L_jᵀ (Marshall 1989 eq. 4.11): U
+    formed from N̄'s blocks, U Uᵀ by BLAS's symmetric rank-k update (half the product)."""
+    n1, n2 = cp.n1, cp.n2
+    L = np.ascontiguousarray(np.linalg.cholesky(M))
+    U = np.zeros((n1 + 1, 3 * n2))  # row n1: the sink of the rows that are no unknowns
+    for p, rows in zip(cp.parts, cp.sink_rows):
+        normal_kernels.add_scaled_blocks(U, rows, p.blocks, p.slot, L)
+    G = sla.blas.dsyrk(1.0, U[:n1])  # the upper triangle of U Uᵀ
+    S = N1 - np.triu(G)
+    S -= np.triu(G, 1).T
+    return S
 
 
 def reduce_normals(lin: Linearisation, damping: float = 0.0, method: str = "auto") -> Reduced:
     """Eliminate the point blocks (Marshall 1989 eq. 4.11): S = N1 - N̄ N2⁻¹ N̄ᵀ.
 
     ``damping`` adds λ·diag to every diagonal element of N1 and N2 (Marquardt).
-    ``method``: "dense" (one matrix product with the dense N̄), "blocks" (the pairs of
-    non-zero row-blocks of each point, ``Coupling.reduction``) or "auto": the blocks
-    where their work is below ``BLOCKWISE_BELOW`` of the dense product's.
+    ``method``: "dense" (:func:`dense_reduction`, BLAS on a dense n1 x 3 n2 factor),
+    "blocks" (the pairs of non-zero row-blocks of each point, ``Coupling.subtract_reduction``)
+    or "auto": the blocks where their work is below ``BLOCKWISE_BELOW`` of the dense
+    product's or the dense factor would exceed ``DENSE_AT_MOST`` elements.
     """
     N1, N2 = lin.N1, lin.N2
     if damping:
@@ -375,15 +392,10 @@ def reduce_normals(lin: Linearisation, damping: float = 0.0, method: str = "auto
     M = np.linalg.inv(N2)
     cp = lin.coupling
     if method == "auto":
-        method = "blocks" if cp.pair_work() < BLOCKWISE_BELOW * 3 * n1 * n1 * n2 else "dense"
+        small = (n1 + 1) * 3 * n2 <= DENSE_AT_MOST
+        method = "dense" if small and cp.pair_work() >= BLOCKWISE_BELOW * 3 * n1 * n1 * n2 else "blocks"
     M_rhs2 = np.einsum("kab,kb->ka", M, lin.rhs2)
-    if method == "dense":
-        Nbar = cp.dense()
-        B = M @ np.transpose(Nbar.reshape(n1, n2, 3), (1, 2, 0))  # (n2, 3, n1) = N2_j⁻¹ N̄_jᵀ
-        S = N1 - Nbar @ B.reshape(3 * n2, n1)
-        k = lin.rhs1 - Nbar @ M_rhs2.ravel()
-        return Reduced(S, k, M, cp, B)
-    S = cp.subtract_reduction(N1, M)
+    S = dense_reduction(N1, M, cp) if method == "dense" else cp.subtract_reduction(N1, M)
     k = lin.rhs1 - cp.times_points(M_rhs2)
     return Reduced(S, k, M, cp)
 

@@ -52,9 +52,10 @@ def global_measures(cov_points: np.ndarray, xyz: np.ndarray, free: np.ndarray | 
     allv = np.concatenate([vxy, vz])
     alls = np.concatenate([sxy, sz])
     out = {
-        "sigma_c": float(np.sqrt(allv.mean())) if allv.size else float("nan"),
-        "sigma_xy": float(np.sqrt(vxy.mean())) if vxy.size else float("nan"),
-        "sigma_z": float(np.sqrt(vz.mean())) if vz.size else float("nan"),
+        # a variance the datum holds at zero comes out as ±1e-20 by round-off: clipped at 0
+        "sigma_c": float(np.sqrt(max(allv.mean(), 0.0))) if allv.size else float("nan"),
+        "sigma_xy": float(np.sqrt(max(vxy.mean(), 0.0))) if vxy.size else float("nan"),
+        "sigma_z": float(np.sqrt(max(vz.mean(), 0.0))) if vz.size else float("nan"),
         "range_c": float(np.ptp(alls)) if alls.size else float("nan"),
         "range_xy": float(np.ptp(sxy)) if sxy.size else float("nan"),
         "range_z": float(np.ptp(sz)) if sz.size else float("nan"),

@@ -26,6 +26,9 @@ with its analytic Jacobians (what pyceres' API allows). The Python calls are cou
 in Ceres' residual and Jacobian evaluation times; "Ceres' own solver time" is Ceres'
 total minus those (its linear algebra and bookkeeping, the part comparable with a
 compiled implementation).
+"Ceres tuned" and "COLMAP tuned" start as Gauss-Newton (a huge initial trust region) and
+stop at a relative cost change of 1e-12: the fewest iterations in which Ceres reaches the
+same cost; "COLMAP tuned" is thus Ceres with compiled residuals, tuned.
 COLMAP: its own Ceres problem (C++ reprojection cost, quaternion manifold), solved with
 its Schur solver choice; the gauge left free by default, as in the Ceres problem
 (``--colmap-gauge TWO_CAMS_FROM_WORLD``: fixed minimally by COLMAP, the same minimum;
@@ -161,8 +164,11 @@ def bal_rows(theta, t, k, X, uv, sigma, jacobians):
     return res, (pose, intr, pt)
 
 
-def solve_ceres(pp: PinholeProblem) -> dict | None:
-    """Ceres' Levenberg-Marquardt with the Schur complement solver, one thread."""
+def solve_ceres(pp: PinholeProblem, tuned: bool = False) -> dict | None:
+    """Ceres' Levenberg-Marquardt with the Schur complement solver, one thread; ``tuned``:
+    started as Gauss-Newton (initial trust region radius 1e12, as the approximations are
+    good) and stopped at a relative cost change of 1e-12, where the final cost agrees with
+    the untuned run's to 1e-12: the fewest iterations Ceres needs here."""
     try:
         import pyceres
     except ImportError:
@@ -203,6 +209,9 @@ def solve_ceres(pp: PinholeProblem) -> dict | None:
     options.num_threads = 1
     options.max_num_iterations = 100
     options.function_tolerance = options.gradient_tolerance = options.parameter_tolerance = 1e-14
+    if tuned:
+        options.initial_trust_region_radius = 1e12
+        options.function_tolerance = 1e-12
     summary = pyceres.SolverSummary()
     t0 = time.perf_counter()
     pyceres.solve(options, problem, summary)
@@ -244,10 +253,11 @@ def colmap_reconstruction(pp: PinholeProblem, pycolmap):
     return rec
 
 
-def solve_colmap(pp: PinholeProblem, gauge: str = "UNSPECIFIED") -> dict | None:
+def solve_colmap(pp: PinholeProblem, gauge: str = "UNSPECIFIED", tuned: bool = False) -> dict | None:
     """COLMAP's bundle adjuster (Ceres inside, C++ cost functions), one thread; the
     gauge left to Levenberg-Marquardt ("UNSPECIFIED", as in the Ceres problem) or fixed
-    by COLMAP ("TWO_CAMS_FROM_WORLD": a minimal constraint, the same minimum)."""
+    by COLMAP ("TWO_CAMS_FROM_WORLD": a minimal constraint, the same minimum); ``tuned``
+    as in :func:`solve_ceres`: Ceres with compiled residuals, tuned."""
     try:
         import pycolmap
     except ImportError:
@@ -262,6 +272,9 @@ def solve_colmap(pp: PinholeProblem, gauge: str = "UNSPECIFIED") -> dict | None:
     so.num_threads = 1
     so.max_num_iterations = 100
     so.function_tolerance = so.gradient_tolerance = so.parameter_tolerance = 1e-14
+    if tuned:
+        so.initial_trust_region_radius = 1e12
+        so.function_tolerance = 1e-12
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.reg_image_ids():
         config.add_image(image_id)
@@ -347,12 +360,13 @@ def compare(label: str, net: Network, st: State, repeat: int, ceres_repeat: int,
     print(f"\n{label}: {net.n_images} images, {net.n_points} points, {len(net.obs_point)} observations, "
           f"sigma {pp.sigma_px:g} px; initial cost {half_chi2(pp, pp.intrinsics, pp.R, pp.X0, pp.xyz):.6g}")
     solvers = {"kembla": lambda: solve_kembla(net, st, pp), "Ceres": lambda: solve_ceres(pp),
-               "COLMAP": lambda: solve_colmap(pp, gauge)}
+               "Ceres tuned": lambda: solve_ceres(pp, tuned=True), "COLMAP": lambda: solve_colmap(pp, gauge),
+               "COLMAP tuned": lambda: solve_colmap(pp, gauge, tuned=True)}
     runs = {name: [] for name in solvers}
     solvers["kembla"]()  # once before timing: loads kembla's compiled kernels (numba's cache), once per process
     for r in range(repeat):  # paired: every solver once per repeat (Ceres in the first few)
         for name, solve in solvers.items():
-            out = solve() if name != "Ceres" or r < ceres_repeat else None
+            out = solve() if not name.startswith("Ceres") or r < ceres_repeat else None
             if out is not None:
                 runs[name].append(out)
     runs = {name: rows for name, rows in runs.items() if rows}
@@ -362,7 +376,7 @@ def compare(label: str, net: Network, st: State, repeat: int, ceres_repeat: int,
     for name, rows in runs.items():
         last = rows[-1]
         per = f" ({np.median([x['seconds'] for x in rows]) / last['iterations']:.3f} s each)" if last["iterations"] else ""
-        line = (f"  {name:7s} median {np.median([x['seconds'] for x in rows]):7.3f} s, "
+        line = (f"  {name:12s} median {np.median([x['seconds'] for x in rows]):7.3f} s, "
                 f"{last['iterations']} iterations{per}, final cost {last['common_cost']:.12g} "
                 f"(relative to kembla {last['common_cost'] / ref - 1:+.1e})")
         if "solver_seconds" in last:

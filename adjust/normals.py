@@ -10,8 +10,10 @@ eq. 29-30)::
 The point blocks are eliminated (eq. 4.11) to give the reduced normals
 ``S = N1 - N̄ N2⁻¹ N̄ᵀ`` and ``k = rhs1 - N̄ N2⁻¹ rhs2``; after solving for X1 each point is
 back-substituted, ``X2_j = N2_j⁻¹ (rhs2_j - N̄_jᵀ X1)`` (eq. 4.12). Everything is formed
-from per-observation Jacobians with vectorised scatter-adds; N̄ is held dense
-(n1 x 3 n2), which is what makes the reduction one matrix product.
+in one pass over the observations' Jacobians (``adjust.normal_kernels``); N̄ is held by its
+non-zero row-blocks (an image's exterior rows per observation, an IO block's rows per
+point), and the reduction is summed point by point over pairs of blocks, or, with many
+rays per point, by BLAS on a dense factor of it.
 """
 
 from __future__ import annotations

@@ -43,9 +43,13 @@ BYTES_PER_SEGMENT_TRIANGLE = 140
 #: their sorted, transposed and multiplied copies, the reliability of each observation
 BYTES_PER_OBSERVATION = 2400
 #: dense arrays of n1 x 3 n2 floats (camera unknowns x point coordinates) alive at the
-#: peak: N-bar, N2⁻¹N-barᵀ, the cofactor maps E of the points (``adjust.normals``,
-#: ``adjust.covariance``)
+#: peak where the network has many rays per point: the factor N-bar diag(L) of the dense
+#: reduction, the cofactor maps E of the points and E Q11 (``adjust.normals``,
+#: ``adjust.covariance``, ``adjust.reliability``); none where N-bar's blocks are under a
+#: quarter of E (few rays per point): then everything is formed from the blocks
 DENSE_CROSS_COPIES = 2.5
+#: elements of N-bar's blocks per image observation (its 6 x 3 exterior block)
+BLOCK_ELEMENTS_PER_OBSERVATION = 18
 #: dense n1 x n1 matrices alive at once: N1, the reduced normals, their factor and inverse
 DENSE_CAMERA_COPIES = 6
 #: render, per pixel of a full frame: the film, its float64 copy, the radiance, the
@@ -151,12 +155,14 @@ def visibility_bytes(n_images: float, n_targets: float, n_triangles: float,
 
 def adjustment_bytes(n_observations: float, n_camera_unknowns: float, n_points: float) -> float:
     """Peak of an adjustment with its covariance and reliability (``adjust.run``):
-    per-observation arrays, the dense n1 x 3 n2 coupling of camera unknowns and point
-    coordinates (Brown's reduction keeps N-bar whole, ``adjust.normals``), and the
-    n1 x n1 reduced normals (Marshall 1989 eq. 4.11)."""
-    n1, n2 = float(n_camera_unknowns), float(n_points)
-    return 8.0 * (DENSE_CROSS_COPIES * n1 * 3.0 * n2 + DENSE_CAMERA_COPIES * n1 * n1) \
-        + BYTES_PER_OBSERVATION * float(n_observations)
+    per-observation arrays, the dense n1 x 3 n2 arrays of camera unknowns and point
+    coordinates where there are many rays per point (``DENSE_CROSS_COPIES``), and the
+    n1 x n1 reduced normals, their factor and inverse (Marshall 1989 eq. 4.11, 4.13)."""
+    n1, n2, m = float(n_camera_unknowns), float(n_points), float(n_observations)
+    cross = n1 * 3.0 * n2
+    dense = BLOCK_ELEMENTS_PER_OBSERVATION * m >= cross / 4  # ``Cofactors.E_is_sparse`` false
+    return 8.0 * ((DENSE_CROSS_COPIES * cross if dense else 0.0) + DENSE_CAMERA_COPIES * n1 * n1) \
+        + BYTES_PER_OBSERVATION * m
 
 
 def camera_unknowns(n_images: float, n_blocks: float, n_coupled_points: float = 0) -> float:

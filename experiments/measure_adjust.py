@@ -48,15 +48,35 @@ class RunResult:
         return self.adjustment.result.solution if self.adjustment is not None else None
 
 
-def measure_images(ctx: StudyContext, images: dict, options=None):
+def measure_one(shared: tuple, image_id: str, image: np.ndarray) -> tuple:
+    """``kembla measure`` on one image of the study: its observation rows (or None) and
+    its summary. ``shared`` is (context, measure options); the task of a Dask worker
+    for :func:`measure_images`, and the step of the sequential loop."""
+    from kembla.measure.run import measure_image
+    ctx, o = shared
+    return measure_image(image, ctx.approximations[image_id], image_id, o, ctx.path)
+
+
+def measure_images(ctx: StudyContext, images: dict, options=None, task_map=None):
     """Measure every image (image id -> array); returns the observation rows (one dict
     of arrays per image, ``kembla measure``'s columns), the per-image summary, and the
-    eccentricity correction each observation got ("image\x1fpoint" -> (du, dv) px)."""
-    from kembla.measure.run import measure_image
+    eccentricity correction each observation got ("image\x1fpoint" -> (du, dv) px).
+
+    ``task_map``: where the images are measured, a function of (task, shared, items)
+    that yields ``(image id, task(shared, image id, image))`` in any order
+    (``experiments.monte_carlo.dask_map`` on a client: one Dask task per image); by
+    default one after the other here. Each image is measured on its own by the same
+    function, and the results are put in the study's order of images, so the two give
+    the same results to the bit."""
     o = options or ctx.measure
+    items = ((i, images[i]) for i in ctx.image_ids)
+    if task_map is None:
+        done = {i: measure_one((ctx, o), i, image) for i, image in items}  # a loop over images
+    else:
+        done = dict(task_map(measure_one, (ctx, o), items))
     rows, summary = [], {}
     for image_id in ctx.image_ids:  # a loop over images
-        r, summary[image_id] = measure_image(images[image_id], ctx.approximations[image_id], image_id, o, ctx.path)
+        r, summary[image_id] = done[image_id]
         if r is not None:
             rows.append(r)
     # a point identified in one image only cannot be intersected: left out, and counted

@@ -17,7 +17,10 @@ interrupted run resumes with the draws still missing.
 Draws run on Dask distributed: on an embedded ``LocalCluster`` (one single-threaded
 worker process per core) by default, or on the cluster at ``--scheduler ADDRESS``. The
 study context, the render plan and the radiance are scattered to the workers, so they
-need the kembla package but no shared file system.
+need the kembla package but no shared file system. When the study's images were
+rendered and measured on a cluster (``--scheduler``, or ``--workers`` above 1), the
+draws use its client (:func:`dask_client`, :func:`dask_map`: one task per item, few in
+flight).
 
 Summary, per coordinate and pooled over the points seen in every draw (Σᵢ / Σᵢ σ²ᵢ,
 expected 1): the empirical variance of the aligned errors over the draws against the
@@ -34,24 +37,19 @@ import logging
 import os
 import signal
 import threading
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
+from itertools import islice
 from pathlib import Path
 
 import numpy as np
 
 from .measure_adjust import measure_and_adjust
 
-_WORKER_RENDERERS: dict = {}
-
 
 def _renderer(plan):
-    """One Mitsuba scene per worker process and study (the scene set-up is slow)."""
-    from kembla.render.renderer import Renderer
-    key = id(plan.design)
-    if key not in _WORKER_RENDERERS:
-        _WORKER_RENDERERS.clear()
-        _WORKER_RENDERERS[key] = Renderer(plan.design, plan.settings)
-    return _WORKER_RENDERERS[key]
+    """One Mitsuba scene per worker process and study (``render.photographs.worker_renderer``)."""
+    from kembla.render.photographs import worker_renderer
+    return worker_renderer(plan)
 
 
 def draw_radiance(plan, radiance: dict, ctx, draw: int):
@@ -94,6 +92,12 @@ def one_draw(ctx, radiance: dict, sensor, draw: int, plan, redraw: bool = True) 
             "io_z": np.array([s["io_z_scores"][k] for k in sorted(s["io_z_scores"])]),
             "io_names": np.array(sorted(s["io_z_scores"])), "verdict": s["verdict"],
             "nominal_false_alarm": s["verdict_nominal_false_alarm"], "render_noise_share": render_noise}
+
+
+def _draw_task(shared, key, draw: int) -> dict:
+    """One draw on a worker (:func:`dask_map`'s task)."""
+    ctx, radiance, sensor, plan, redraw = shared
+    return one_draw(ctx, radiance, sensor, draw, plan, redraw)
 
 
 def study_key(ctx, radiance_files: dict, redraw: bool = True) -> str:
@@ -234,11 +238,16 @@ def _sigint_for_this_process_only():
 def _connect(scheduler: str | None, n_workers: int):
     """A client of the cluster at ``scheduler``, or of a new local cluster of
     ``n_workers`` single-threaded worker processes; (client, cluster or None, where)."""
+    import dask
     from distributed import Client, LocalCluster
     if scheduler:
         return Client(scheduler), None, scheduler
-    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    # Dask's nannies give their workers MALLOC_TRIM_THRESHOLD_, which also fixes glibc's
+    # mmap threshold: every large temporary array is then mapped and faulted in anew,
+    # and the truth and the exposure of an image took half as long again. Not set here.
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
     try:
         return Client(cluster), cluster, f"a local cluster of {n_workers} worker(s)"
     except BaseException:
@@ -267,10 +276,77 @@ def _disconnect(client, cluster) -> None:
         cluster.close()
 
 
+def wants_cluster(scheduler: str | None, workers: int | None) -> bool:
+    """Whether a study's images are rendered and measured on Dask: with ``--scheduler``,
+    or ``--workers N`` above 1. Without either, they are done in this process (no
+    cluster start-up for a small run); the Monte Carlo draws use Dask whichever."""
+    return bool(scheduler) or (workers is not None and workers > 1)
+
+
+@contextmanager
+def dask_client(scheduler: str | None, n_workers: int):
+    """A client of the cluster at ``scheduler``, or of a new local cluster of
+    ``n_workers`` single-threaded worker processes, shut down on leaving: (client,
+    where). The cluster starts with SIGINT for this process only
+    (:func:`_sigint_for_this_process_only`); after a Ctrl-C the notes on workers stopped
+    mid-task are silenced."""
+    client = cluster = None
+    interrupted = False
+    try:
+        with _sigint_for_this_process_only():
+            client, cluster, where = _connect(scheduler, n_workers)
+        yield client, where
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        with _logs_silenced(interrupted):  # notes on workers stopped mid-task are expected then
+            _disconnect(client, cluster)
+
+
+def dask_map(client, fn, shared, items, limit: int | None = None):
+    """``fn(shared, key, item)`` on the cluster for every ``(key, item)`` of ``items``
+    (a dict, or an iterable of pairs, read only as tasks are submitted); yields ``(key,
+    result)`` in the order they finish. ``shared`` is scattered to every worker once; an
+    array item is scattered when its task is submitted, and at most ``limit`` tasks
+    (default four per worker thread) are in flight, so that neither the cluster nor this
+    process holds every item and every result at once. A result is released on the
+    cluster as soon as it is here. Tasks are not pure: each runs once per call, nothing
+    is taken from an earlier call's results."""
+    from distributed import as_completed
+    pending = iter(items.items() if isinstance(items, dict) else items)
+    limit = limit or 4 * max(1, sum(client.nthreads().values()))
+    shared_f = None
+    key_of = {}
+
+    def submit(key, item):
+        big = isinstance(item, np.ndarray) and item.nbytes >= 100_000   # not inside the task's message
+        fut = client.submit(fn, shared_f, key, client.scatter(item, hash=False) if big else item, pure=False)
+        key_of[fut.key] = key
+        return fut
+
+    first = list(islice(pending, limit))
+    if not first:
+        return
+    shared_f = client.scatter(shared, broadcast=True, hash=False)
+    running = as_completed([submit(k, v) for k, v in first])
+    del first
+    for fut in running:  # a loop over finished tasks
+        result = fut.result()
+        key = key_of.pop(fut.key)
+        fut.release()
+        for k, v in islice(pending, 1):
+            running.add(submit(k, v))
+        yield key, result
+
+
 def run_draws(ctx, radiance_files: dict, folder: Path, n: int, scheduler: str | None = None,
-              workers: int | None = None, progress=lambda *a: None, say=lambda *a: None, result=None) -> dict:
+              workers: int | None = None, progress=lambda *a: None, say=lambda *a: None, result=None,
+              cluster: tuple | None = None) -> dict:
     """Run the draws still missing in ``folder``; returns the summary and the results
-    (``say``: progress and notes; ``result``: the summary line, default ``say``)."""
+    (``say``: progress and notes; ``result``: the summary line, default ``say``;
+    ``cluster``: the (client, where) of :func:`dask_client` that the study's images ran
+    on, for the draws too, instead of a cluster of their own)."""
     from kembla.render.sensor_model import SensorModel
     from kembla.render.photographs import RenderPlan, load_settings
     folder = Path(folder)
@@ -283,32 +359,17 @@ def run_draws(ctx, radiance_files: dict, folder: Path, n: int, scheduler: str | 
         say(f"  Monte Carlo: {n - len(todo)} of {n} draws kept from an earlier run")
     sensor = SensorModel.from_dict(load_settings(Path(ctx.path)).sensor)
     if todo:
-        from distributed import as_completed
-        client = cluster = None
-        interrupted = False
-        try:
-            with _sigint_for_this_process_only():
-                client, cluster, where = _connect(scheduler, workers or max(1, min(os.cpu_count() or 1, len(todo))))
+        with (nullcontext(cluster) if cluster is not None else
+              dask_client(scheduler, workers or max(1, min(os.cpu_count() or 1, len(todo))))) as (client, where):
             say(f"  Monte Carlo: {len(todo)} draws on {where}")
             radiance = {i: np.load(radiance_files[i]) for i in ctx.image_ids}
-            ctx_f = client.scatter(ctx, broadcast=True)
-            rad_f = client.scatter(radiance, broadcast=True)
-            plan_f = client.scatter(RenderPlan.from_study(ctx.path), broadcast=True)
-            futures = [client.submit(one_draw, ctx_f, rad_f, sensor, k, plan_f, redraw, pure=False,
-                                     key=f"kembla-draw-{k}") for k in todo]
+            shared = (ctx, radiance, sensor, RenderPlan.from_study(ctx.path), redraw)
             done = 0
-            for fut in as_completed(futures):
-                r = fut.result()
+            for _, r in dask_map(client, _draw_task, shared, {k: k for k in todo}):
                 r["study_key"] = np.array(key)
                 _save(path_of[int(r["draw"])], r)
                 done += 1
                 progress(done, len(todo), f"draw {int(r['draw'])}", f"mean NEES {float(r['mean_nees']):.2f}")
-        except KeyboardInterrupt:
-            interrupted = True
-            raise
-        finally:
-            with _logs_silenced(interrupted):  # notes on workers stopped mid-task are expected then
-                _disconnect(client, cluster)
     results = [_load(path_of[k]) for k in range(n)]
     s = summarise(results)
     s["render_redrawn"] = redraw

@@ -5,7 +5,9 @@ Writes ``DIR/images/<image id>.png`` (16-bit), ``DIR/truth/cameras.json`` and
 ``DIR/truth/targets.csv`` (its columns in docs/render.md). Noiseless renders are kept
 in ``DIR/cache/`` under a hash of everything that affects their pixels, so a rerun
 reuses finished images and an interrupted run resumes; the sensor noise is applied
-afterwards from its own seed. Same inputs, same seed: same bytes.
+afterwards from its own seed. Same inputs, same seed: same bytes, whether the images
+are made here or as Dask tasks (``render_study``'s ``task_map``, docs/study.md:
+scale-out).
 """
 
 from __future__ import annotations
@@ -61,14 +63,6 @@ def windows_for(proj_ell, axes_px, visible, size, width, height):
     u0 = np.clip(c[:, 0] - size // 2, 0, max(width - size, 0))
     v0 = np.clip(c[:, 1] - size // 2, 0, max(height - size, 0))
     return np.stack([u0, v0, np.full(len(c), size), np.full(len(c), size)], axis=1)
-
-
-def _write_png(path: Path, dn: np.ndarray):
-    import cv2
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    if not cv2.imwrite(str(tmp), dn):
-        raise OSError(f"cannot write {path}")
-    os.replace(tmp, path)
 
 
 @dataclass
@@ -161,82 +155,175 @@ def render_seed(seed: int, image: int, draw: int | None = None) -> int:
     return base if draw is None else (base + 1000003 * (int(draw) + 1)) % (2 ** 31 - 1)
 
 
-def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: None) -> dict:
+_WORKER_RENDERERS: dict = {}
+
+
+def worker_renderer(plan: RenderPlan):
+    """One Mitsuba scene per process and study, kept for the next task (the scene
+    set-up is slow): the renderer of a Dask worker."""
+    from .renderer import Renderer
+    key = id(plan.design)
+    if key not in _WORKER_RENDERERS:
+        _WORKER_RENDERERS.clear()
+        _WORKER_RENDERERS[key] = Renderer(plan.design, plan.settings)
+        _threads_of_this_worker()
+    return _WORKER_RENDERERS[key]
+
+
+def _threads_of_this_worker() -> None:
+    """Dr.Jit's thread pool as large as the Dask worker this runs in (its ``nthreads``),
+    not one thread per core in every worker: a local cluster has a worker per core."""
+    try:
+        from distributed import get_worker
+        n = get_worker().state.nthreads
+    except (ImportError, ValueError, AttributeError):  # not in a Dask worker
+        return
+    import drjit as dr
+    if hasattr(dr, "set_thread_count") and dr.thread_count() != n:
+        dr.set_thread_count(int(n))
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _save_radiance(cache: Path, radiance: np.ndarray) -> None:
+    tmp = cache.with_name(f".{cache.stem}.tmp.npy")
+    np.save(tmp, radiance)
+    os.replace(tmp, cache)
+
+
+def _png(dn: np.ndarray) -> bytes:
+    """The image as a PNG file's bytes (OpenCV's encoder: the bytes ``cv2.imwrite`` writes)."""
+    import cv2
+    ok, buf = cv2.imencode(".png", dn)
+    if not ok:
+        raise OSError("cannot encode the image as PNG")
+    return buf.tobytes()
+
+
+def photograph(plan: RenderPlan, renderer, j: int, radiance: np.ndarray | None = None, noiseless: bool = False) -> dict:
+    """Image ``j`` of the study from its noiseless radiance (rendered now with the
+    study's own sampler seed, ``render_seed``, when ``radiance`` is None): exposed with
+    its own seeded sensor noise (``noise_seed``), as PNG bytes, with its rows of
+    ``truth/targets.csv`` and its entry of ``truth/cameras.json``. Everything but the
+    files: what a Dask worker does for :func:`render_study` (``radiance``: the new
+    render, else None)."""
+    design, settings = plan.design, plan.settings
+    t = design.targets
+    centres = t.xyz  # targets are drawn on the surface (render.target_surface)
+    cam, R, X0 = plan.cams[j], plan.R[j], plan.X0[j]
+    proj, ell, axes = plan.truths[j]
+    visible = plan.vis.visible[j]
+    label = design.stations[j].label
+    new = radiance is None
+    if new:
+        radiance = plan.render(renderer, j, render_seed(settings.seed, j))
+    rng = np.random.default_rng(noise_seed(settings.seed, j))
+    dn, sat = SensorModel.from_dict(settings.sensor).expose(plan.on_sensor(j, radiance), rng, noiseless)
+    # saturation per target: any saturated pixel within its ellipse's bounding box
+    r = np.ceil(axes[:, 0]).astype(int) + 1
+    cu, cv = np.round(ell[:, 0]).astype(int), np.round(ell[:, 1]).astype(int)
+    sat_t = np.zeros(len(t.ids), bool)
+    integral = np.pad(np.cumsum(np.cumsum(sat, 0), 1), ((1, 0), (1, 0)))
+    ok = visible & np.isfinite(ell).all(axis=1)
+    u0 = np.clip(cu - r, 0, cam.width_px)
+    u1 = np.clip(cu + r + 1, 0, cam.width_px)
+    v0 = np.clip(cv - r, 0, cam.height_px)
+    v1 = np.clip(cv + r + 1, 0, cam.height_px)
+    cnt = integral[v1, u1] - integral[v0, u1] - integral[v1, u0] + integral[v0, u0]
+    sat_t[ok] = cnt[ok] > 0
+    with np.errstate(all="ignore"):
+        cen = image_centroid(cam, R, X0, centres, t.normal, 0.5 * t.diameter)
+        rim = rim_ellipse(cam, R, X0, centres, t.normal, 0.5 * t.diameter)
+        flash = X0 + R.T @ np.array([*map(float, settings.flash_offset), 0.0])
+        lit = intensity_centroid(cam, R, X0, centres, t.normal, 0.5 * t.diameter,
+                                 target_signal(settings, X0, flash))
+    rows = truth_rows(label, t.ids, proj, ell, axes, plan.vis.reason[j], plan.vis.incidence_deg[j], sat_t, cen,
+                      rim, lit)
+    omega, phi, kappa = opk_from_rotation(R)
+    camera = {"id": label, "camera": cam.id,
+              "interior": {n: float(v) for n, v in zip(("c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2"),
+                                                        cam.io_vector())},
+              "width_px": cam.width_px, "height_px": cam.height_px,
+              "pixel_pitch_mm": list(cam.pixel_pitch_mm),
+              "X0": X0.tolist(), "R_cam_world": R.tolist(),
+              "omega_phi_kappa_deg": [float(np.degrees(a)) for a in (omega, phi, kappa)]}
+    return {"radiance": radiance if new else None, "variant": renderer.variant, "png": _png(dn), "rows": rows,
+            "camera": camera}
+
+
+def photograph_task(shared: tuple, j: int, radiance) -> dict:
+    """:func:`photograph` on a Dask worker (``shared``: the plan and ``noiseless``), with
+    the worker's own renderer (:func:`worker_renderer`)."""
+    plan, noiseless = shared
+    return photograph(plan, worker_renderer(plan), j, radiance, noiseless)
+
+
+def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: None, task_map=None) -> dict:
+    """Render the study's images and truth into ``out`` (module docstring).
+
+    ``task_map``: where the images are made, a function of (task, shared, items) that
+    yields ``(j, task(shared, j, item))`` as each is done, in any order
+    (``experiments.monte_carlo.dask_map`` on a client: one Dask task per image, each
+    rendering, exposing and encoding its image and computing its truth; the cached
+    radiance is sent with its task). By default one after the other here. Renders and
+    photographs are written here as they arrive (a new render into the cache at once,
+    so an interrupted run keeps the finished ones), the truth tables in the order of
+    the stations at the end: the same files either way."""
     from .renderer import Renderer
     study_path = Path(study_path)
     plan = RenderPlan.from_study(study_path)
     design, settings = plan.design, plan.settings
-    sensor = SensorModel.from_dict(settings.sensor)
     out = Path(out)
     t = design.targets
-    centres = t.xyz  # targets are drawn on the surface (render.target_surface)
     stations = design.stations
-    cams, R, X0, vis, truths, size = plan.cams, plan.R, plan.X0, plan.vis, plan.truths, plan.size
+    cams, R, X0, size = plan.cams, plan.R, plan.X0, plan.size
     from .variant import choose_variant
     choose_variant(settings.variant)  # a bad variant or environment fails before any folder is made
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "truth").mkdir(parents=True, exist_ok=True)
     (out / "cache").mkdir(parents=True, exist_ok=True)
     renderer = Renderer(design, settings, out / "cache" / "scene")
-    rows, cam_json, radiance_files = [], [], {}
     scene_key = _digest(CACHE_VERSION, renderer.variant, design.object_mesh.vertices, design.object_mesh.faces,
-                        [m.vertices.tolist() for m in design.obstructions], centres, t.normal, t.diameter,
+                        [m.vertices.tolist() for m in design.obstructions], t.xyz, t.normal, t.diameter,
                         {k: v for k, v in settings.__dict__.items() if k not in ("sensor", "exr")})
-    for j, st in enumerate(stations):  # a loop over images
-        cam = cams[j]
-        proj, ell, axes = truths[j]
-        visible = vis.visible[j]
-        key = _digest(scene_key, cam.io_vector(), [cam.width_px, cam.height_px, *cam.pixel_pitch_mm], R[j], X0[j],
-                      settings.seed, j, size if settings.crop else 0)
-        cache = out / "cache" / f"{key}.npy"
-        if cache.exists():
-            radiance = np.load(cache)
-            how = "cached"
-        else:
+    caches = [out / "cache" / (_digest(scene_key, cams[j].io_vector(),
+                                       [cams[j].width_px, cams[j].height_px, *cams[j].pixel_pitch_mm], R[j], X0[j],
+                                       settings.seed, j, size if settings.crop else 0) + ".npy")
+              for j in range(len(stations))]  # a loop over images
+    cached = [c.exists() for c in caches]
+
+    def items():  # the cached radiance, read as its image's turn comes
+        for j in range(len(stations)):  # a loop over images
+            yield j, np.load(caches[j]) if cached[j] else None
+    if task_map is None:
+        made = ((j, photograph(plan, renderer, j, radiance, noiseless)) for j, radiance in items())
+    else:
+        made = task_map(photograph_task, (plan, noiseless), items())
+    rows, cam_json = [None] * len(stations), [None] * len(stations)
+    for k, (j, res) in enumerate(made):  # a loop over images, as they are done
+        label = stations[j].label
+        if res["variant"] != renderer.variant:  # the cache names say which variant rendered the pixels
+            raise InputError(f"{study_path}: a Dask worker rendered with {res['variant']}, this process with "
+                             f"{renderer.variant}: give both the same variant (KEMBLA_VARIANT, docs/render.md)")
+        if res["radiance"] is not None:
+            _save_radiance(caches[j], np.asarray(res["radiance"], dtype=np.float32))
             wins = plan.windows(j)
-            radiance = plan.render(renderer, j, render_seed(settings.seed, j))
-            tmp = cache.with_name(f".{cache.stem}.tmp.npy")
-            np.save(tmp, radiance)
-            os.replace(tmp, cache)
             how = f"rendered ({'full frame' if wins is None else f'{len(wins)} windows of {size} px'})"
-        radiance_files[st.label] = str(cache)
-        rng = np.random.default_rng(noise_seed(settings.seed, j))
-        dn, sat = sensor.expose(plan.on_sensor(j, radiance), rng, noiseless)
-        _write_png(out / "images" / f"{st.label}.png", dn)
+        else:
+            how = "cached"
+        _write_bytes(out / "images" / f"{label}.png", res["png"])
         if settings.exr:  # the noiseless linear radiance, float32 (Mitsuba's EXR writer)
             import mitsuba as mi
-            tmp = out / "images" / f".{st.label}.tmp.exr"
+            radiance = res["radiance"] if res["radiance"] is not None else np.load(caches[j])
+            tmp = out / "images" / f".{label}.tmp.exr"
             mi.Bitmap(np.ascontiguousarray(radiance, dtype=np.float32)).write(str(tmp))
-            os.replace(tmp, out / "images" / f"{st.label}.exr")
-        # saturation per target: any saturated pixel within its ellipse's bounding box
-        r = np.ceil(axes[:, 0]).astype(int) + 1
-        cu, cv = np.round(ell[:, 0]).astype(int), np.round(ell[:, 1]).astype(int)
-        sat_t = np.zeros(len(t.ids), bool)
-        integral = np.pad(np.cumsum(np.cumsum(sat, 0), 1), ((1, 0), (1, 0)))
-        ok = visible & np.isfinite(ell).all(axis=1)
-        u0 = np.clip(cu - r, 0, cam.width_px)
-        u1 = np.clip(cu + r + 1, 0, cam.width_px)
-        v0 = np.clip(cv - r, 0, cam.height_px)
-        v1 = np.clip(cv + r + 1, 0, cam.height_px)
-        cnt = integral[v1, u1] - integral[v0, u1] - integral[v1, u0] + integral[v0, u0]
-        sat_t[ok] = cnt[ok] > 0
-        with np.errstate(all="ignore"):
-            cen = image_centroid(cam, R[j], X0[j], centres, t.normal, 0.5 * t.diameter)
-            rim = rim_ellipse(cam, R[j], X0[j], centres, t.normal, 0.5 * t.diameter)
-            flash = X0[j] + R[j].T @ np.array([*map(float, settings.flash_offset), 0.0])
-            lit = intensity_centroid(cam, R[j], X0[j], centres, t.normal, 0.5 * t.diameter,
-                                     target_signal(settings, X0[j], flash))
-        rows.append(truth_rows(st.label, t.ids, proj, ell, axes, vis.reason[j], vis.incidence_deg[j], sat_t, cen,
-                               rim, lit))
-        omega, phi, kappa = opk_from_rotation(R[j])
-        cam_json.append({"id": st.label, "camera": cam.id,
-                         "interior": {n: float(v) for n, v in zip(("c", "xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2"),
-                                                                   cam.io_vector())},
-                         "width_px": cam.width_px, "height_px": cam.height_px,
-                         "pixel_pitch_mm": list(cam.pixel_pitch_mm),
-                         "X0": X0[j].tolist(), "R_cam_world": R[j].tolist(),
-                         "omega_phi_kappa_deg": [float(np.degrees(a)) for a in (omega, phi, kappa)]})
-        progress(j + 1, len(stations), st.label, how)
+            os.replace(tmp, out / "images" / f"{label}.exr")
+        rows[j], cam_json[j] = res["rows"], res["camera"]
+        progress(k + 1, len(stations), label, how)
     cols = ["image", "point", "proj_u", "proj_v", "ellipse_u", "ellipse_v", "ecc_u", "ecc_v", "visible", "reason",
             "radius_px", "incidence_deg", "semi_major_px", "semi_minor_px", "saturated", "centroid_u", "centroid_v",
             "rim_ellipse_u", "rim_ellipse_v", "intensity_u", "intensity_v"]
@@ -247,7 +334,7 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
                       {"units": design.units, "target_diameter": t.diameter,
                        "variant": renderer.variant, "images": cam_json})
     return {"images": len(stations), "variant": renderer.variant, "window_px": size if settings.crop else None,
-            "radiance_files": radiance_files}
+            "radiance_files": {st.label: str(caches[j]) for j, st in enumerate(stations)}}
 
 
 def noise_seed(seed: int, image: int, draw: int | None = None) -> list:

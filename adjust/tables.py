@@ -304,4 +304,4 @@ def format_csv(header: list[str], columns: list, float_format: str = "%.12g") ->
     cols = [np.asarray(c) for c in columns]
     fmt = CSV_SEPARATOR.join(float_format if c.dtype.kind == "f" else "%s" for c in cols)
     rows = zip(*(c.tolist() for c in cols))
-    return CSV_SEPARATOR.join(header) + "\n" + "".join(fmt % r + "\n" for r in rows)
+    return CSV_SEPARATOR.join(header) + "\n" + "".join(map((fmt + "\n").__mod__, rows))

@@ -252,9 +252,12 @@ def main(argv=None) -> int:
             p.add_argument("--out", default="out/demo", metavar="DIR", help="default: out/demo")
         p.add_argument("--draws", type=int, default=None, metavar="N",
                        help="Monte Carlo: N draws, each rendered anew with its own sensor noise (default: the study's [study] draws)")
-        p.add_argument("--scheduler", metavar="ADDRESS", help="run the draws on this Dask scheduler "
-                                                              "(default: a local cluster)")
-        p.add_argument("--workers", type=int, metavar="N", help="workers of the local cluster (default: one per core)")
+        p.add_argument("--scheduler", metavar="ADDRESS", help="render and measure the images and run the draws "
+                                                              "on this Dask scheduler (default: the images in this "
+                                                              "process, the draws on a local cluster)")
+        p.add_argument("--workers", type=int, metavar="N", help="workers of the local cluster (default: one per core "
+                                                                "for the draws); above 1 the images are rendered and "
+                                                                "measured on it too")
         p.add_argument("--quiet", action="store_true", help="no progress on stderr (results, warnings and failures are still printed)")
         p.set_defaults(func=_study)
     for name, p in sub.choices.items():

@@ -118,6 +118,50 @@ def intersection_check(net: Network, st: State):
             f"were these images taken from the same place?")
 
 
+def observations_behind(net: Network, st: State) -> np.ndarray:
+    """Indices of the image observations whose point lies behind (or on the plane of)
+    its camera at ``st``: Zc = R (X - X0) · e_z not negative (the object is at negative
+    camera z, ``adjust.collinearity``)."""
+    d = st.xyz[net.obs_point] - st.X0[net.obs_image]
+    zc = np.einsum("mb,mb->m", st.R[net.obs_image][:, 2, :], d)
+    return np.flatnonzero(~(zc < 0))
+
+
+def behind_check(net: Network, st: State):
+    """Refuse approximations that put observed points behind their cameras, naming the
+    points and images: the collinearity equations fit such a ray as well as one in front
+    (the sign of Zc cancels), so the adjustment would converge to a point behind the
+    camera, or run away, with no word about the cause (a misidentified point, or wrong
+    approximations). ``drop_observations_behind`` removes them where that is wanted."""
+    bad = observations_behind(net, st)
+    if not len(bad):
+        return
+    points = np.unique(net.obs_point[bad])
+    worst = np.bincount(net.obs_point[bad], minlength=net.n_points)[points]
+    order = points[np.argsort(-worst, kind="stable")]
+    k = order[0]
+    images = net.obs_image[bad][net.obs_point[bad] == k]
+    raise AdjustmentError(
+        f"{len(bad)} observation(s) of {len(points)} point(s) are behind their cameras at the approximate values "
+        f"(points {_ids(np.asarray(net.point_ids)[order])}; point {net.point_ids[k]} behind images "
+        f"{_ids(np.asarray(net.image_ids)[images])}): the points are misidentified or their approximations, or "
+        f"those of the images, are wrong; correct them or leave those observations out")
+
+
+def drop_observations_behind(net: Network, st: State):
+    """The network and approximations without the observations behind their cameras
+    (:func:`observations_behind`) and the points this leaves unobserved; returns
+    (net, st, the dropped observations' (image id, point id) pairs)."""
+    from .snooping import without_observations
+    bad = observations_behind(net, st)
+    pairs = list(zip(np.asarray(net.image_ids)[net.obs_image[bad]].tolist(),
+                     np.asarray(net.point_ids)[net.obs_point[bad]].tolist()))
+    drop = np.zeros(len(net.obs_point), bool)
+    drop[bad] = True
+    out, st2, _, _ = without_observations(net, st, drop)
+    return out, st2, pairs
+
+
 def explain_ill_conditioning(S: np.ndarray, ix: UnknownIndex, net: Network, xyz: np.ndarray | None = None,
                              limit: float = 0.99) -> str:
     """The most correlated pairs of camera unknowns (|ρ| > ``limit``) from the reduced
@@ -151,6 +195,7 @@ def explain_ill_conditioning(S: np.ndarray, ix: UnknownIndex, net: Network, xyz:
 def precheck(net: Network, st: State, ix: UnknownIndex, free_network: bool, scale_defined: bool):
     """All checks before the first iteration, the datum defect included."""
     structural_check(net)
+    behind_check(net, st)
     intersection_check(net, st)
     if not free_network:
         defect, names = datum_defect(net, st, ix)

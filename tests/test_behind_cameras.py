@@ -1,0 +1,48 @@
+"""Approximations that put observed points behind their cameras are refused with the
+points and images named, and ``drop_observations_behind`` leaves those observations
+out: the collinearity equations fit a ray behind a camera as well as one in front, so
+such a start converges to a mirrored point or runs away with a message about another
+unknown."""
+
+import numpy as np
+import pytest
+
+from kembla.adjust.bundle import solve_bundle
+from kembla.adjust.diagnostics import drop_observations_behind, observations_behind
+from kembla.adjust.errors import AdjustmentError
+from kembla.adjust.simulate import convergent_network
+
+
+def mirrored(sim, points, image):
+    """Approximations with ``points`` mirrored through the projection centre of ``image``
+    (behind it, on the same ray)."""
+    st = sim.initial.copy()
+    st.xyz[points] = 2 * st.X0[image] - st.xyz[points]
+    return st
+
+
+def test_points_behind_a_camera_are_named():
+    sim = convergent_network(np.random.default_rng(4), n_images=8, n_points=60)
+    st = mirrored(sim, [5, 17], 2)
+    bad = observations_behind(sim.net, st)
+    # every behind observation is of a mirrored point, and image 2 sees both behind it
+    assert set(sim.net.obs_point[bad]) == {5, 17}
+    assert {2} <= set(sim.net.obs_image[bad][sim.net.obs_point[bad] == 5])
+    with pytest.raises(AdjustmentError) as err:
+        solve_bundle(sim.net, st)
+    msg = str(err.value)
+    assert f"{len(bad)} observation(s) of 2 point(s) are behind their cameras" in msg
+    assert sim.net.point_ids[5] in msg and sim.net.point_ids[17] in msg
+    assert sim.net.image_ids[2] in msg
+
+
+def test_dropping_them_adjusts_the_rest():
+    sim = convergent_network(np.random.default_rng(4), n_images=8, n_points=60)
+    st = mirrored(sim, [5], 2)
+    bad = observations_behind(sim.net, st)
+    net, st2, dropped = drop_observations_behind(sim.net, st)
+    assert sorted(dropped) == sorted(zip(np.asarray(sim.net.image_ids)[sim.net.obs_image[bad]].tolist(),
+                                         [sim.net.point_ids[5]] * len(bad)))
+    assert len(net.obs_point) == len(sim.net.obs_point) - len(bad)
+    sol = solve_bundle(net, st2)
+    assert sol.converged and 0.7 < sol.sigma0 < 1.3

@@ -43,11 +43,29 @@ def structural_check(net: Network):
         raise AdjustmentError(
             f"{len(thin)} image(s) with fewer than three observed points: "
             f"{_ids(np.asarray(net.image_ids)[thin])}; six orientation unknowns need at least three")
+    covariance_check(net)
     status = net.block_status()
     for b in range(net.n_blocks):
         if not np.any(net.image_block == b) and np.any(status[b] != FIXED):
             raise AdjustmentError(
                 f"camera {net.block_label(b)} has free interior parameters but no images")
+
+
+def covariance_check(net: Network):
+    """Every image observation's 2 x 2 covariance finite, symmetric and positive definite
+    (its weight matrix is its inverse): else name the first such observation."""
+    c = net.obs_cov_px
+    if not len(c):
+        return
+    a, b, d = c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]
+    ok = np.isfinite(c).all(axis=(1, 2)) & (a > 0) & (a * d - b * b > 0) & (c[:, 0, 1] == c[:, 1, 0])
+    bad = np.flatnonzero(~ok)
+    if len(bad):
+        i = bad[0]
+        raise AdjustmentError(
+            f"{len(bad)} image observation(s) whose covariance is not symmetric positive definite (a sigma "
+            f"of 0, a correlation of ±1, unequal off-diagonal elements or not a number), the first: point {net.point_ids[net.obs_point[i]]} in image "
+            f"{net.image_ids[net.obs_image[i]]}, covariance {c[i].tolist()} px²")
 
 
 #: a point whose rays all lie within this angle of each other is not intersected

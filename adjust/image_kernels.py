@@ -24,7 +24,7 @@ SPACE_CODE = {"image": 0, "corrected": 1}
 NEWTON_TOLERANCE = 1e-13  # mm: the Newton inverse stops when its step is below this
 NEWTON_MAX_ITERATIONS = 20
 
-_jit = numba.njit(cache=True, fastmath=False, nogil=True)
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")  # division by zero gives inf/NaN, as numpy
 
 
 @_jit

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-_jit = numba.njit(cache=True, nogil=True)
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")  # division by zero gives inf/NaN, as numpy
 
 
 @_jit

@@ -46,3 +46,29 @@ def test_dropping_them_adjusts_the_rest():
     assert len(net.obs_point) == len(sim.net.obs_point) - len(bad)
     sol = solve_bundle(net, st2)
     assert sol.converged and 0.7 < sol.sigma0 < 1.3
+
+
+@pytest.mark.parametrize("case", ["zero", "one_axis_zero", "correlation_one", "nan", "asymmetric"])
+def test_covariances_that_are_no_weights_are_refused(case):
+    """A zero sigma, a correlation of ±1, unequal off-diagonal elements or NaN in an image
+    observation's covariance: one clear error naming the observation (the compiled
+    kernels would otherwise divide by zero)."""
+    from dataclasses import replace
+    sim = convergent_network(np.random.default_rng(4), n_images=8, n_points=60)
+    c = sim.net.obs_cov_px.copy()
+    i = 7
+    if case == "zero":
+        c[i] = 0.0
+    elif case == "one_axis_zero":
+        c[i, 1, 1] = 0.0
+    elif case == "correlation_one":
+        c[i, 0, 1] = c[i, 1, 0] = np.sqrt(c[i, 0, 0] * c[i, 1, 1])
+    elif case == "nan":
+        c[i, 1, 1] = np.nan
+    else:
+        c[i, 0, 1] = 0.3 * c[i, 0, 0]
+    net = replace(sim.net, obs_cov_px=c)
+    with pytest.raises(AdjustmentError, match=r"1 image observation\(s\) whose covariance is not symmetric positive "
+                                              rf"definite .* the first: point {net.point_ids[net.obs_point[i]]} in "
+                                              rf"image {net.image_ids[net.obs_image[i]]},"):
+        solve_bundle(net, sim.initial)

@@ -271,7 +271,7 @@ class _AboutToRender(Exception):
     """Raised in place of rendering: the study has read and checked its files."""
 
 
-def _checks_before_rendering(study_path, out, noiseless=False, progress=None):
+def _checks_before_rendering(study_path, out, noiseless=False, progress=None, task_map=None):
     """What ``render.photographs.render_study`` does before it renders: the render plan
     (design, settings, visibility, truth, size limits), the sensor; then the study's
     approximations, which come next."""

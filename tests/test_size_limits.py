@@ -345,20 +345,20 @@ def test_the_adjustment_estimate_of_a_few_rays_network_is_within_a_factor_2(tmp_
     """A network with 3-4 rays per point (N̄'s blocks, no dense camera x point arrays): the
     growth of the peak resident size of a fresh process from 20,000 to 60,000 points
     (the kernels' arrays are numba's, which tracemalloc does not see) against the
-    estimate's growth."""
+    estimate's growth, after a small run that loads or compiles the kernels."""
     rss = _max_rss_bytes(f"""
         import resource, sys
         import numpy as np
         sys.path.insert(0, {str(Path(__file__).resolve().parents[1] / "bench")!r})
         from bench_sparse_network import few_rays_network
         from kembla.adjust.run import run_adjustment
-        for n in (20000, 60000):
+        for n in (3000, 20000, 60000):  # the first loads (or compiles) the kernels: its peak is no adjustment's
             net, initial = few_rays_network(np.random.default_rng(1), n_points=n)
             run_adjustment(net, initial=initial)
             print("maxrss", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, len(net.obs_point), net.n_images)
             del net, initial
         """, tmp_path)
-    grown = rss[1] - rss[0]
+    grown = rss[2] - rss[1]
     est = [size_limits.adjustment_bytes(m, size_limits.camera_unknowns(60, 1), n)
            for m, n in ((3.5 * 20000, 20000), (3.5 * 60000, 60000))]
     assert 0.5 < (est[1] - est[0]) / grown < 2, (est, rss)

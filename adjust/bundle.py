@@ -48,7 +48,7 @@ from .diagnostics import explain_ill_conditioning, explain_singular, precheck
 from .errors import AdjustmentError
 from .reduced_factor import SingularReducedNormals, factor_scaled
 from .normals import (Linearisation, Reduced, SingularPointBlocks, back_substitute,
-                      evaluate_residuals, linearise, reduce_normals)
+                      evaluate_residuals, linearise, reduce_normals, singular_point_blocks)
 from .unknowns import UnknownIndex, build_unknown_index
 
 
@@ -193,6 +193,12 @@ def factor(S: np.ndarray, ix: UnknownIndex, net: Network, what: str):
         raise AdjustmentError(explain_singular(S, ix, net, what)) from None
 
 
+#: a point block N2_j with a Jacobi-scaled determinant below this carries a condition
+#: number of some 1e8 or more into the reduction, where S = N1 - N̄ N2⁻¹ N̄ᵀ then loses
+#: its positive definiteness by cancellation: named when the factor of S fails
+WEAK_POINT_BLOCK = 1e-8
+
+
 def _solve(lin: Linearisation, ix, net, damping: float, what: str):
     try:
         red = reduce_normals(lin, damping)
@@ -202,7 +208,18 @@ def _solve(lin: Linearisation, ix, net, damping: float, what: str):
         raise AdjustmentError(f"{what}: the normal equations of point(s) {', '.join(ids[:5])}{more} "
                               f"are singular: their rays are parallel (images taken from the "
                               f"same place?) or too few") from None
-    cho, d = factor(red.S, ix, net, what)
+    try:
+        cho, d = factor(red.S, ix, net, what)
+    except AdjustmentError:
+        weak = singular_point_blocks(lin.N2, WEAK_POINT_BLOCK)
+        if not len(weak):
+            raise
+        ids = [net.point_ids[i] for i in ix.slot_points[weak]]
+        more = f" and {len(ids) - 5} more" if len(ids) > 5 else ""
+        raise AdjustmentError(f"{what}: the reduced normal equations are not positive definite in floating point, "
+                              f"from the nearly singular normal equations of point(s) {', '.join(ids[:5])}{more}: "
+                              f"their rays are nearly parallel, or one ray outweighs the others (a point "
+                              f"very close to a camera)") from None
     dx1 = cho.solve(red.k / d) / d
     dx2 = back_substitute(lin, red, dx1)
     return red, cho, d, dx1, dx2

@@ -168,14 +168,20 @@ def behind_check(net: Network, st: State):
 
 def drop_observations_behind(net: Network, st: State):
     """The network and approximations without the observations behind their cameras
-    (:func:`observations_behind`) and the points this leaves unobserved; returns
-    (net, st, the dropped observations' (image id, point id) pairs)."""
+    (:func:`observations_behind`), and without the points this leaves on fewer than two
+    rays and not controlled (their last ray dropped too); returns (net, st, the dropped
+    observations' (image id, point id) pairs)."""
     from .snooping import without_observations
-    bad = observations_behind(net, st)
+    drop = np.zeros(len(net.obs_point), bool)
+    drop[observations_behind(net, st)] = True
+    held = np.zeros(net.n_points, bool)
+    held[net.control_point] = True
+    held |= net.fixed_coordinates.all(axis=1)
+    rays = np.bincount(net.obs_point[~drop], minlength=net.n_points)
+    drop |= ((rays < 2) & ~held)[net.obs_point]
+    bad = np.flatnonzero(drop)
     pairs = list(zip(np.asarray(net.image_ids)[net.obs_image[bad]].tolist(),
                      np.asarray(net.point_ids)[net.obs_point[bad]].tolist()))
-    drop = np.zeros(len(net.obs_point), bool)
-    drop[bad] = True
     out, st2, _, _ = without_observations(net, st, drop)
     return out, st2, pairs
 

@@ -36,7 +36,11 @@ COLMAP's THREE_POINTS holds nine coordinates, more than the seven of the datum d
 and is not offered: its minimum is higher).
 
     .venv/bin/python bench/bench_peers.py [--repeat 3] [--ceres-repeat 1] [--bal FILE] [--radial zero]
-                                          [--colmap-gauge UNSPECIFIED] [--only network|bal]
+                                          [--colmap-gauge UNSPECIFIED] [--only network|bal|hard]
+
+``hard``: the BAL problem with 1 % of its points mirrored behind a camera that observes
+them (as wrong matches of a structure-from-motion pipeline leave them): kembla's
+refusal naming them, and kembla and COLMAP without those observations.
 
 Runs kembla alone (and says so) when the optional extra ``bench`` (pycolmap, pyceres)
 is not installed: ``pip install -e .[bench]``.
@@ -393,6 +397,47 @@ def compare(label: str, net: Network, st: State, repeat: int, ceres_repeat: int,
                 print(f"          {name}: {last['message'].strip().splitlines()[0][:150]}")
 
 
+def with_points_behind(net: Network, st: State, rng: np.random.Generator, fraction: float = 0.01):
+    """Approximations with ``fraction`` of the points mirrored through the projection
+    centre of one image that observes them: behind that camera, on the same ray, as a
+    point triangulated from a wrong match of a structure-from-motion pipeline; and the
+    mirrored points' indices."""
+    out = st.copy()
+    chosen = np.sort(rng.choice(net.n_points, max(1, int(fraction * net.n_points)), replace=False))
+    for p in chosen:  # a loop over the few mirrored points
+        j = net.obs_image[net.obs_point == p][0]
+        out.xyz[p] = 2 * st.X0[j] - st.xyz[p]
+    return out, chosen
+
+
+def hard_problem(net: Network, st: State, gauge: str) -> None:
+    """The synthetic BAL problem with points behind their cameras: kembla's refusals,
+    COLMAP on the whole problem, and both without the mirrored points."""
+    from kembla.adjust.diagnostics import drop_observations_behind
+    from kembla.adjust.errors import AdjustmentError
+    from kembla.adjust.snooping import without_observations
+    bad, mirrored = with_points_behind(net, st, np.random.default_rng(5))
+    print(f"\nthe synthetic BAL problem with {len(mirrored)} of its points mirrored behind a camera that observes them:")
+    for label, (n, s0) in (("as given", (net, bad)), ("without the observations behind",
+                                                     drop_observations_behind(net, bad)[:2])):
+        try:
+            solve_bundle(n, s0)
+            print(f"  kembla, {label}: adjusted")
+        except AdjustmentError as exc:
+            print(f"  kembla, {label}: refused: {exc}")
+    whole = solve_colmap(pinhole_problem(net, bad), gauge)
+    if whole is not None:
+        print(f"  COLMAP on the whole problem: final cost {whole['common_cost']:.9g}, {whole['iterations']} iterations")
+    clean, start, _, _ = without_observations(net, bad, np.isin(net.obs_point, mirrored))
+    pp = pinhole_problem(clean, start)
+    ours = solve_kembla(clean, start, pp)
+    print(f"  without the mirrored points: kembla final cost {ours['common_cost']:.9g} ({ours['iterations']} iterations)")
+    theirs = solve_colmap(pp, gauge)
+    if theirs is not None:
+        print(f"  COLMAP on the same: final cost {theirs['common_cost']:.9g} "
+              f"(relative to kembla {theirs['common_cost'] / ours['common_cost'] - 1:+.1e})")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -407,7 +452,7 @@ def main():
     ap.add_argument("--colmap-gauge", default="UNSPECIFIED", choices=("UNSPECIFIED", "TWO_CAMS_FROM_WORLD"),
                     help="COLMAP's gauge: left free (as kembla's inner constraints and the Ceres problem "
                          "leave the minimum) or fixed minimally (the same minimum, more iterations)")
-    ap.add_argument("--only", choices=("network", "bal"), default=None)
+    ap.add_argument("--only", choices=("network", "bal", "hard"), default=None)
     args = ap.parse_args()
     versions = []
     for name in ("pyceres", "pycolmap"):
@@ -420,8 +465,10 @@ def main():
           f"OMP/OPENBLAS threads {os.environ.get('OMP_NUM_THREADS', '-')}/{os.environ.get('OPENBLAS_NUM_THREADS', '-')}")
     if args.only != "bal":
         compare(*self_calibrating_problem(args.images, args.points), args.repeat, args.ceres_repeat, args.colmap_gauge)
-    if args.only != "network":
+    if args.only in (None, "bal"):
         compare(*bal_problem(args.bal, args.radial), args.repeat, args.ceres_repeat, args.colmap_gauge)
+    if args.only in (None, "hard"):
+        hard_problem(*bal_problem(args.bal, args.radial)[1:], args.colmap_gauge)
 
 
 if __name__ == "__main__":

@@ -72,3 +72,32 @@ def test_covariances_that_are_no_weights_are_refused(case):
                                               rf"definite .* the first: point {net.point_ids[net.obs_point[i]]} in "
                                               rf"image {net.image_ids[net.obs_image[i]]},"):
         solve_bundle(net, sim.initial)
+
+
+def test_a_structure_from_motion_problem_with_wrong_points(tmp_path):
+    """A BAL problem (bench/bench_peers.py's synthetic one) with 1 % of its points
+    mirrored behind a camera that observes them: refused naming mirrored points; without
+    the observations behind, the reduction fails on a mirrored point's nearly singular
+    block, which is named; without the mirrored points it adjusts."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    import bench_peers
+    from kembla.adjust.bal_file import read_bal
+    from kembla.adjust.snooping import without_observations
+    path = tmp_path / "problem.txt"
+    path.write_text(bench_peers.synthetic_bal_text(np.random.default_rng(2)))
+    net, st = read_bal(path)
+    bad, mirrored = bench_peers.with_points_behind(net, st, np.random.default_rng(5))
+    named = {net.point_ids[p] for p in mirrored}
+    with pytest.raises(AdjustmentError, match="behind their cameras") as err:
+        solve_bundle(net, bad)
+    listed = str(err.value).split("(points ")[1].split(";")[0].replace(" and", ",").split(", ")
+    assert set(listed[:5]) <= named
+    clean, start, _ = drop_observations_behind(net, bad)
+    with pytest.raises(AdjustmentError, match="nearly singular normal equations of point") as err:
+        solve_bundle(clean, start)
+    point = str(err.value).split("of point(s) ")[1].split(":")[0]
+    assert point in named
+    ok, st2, _, _ = without_observations(net, bad, np.isin(net.obs_point, mirrored))
+    assert solve_bundle(ok, st2).converged

@@ -21,9 +21,9 @@ v'Pv the step predicts), and the iteration has converged when
   the next step extrapolated from the observed rate, step_k² / step_(k-1), is below
   ``tolerance`` (Gauss-Newton on a noisy problem converges linearly, at a rate set by
   the residuals); or
-* v'Pv no longer changes beyond its own rounding (relative change below
-  4 ε √n for n observations, at least 1e-15: the rounding of n squared residuals summed)
-  and the step is below 1e3·``tolerance`` (the rounding floor of the problem).
+* the step no longer lowers v'Pv in double precision (by less than 1e-15 of it, or v'Pv
+  rose within the step acceptance's rounding allowance) and the step is below
+  1e3·``tolerance`` (the rounding floor of the problem).
 
 After ``max_iterations`` it stops with ``converged`` false. The default tolerance 1e-5
 leaves the unknowns within 1e-5 standard deviations of the minimum.
@@ -313,8 +313,6 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
         converged = False
         iterations = 0
         n_unk = max(ix.n_unknowns, 1)
-        # the relative rounding of v'Pv, a sum of n squared residuals each rounded to ε
-        rounding = max(1e-15, 4 * np.finfo(float).eps * np.sqrt(count_observations(net)))
         while iterations < options.max_iterations:
             iterations += 1
             if not isinstance(lin, Linearisation):  # the accepted step's normals, now that another step is needed
@@ -345,7 +343,7 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
                 progress(iterations, lin.cost, step)
             lam = 0.0 if lam < 1e-8 else lam / 10
             steps.append(step)
-            floor = abs(history[-2] - history[-1]) <= rounding * history[-2] and step < 1e3 * options.tolerance
+            floor = history[-2] - history[-1] <= 1e-15 * history[-2] and step < 1e3 * options.tolerance
             # the next step, extrapolated from the observed rate of convergence
             remaining = step * step / steps[-2] if len(steps) > 1 and steps[-2] > 0 else np.inf
             contracting = len(steps) > 1 and step < 0.5 * steps[-2] and step < 1e-2

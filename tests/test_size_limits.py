@@ -282,7 +282,8 @@ def test_the_measure_estimate_per_pixel_is_within_a_factor_2(tmp_path, rng, monk
 def test_the_render_estimate_per_pixel_is_within_a_factor_2(tmp_path):
     """Full frames of 2048 x 1536 and then 4096 x 3072 px in one process: the growth of
     its peak resident size per added pixel (a small frame fits in memory the renderer
-    holds anyway, so the first frame is large too)."""
+    holds anyway, so the first frame is large too), the peak reset before each frame
+    where Linux allows it (one-time costs of the first frame not counted)."""
     pytest.importorskip("mitsuba")
     from kembla.render.variant import choose_variant
     if choose_variant().startswith("scalar"):
@@ -293,12 +294,19 @@ def test_the_render_estimate_per_pixel_is_within_a_factor_2(tmp_path):
                           f'pixel_pitch_mm = {8.0 / w}'), ("spp = 64", "spp = 1"), ("crop = true", "crop = false"),
                ("n = 8", "n = 1"), ("min_diameter_px = 4", "min_diameter_px = 0"),
                name=f"r{w}.toml")
+    reset = Path("/proc/self/clear_refs").exists()  # Linux: the peak reset before each frame
     rss = _max_rss_bytes(f"""
         import resource
         from kembla.render.photographs import render_study
         for w, h in {sizes!r}:
+            if {reset!r}:
+                with open("/proc/self/clear_refs", "w") as f:
+                    f.write("5")
             render_study(f"r{{w}}.toml", f"out{{w}}", True)
-            print("maxrss", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+            if {reset!r}:
+                print("maxrss", [ln.split()[1] for ln in open("/proc/self/status") if ln.startswith("VmHWM")][0])
+            else:
+                print("maxrss", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
         """, tmp_path)
     per_pixel = (rss[1] - rss[0]) / (4096 * 3072 - 2048 * 1536)
     assert 0.5 < size_limits.RENDER_BYTES_PER_PIXEL / per_pixel < 2, per_pixel
@@ -343,19 +351,25 @@ def test_every_table_reader_refuses_a_fifo(tmp_path):
 @pytest.mark.slow
 def test_the_adjustment_estimate_of_a_few_rays_network_is_within_a_factor_2(tmp_path):
     """A network with 3-4 rays per point (N̄'s blocks, no dense camera x point arrays): the
-    growth of the peak resident size of a fresh process from 20,000 to 60,000 points
-    (the kernels' arrays are numba's, which tracemalloc does not see) against the
-    estimate's growth, after a small run that loads or compiles the kernels."""
+    growth of the adjustment's peak resident size from 20,000 to 60,000 points (the
+    kernels' arrays are numba's, which tracemalloc does not see) against the estimate's
+    growth. The peak is reset before each adjustment (Linux's clear_refs), so that a
+    compilation of the kernels in the first run is not counted."""
+    if not Path("/proc/self/clear_refs").exists():
+        pytest.skip("needs Linux's /proc/self/clear_refs to reset the peak resident size")
     rss = _max_rss_bytes(f"""
-        import resource, sys
+        import sys
         import numpy as np
         sys.path.insert(0, {str(Path(__file__).resolve().parents[1] / "bench")!r})
         from bench_sparse_network import few_rays_network
         from kembla.adjust.run import run_adjustment
-        for n in (3000, 20000, 60000):  # the first loads (or compiles) the kernels: its peak is no adjustment's
+        for n in (3000, 20000, 60000):  # the first loads (or compiles) the kernels
             net, initial = few_rays_network(np.random.default_rng(1), n_points=n)
+            with open("/proc/self/clear_refs", "w") as f:
+                f.write("5")            # the peak resident size from here on
             run_adjustment(net, initial=initial)
-            print("maxrss", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, len(net.obs_point), net.n_images)
+            peak = [ln.split()[1] for ln in open("/proc/self/status") if ln.startswith("VmHWM")][0]
+            print("maxrss", peak, len(net.obs_point), net.n_images)
             del net, initial
         """, tmp_path)
     grown = rss[2] - rss[1]

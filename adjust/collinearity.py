@@ -35,12 +35,6 @@ import numpy as np
 from . import image_kernels
 
 
-def camera_frame(R: np.ndarray, X0: np.ndarray, xyz: np.ndarray, obs_image, obs_point) -> np.ndarray:
-    """Xc = R_cam_world (X - X0) for every observation, (m, 3)."""
-    d = xyz[obs_point] - X0[obs_image]
-    return np.einsum("mab,mb->ma", R[obs_image], d)
-
-
 def whitening(cov: np.ndarray) -> np.ndarray:
     """C⁻¹ for each 2x2 covariance Σ = C Cᵀ (C lower triangular), (m, 2, 2)."""
     a = np.sqrt(cov[:, 0, 0])

@@ -65,29 +65,27 @@ def accumulate(J, e, obs_image, obs_slot, obs_pair, n_images, n_slots, n_pairs):
 
 
 @_jit
+def _copy_entries(n, slot, rows_p, blocks_p, order_p, starts_p, rows, blocks, width):
+    """Append one part's row-blocks of point ``slot`` to the scratch arrays from entry n;
+    returns the new count."""
+    w = rows_p.shape[1]
+    for t in range(starts_p[slot], starts_p[slot + 1]):
+        e = order_p[t]
+        width[n] = w
+        for r in range(w):
+            rows[n, r] = rows_p[e, r]
+            for c in range(3):
+                blocks[n, r, c] = blocks_p[e, r, c]
+        n += 1
+    return n
+
+
+@_jit
 def _gather(slot, rows_a, blocks_a, order_a, starts_a, rows_b, blocks_b, order_b, starts_b, rows, blocks, width):
     """The row-blocks of N̄ of one point slot, from both parts, into the scratch arrays;
     returns their number."""
-    n = 0
-    for t in range(starts_a[slot], starts_a[slot + 1]):
-        e = order_a[t]
-        w = rows_a.shape[1]
-        width[n] = w
-        for r in range(w):
-            rows[n, r] = rows_a[e, r]
-            for c in range(3):
-                blocks[n, r, c] = blocks_a[e, r, c]
-        n += 1
-    for t in range(starts_b[slot], starts_b[slot + 1]):
-        e = order_b[t]
-        w = rows_b.shape[1]
-        width[n] = w
-        for r in range(w):
-            rows[n, r] = rows_b[e, r]
-            for c in range(3):
-                blocks[n, r, c] = blocks_b[e, r, c]
-        n += 1
-    return n
+    n = _copy_entries(0, slot, rows_a, blocks_a, order_a, starts_a, rows, blocks, width)
+    return _copy_entries(n, slot, rows_b, blocks_b, order_b, starts_b, rows, blocks, width)
 
 
 @_jit

@@ -12,6 +12,7 @@ size). Target: adjusted with full point covariance in under 4 GiB.
 
     .venv/bin/python bench/bench_aerial_block.py [--strips 25] [--per-strip 40] [--points 100000]
                                                   [--reliability baarda]
+    .venv/bin/python bench/bench_aerial_block.py --strips 12 --per-strip 25 --points 30000 --draws 20
 """
 
 import argparse
@@ -115,6 +116,30 @@ def one_run(strips: int, per_strip: int, n_points: int, seed: int, reliability: 
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
+def nees_draws(strips: int, per_strip: int, n_points: int, seed: int, draws: int) -> None:
+    """Monte Carlo of the predicted point covariance: the same block and approximations,
+    ``draws`` sets of image noise; per draw the mean NEES of the points against the truth
+    (after a Helmert fit: the free network's datum), and over the draws their mean, which
+    is 3 where the covariance is right (within a draw the points' errors are correlated
+    through the cameras, so one draw's mean scatters widely)."""
+    from kembla.adjust.datum import helmert_fit
+    from kembla.adjust.run import ReliabilityOptions, run_adjustment
+    net0, initial, truth = aerial_block(np.random.default_rng(seed), strips, per_strip, n_points)
+    means = []
+    for d in range(draws):  # a loop over draws
+        net, _ = simulate_observations(net0, truth, [net0.cameras[0].camera], 0.3, np.random.default_rng([seed, d]))
+        result = run_adjustment(net, initial=initial, reliability=ReliabilityOptions(test="none"))
+        cov = result.precision.points.covariance
+        xyz = result.solution.state.xyz
+        sc, Rf, t = helmert_fit(truth.xyz, xyz)
+        err = xyz - (sc * truth.xyz @ Rf.T + t)
+        means.append(float(np.einsum("ka,ka->k", err, np.linalg.solve(cov, err[:, :, None])[:, :, 0]).mean()))
+        print(f"  draw {d + 1}: mean NEES {means[-1]:.3f} ({type(result.solution._cho).__name__})", flush=True)
+    m = np.asarray(means)
+    print(f"  {draws} draws: mean NEES {m.mean():.3f} ± {m.std(ddof=1) / np.sqrt(draws):.3f} (3 expected), "
+          f"spread of one draw's mean {m.std(ddof=1):.3f}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--strips", type=int, default=25)
@@ -123,8 +148,13 @@ def main():
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--reliability", default="none", choices=("none", "baarda"),
                     help="Baarda's test too (redundancy numbers and MDBs of every observation)")
+    ap.add_argument("--draws", type=int, default=0,
+                    help="Monte Carlo of the point covariance instead: N noise draws of the block")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.draws:
+        nees_draws(args.strips, args.per_strip, args.points, args.seed, args.draws)
+        return
     if args.child:
         print(json.dumps(one_run(args.strips, args.per_strip, args.points, args.seed, args.reliability)))
         return

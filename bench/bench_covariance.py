@@ -62,8 +62,8 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_peers import (FLIP, _iterations, bal_problem, colmap_reconstruction, pinhole_problem,  # noqa: E402
-                         self_calibrating_problem)
+from bench_peers import (FLIP, _iterations, bal_problem, colmap_options, colmap_reconstruction,  # noqa: E402
+                         pinhole_problem, self_calibrating_problem)
 
 from kembla.adjust.blas_threads import set_threads  # noqa: E402
 from kembla.adjust.bundle import SolverOptions, solve_bundle  # noqa: E402
@@ -91,15 +91,7 @@ def colmap_run(pp, pycolmap) -> dict:
     ``estimate_ba_covariance`` (params ALL) and every block read out, scaled by σ²."""
     rec = colmap_reconstruction(pp, pycolmap)
     start_t = {j: rec.images[j].cam_from_world().translation.copy() for j in rec.images}
-    options = pycolmap.BundleAdjustmentOptions()
-    options.refine_focal_length = bool(pp.free[0])
-    options.refine_principal_point = bool(pp.free[1:].any())
-    options.refine_extra_params = False
-    options.print_summary = False
-    so = options.ceres.solver_options
-    so.num_threads = 1
-    so.max_num_iterations = 100
-    so.function_tolerance = so.gradient_tolerance = so.parameter_tolerance = 1e-14
+    options = colmap_options(pp, pycolmap)
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.reg_image_ids():
         config.add_image(image_id)

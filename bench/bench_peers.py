@@ -257,16 +257,9 @@ def colmap_reconstruction(pp: PinholeProblem, pycolmap):
     return rec
 
 
-def solve_colmap(pp: PinholeProblem, gauge: str = "UNSPECIFIED", tuned: bool = False) -> dict | None:
-    """COLMAP's bundle adjuster (Ceres inside, C++ cost functions), one thread; the
-    gauge left to Levenberg-Marquardt ("UNSPECIFIED", as in the Ceres problem) or fixed
-    by COLMAP ("TWO_CAMS_FROM_WORLD": a minimal constraint, the same minimum); ``tuned``
-    as in :func:`solve_ceres`: Ceres with compiled residuals, tuned."""
-    try:
-        import pycolmap
-    except ImportError:
-        return None
-    rec = colmap_reconstruction(pp, pycolmap)
+def colmap_options(pp: PinholeProblem, pycolmap, tuned: bool = False):
+    """COLMAP's bundle adjustment options for the problem: the free intrinsics, one
+    thread, tolerances 1e-14 (``tuned``: a Gauss-Newton start, as :func:`solve_ceres`)."""
     options = pycolmap.BundleAdjustmentOptions()
     options.refine_focal_length = bool(pp.free[0])
     options.refine_principal_point = bool(pp.free[1:].any())
@@ -279,6 +272,20 @@ def solve_colmap(pp: PinholeProblem, gauge: str = "UNSPECIFIED", tuned: bool = F
     if tuned:
         so.initial_trust_region_radius = 1e12
         so.function_tolerance = 1e-12
+    return options
+
+
+def solve_colmap(pp: PinholeProblem, gauge: str = "UNSPECIFIED", tuned: bool = False) -> dict | None:
+    """COLMAP's bundle adjuster (Ceres inside, C++ cost functions), one thread; the
+    gauge left to Levenberg-Marquardt ("UNSPECIFIED", as in the Ceres problem) or fixed
+    by COLMAP ("TWO_CAMS_FROM_WORLD": a minimal constraint, the same minimum); ``tuned``
+    as in :func:`solve_ceres`: Ceres with compiled residuals, tuned."""
+    try:
+        import pycolmap
+    except ImportError:
+        return None
+    rec = colmap_reconstruction(pp, pycolmap)
+    options = colmap_options(pp, pycolmap, tuned)
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.reg_image_ids():
         config.add_image(image_id)

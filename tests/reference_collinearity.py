@@ -1,33 +1,6 @@
-"""An array (numpy) implementation of the collinearity equations and their Jacobians,
-independent of the fused kernels of ``adjust.image_kernels`` that kembla runs: the
-tests compare the two. The module docstring below is that of ``adjust.collinearity``.
-
-Collinearity observation equations and their analytic Jacobians.
-
-For an image observation of point X in image j with IO block b (Marshall 1989
-eq. 2.11-2.12, Faig 1976 ch. 3, with the correction Δ of ``adjust.camera``)::
-
-    Xc = R_j (X - X0_j),   x_ideal = -c (Xc, Yc) / Zc,   x̄ + Δ(x̄) = x_ideal
-
-Two residual spaces are offered (``space``):
-
-* ``"image"`` (default, rigorous): the predicted measurement
-  ``x_pred = xp + Δ⁻¹(x_ideal)`` (Newton inverse, ``camera.remove_correction``) is
-  compared with the measured one, ``v = x_pred - x``. The noise of the measurement is
-  where the observation covariance says it is, and the Jacobians follow from implicit
-  differentiation with ``A = I + ∂Δ/∂x̄`` at the predicted point:
-  ``dx_pred = dxp + A⁻¹ (dx_ideal - ∂Δ/∂k dk)``.
-* ``"corrected"`` (the classical "backward" photogrammetric form used by DBAT and
-  Australis): ``F = x̄ + Δ(x̄) - x_ideal`` evaluated at the measured point, weighted with
-  the measurement covariance as if the noise were in corrected coordinates.
-
-Both are exact Gauss-Newton linearisations of their own objective; they differ by
-terms of the order of the residual times ∂Δ/∂x̄. Residuals are whitened with the
-observation covariance (``Σ = C Cᵀ``, rows multiplied by ``C⁻¹``).
-
-Parameter order in the local Jacobian: the ten interior parameters (``IO_NAMES``), then
-the rotation increment δθ (camera frame, R ← exp([δθ]×) R) and X0, then X.
-"""
+"""An array (numpy) implementation of the collinearity equations and their Jacobians
+(``adjust.collinearity`` documents the equations), independent of the fused kernels of
+``adjust.image_kernels`` that kembla runs: the tests compare the two."""
 
 from __future__ import annotations
 

@@ -22,8 +22,9 @@ v'Pv the step predicts), and the iteration has converged when
   ``tolerance`` (Gauss-Newton on a noisy problem converges linearly, at a rate set by
   the residuals); or
 * the step no longer lowers v'Pv in double precision (by less than 1e-15 of it, or v'Pv
-  rose within the step acceptance's rounding allowance) and the step is below
-  1e3·``tolerance`` (the rounding floor of the problem).
+  rose within the step acceptance's rounding allowance), the decrease it predicts is
+  below 1e-10 of v'Pv, and the step is below 1e3·``tolerance`` (the rounding floor of
+  the problem).
 
 After ``max_iterations`` it stops with ``converged`` false. The default tolerance 1e-5
 leaves the unknowns within 1e-5 standard deviations of the minimum.
@@ -343,7 +344,10 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
                 progress(iterations, lin.cost, step)
             lam = 0.0 if lam < 1e-8 else lam / 10
             steps.append(step)
-            floor = history[-2] - history[-1] <= 1e-15 * history[-2] and step < 1e3 * options.tolerance
+            # the rounding floor: the step did not lower v'Pv, and its predicted decrease is
+            # itself too small to be seen in v'Pv's rounding
+            floor = (history[-2] - history[-1] <= 1e-15 * history[-2] and predicted <= 1e-10 * history[-2]
+                     and step < 1e3 * options.tolerance)
             # the next step, extrapolated from the observed rate of convergence
             remaining = step * step / steps[-2] if len(steps) > 1 and steps[-2] > 0 else np.inf
             contracting = len(steps) > 1 and step < 0.5 * steps[-2] and step < 1e-2

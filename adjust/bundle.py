@@ -26,8 +26,12 @@ v'Pv the step predicts), and the iteration has converged when
   below 1e-10 of v'Pv, and the step is below 1e3·``tolerance`` (the rounding floor of
   the problem).
 
-After ``max_iterations`` it stops with ``converged`` false. The default tolerance 1e-5
-leaves the unknowns within 1e-5 standard deviations of the minimum.
+After ``max_iterations`` it stops with ``converged`` false. The step size is an RMS over
+the unknowns in the metric of N, so the default tolerance 1e-5 bounds the remaining
+distance to the minimum in that RMS sense. A single unknown can remain farther, up to
+√u times, and the extrapolation assumes the last rate of convergence holds: measured on
+simulated networks, the largest remaining error of any unknown was 3e-3 of its standard
+deviation.
 
 A free network is solved in a computational base (``adjust.datum.computational_base``),
 moved at the end by the similarity transformation that fits the chosen points to their

@@ -154,6 +154,15 @@ def behind_check(net: Network, st: State):
     bad = observations_behind(net, st)
     if not len(bad):
         return
+    per_image = np.bincount(net.obs_image[bad], minlength=net.n_images)
+    total = np.bincount(net.obs_image, minlength=net.n_images)
+    turned = np.flatnonzero(per_image >= 0.5 * np.maximum(total, 1))
+    if len(turned):  # most of an image's points behind it: the image, not the points
+        named = ", ".join(f"{net.image_ids[k]} ({per_image[k]} of {total[k]})" for k in turned[:5])
+        raise AdjustmentError(
+            f"image(s) {named}{' and more' if len(turned) > 5 else ''} have most of their observed points behind "
+            f"them at the approximate values: their approximate orientation is wrong (turned by 180°?); "
+            f"{len(bad)} observation(s) are behind their cameras in all")
     points = np.unique(net.obs_point[bad])
     worst = np.bincount(net.obs_point[bad], minlength=net.n_points)[points]
     order = points[np.argsort(-worst, kind="stable")]

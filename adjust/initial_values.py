@@ -217,13 +217,14 @@ def resect_images_together(net: Network, io, rays, xyz, have, images, what="know
     return R, X0, why
 
 
-def intersect(net: Network, R, X0, io, oriented: np.ndarray, rays: np.ndarray):
+def intersect(net: Network, R, X0, io, oriented: np.ndarray, rays: np.ndarray, behind_images: bool = False):
     """Least-squares intersection of all rays of every point from oriented images.
 
     Returns xyz (n_points, 3) and a mask of the points intersected: at least two rays,
     well conditioned, and in front of every camera whose ray it is on (two images from
     nearly one place put a noisy intersection behind them; such a point would mislead
-    the resections that start from it)."""
+    the resections that start from it). ``behind_images``: also the number of rays per
+    image whose intersection lies behind it (n_images,), for the messages."""
     sel = oriented[net.obs_image]
     j, p = net.obs_image[sel], net.obs_point[sel]
     d_cam = np.c_[rays[sel], -np.ones(sel.sum())]  # (xn, yn, -1) ∝ Xc
@@ -240,9 +241,12 @@ def intersect(net: Network, R, X0, io, oriented: np.ndarray, rays: np.ndarray):
     good = ok & (np.linalg.cond(A + (~ok)[:, None, None] * np.eye(3)) < 1e8)
     xyz[good] = np.linalg.solve(A[good], b[good][..., None])[..., 0]
     depth = np.einsum("ma,ma->m", np.nan_to_num(xyz[p]) - X0[j], d)
-    behind = np.bincount(p, weights=(depth <= 0) & good[p], minlength=net.n_points) > 0
+    behind_ray = (depth <= 0) & good[p]
+    behind = np.bincount(p, weights=behind_ray, minlength=net.n_points) > 0
     good &= ~behind
     xyz[behind] = np.nan
+    if behind_images:
+        return xyz, good, np.bincount(j[behind_ray], minlength=net.n_images)
     return xyz, good
 
 
@@ -294,6 +298,13 @@ def approximate_orientations(net: Network, known_xyz: np.ndarray, known: np.ndar
         bad = few if len(few) else np.flatnonzero(~have)
         ids = ", ".join(net.point_ids[i] for i in bad[:5]) + (f" and {len(bad) - 5} more" if len(bad) > 5 else "")
         reason = "fewer than two rays" if len(few) else "their rays are (nearly) parallel"
+        if not len(few):
+            behind = intersect(net, R, X0, io, oriented, rays, behind_images=True)[2]
+            if behind.any():  # the rays meet, but behind a camera: that image's orientation is wrong
+                worst = np.argsort(-behind, kind="stable")[:int(np.count_nonzero(behind))]
+                named = ", ".join(f"{net.image_ids[k]} ({behind[k]} rays)" for k in worst[:3])
+                reason = (f"their rays meet behind image(s) {named}: the approximate orientation of "
+                          f"{'that image' if len(worst) == 1 else 'those images'} is wrong (turned by 180°?)")
         raise AdjustmentError(f"cannot intersect point(s) {ids}: {reason}")
     return State(io.copy(), R, X0, xyz)
 

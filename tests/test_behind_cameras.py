@@ -101,3 +101,31 @@ def test_a_structure_from_motion_problem_with_wrong_points(tmp_path):
     assert point in named
     ok, st2, _, _ = without_observations(net, bad, np.isin(net.obs_point, mirrored))
     assert solve_bundle(ok, st2).converged
+
+
+def _flipped_image(sim, k=2):
+    """Approximations with image k turned by 180° about its camera x axis."""
+    st = sim.initial.copy()
+    st.R[k] = np.diag([1.0, -1.0, -1.0]) @ st.R[k]
+    return st
+
+
+def test_an_image_turned_around_is_named_not_its_points():
+    sim = convergent_network(np.random.default_rng(0), n_images=8, n_points=60, perturb=1e-3)
+    st = _flipped_image(sim)
+    seen = int(np.count_nonzero(sim.net.obs_image == 2))
+    with pytest.raises(AdjustmentError, match=rf"image\(s\) {sim.net.image_ids[2]} \({seen} of {seen}\) have most of "
+                                              r"their observed points behind them .*turned by 180°"):
+        solve_bundle(sim.net, st)
+
+
+def test_start_values_from_a_turned_image_say_where_the_rays_meet():
+    """Points intersected from given orientations, one of them turned around: the rays
+    meet behind that image, and the message says so (it said the rays were parallel)."""
+    from kembla.adjust.initial_values import approximate_orientations
+    sim = convergent_network(np.random.default_rng(0), n_images=8, n_points=60, perturb=1e-3)
+    st = _flipped_image(sim)
+    given = (st.R, st.X0, np.ones(sim.net.n_images, bool))
+    with pytest.raises(AdjustmentError, match=rf"their rays meet behind image\(s\) {sim.net.image_ids[2]} "):
+        approximate_orientations(sim.net, np.zeros((sim.net.n_points, 3)), np.zeros(sim.net.n_points, bool),
+                                 given=given)

@@ -49,7 +49,7 @@ from .auxiliary_observations import apply_attitude_update
 from .blas_threads import blas_threads
 from .datum import DatumSpec, computational_base, held_exterior, helmert_fit, transform_state
 from .network import Network, State
-from .diagnostics import explain_ill_conditioning, explain_singular, precheck
+from .diagnostics import explain_ill_conditioning, explain_singular, outlying_images, precheck
 from .errors import AdjustmentError
 from .reduced_factor import SingularReducedNormals, factor_scaled
 from .normals import (Linearisation, Reduced, SingularPointBlocks, back_substitute,
@@ -335,7 +335,9 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
                 if np.isfinite(trial.cost) and trial.cost <= lin.cost * (1 + 1e-12):
                     break
                 if not options.damping or lam > 1e8:
-                    why = explain_ill_conditioning(reduce_normals(lin, 0.0).S, ix, net, initial.xyz)
+                    start_e = evaluate_residuals(net, initial, ix, obs_xy, obs_cov).image["e"]
+                    why = (outlying_images(net, start_e)
+                           or explain_ill_conditioning(reduce_normals(lin, 0.0).S, ix, net, initial.xyz))
                     raise AdjustmentError(f"iteration {iterations}: no step lowers the sum of squared residuals "
                                           + (f"({why})" if why else "(diverging; check approximate values)"))
                 lam = 1e-4 if lam == 0 else lam * 10

@@ -195,6 +195,26 @@ def drop_observations_behind(net: Network, st: State):
     return out, st2, pairs
 
 
+def outlying_images(net: Network, e: np.ndarray, factor: float = 20.0) -> str:
+    """Images whose whitened residuals ``e`` (m, 2) have an RMS over ``factor`` times the
+    median image's, named with the ratio ("" when none): an image whose approximate
+    orientation is wrong (a kappa off by 180°, a swapped image) while its points stay in
+    front of it."""
+    m = np.bincount(net.obs_image, minlength=net.n_images)
+    ss = np.bincount(net.obs_image, weights=(e ** 2).sum(axis=1), minlength=net.n_images)
+    rms = np.sqrt(ss / np.maximum(m, 1))
+    typical = float(np.median(rms[m > 0])) if (m > 0).any() else 0.0
+    if not np.isfinite(typical) or typical <= 0:
+        return ""
+    far = np.flatnonzero(rms > factor * typical)
+    if not len(far):
+        return ""
+    far = far[np.argsort(-rms[far])]
+    named = ", ".join(f"{net.image_ids[k]} ({rms[k] / typical:.0f}x)" for k in far[:5])
+    return (f"the residuals of image(s) {named} are far above the others' at the approximate values: "
+            f"their approximate orientation is wrong (a kappa off by 180°, or the wrong image?)")
+
+
 def explain_ill_conditioning(S: np.ndarray, ix: UnknownIndex, net: Network, xyz: np.ndarray | None = None,
                              limit: float = 0.99) -> str:
     """The most correlated pairs of camera unknowns (|ρ| > ``limit``) from the reduced

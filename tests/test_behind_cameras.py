@@ -129,3 +129,15 @@ def test_start_values_from_a_turned_image_say_where_the_rays_meet():
     with pytest.raises(AdjustmentError, match=rf"their rays meet behind image\(s\) {sim.net.image_ids[2]} "):
         approximate_orientations(sim.net, np.zeros((sim.net.n_points, 3)), np.zeros(sim.net.n_points, bool),
                                  given=given)
+
+
+def test_an_image_with_kappa_off_by_180_degrees_is_named():
+    """Its points stay in front of it, so only the residuals tell: the image whose
+    residuals at the approximations are far above the others' is named when no step
+    lowers v'Pv."""
+    sim = convergent_network(np.random.default_rng(0), n_images=8, n_points=60, perturb=1e-3)
+    st = sim.initial.copy()
+    st.R[2] = np.diag([-1.0, -1.0, 1.0]) @ st.R[2]
+    with pytest.raises(AdjustmentError, match=rf"the residuals of image\(s\) {sim.net.image_ids[2]} \(\d+x\) are far "
+                                              r"above the others'"):
+        solve_bundle(sim.net, st)

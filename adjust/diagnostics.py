@@ -64,7 +64,8 @@ def covariance_check(net: Network):
         i = bad[0]
         raise AdjustmentError(
             f"{len(bad)} image observation(s) whose covariance is not symmetric positive definite (a sigma "
-            f"of 0, a correlation of ±1, unequal off-diagonal elements or not a number), the first: point {net.point_ids[net.obs_point[i]]} in image "
+            f"of 0, a correlation of ±1, unequal off-diagonal elements or not a number), the first: "
+            f"point {net.point_ids[net.obs_point[i]]} in image "
             f"{net.image_ids[net.obs_image[i]]}, covariance {c[i].tolist()} px²")
 
 

@@ -105,7 +105,8 @@ def half_reduction(S, M, rows_a, blocks_a, order_a, starts_a, rows_b, blocks_b, 
         for e in range(n):
             for r in range(width[e]):
                 for c in range(3):
-                    T[e, r, c] = blocks[e, r, 0] * M[j, 0, c] + blocks[e, r, 1] * M[j, 1, c] + blocks[e, r, 2] * M[j, 2, c]
+                    T[e, r, c] = (blocks[e, r, 0] * M[j, 0, c] + blocks[e, r, 1] * M[j, 1, c]
+                                  + blocks[e, r, 2] * M[j, 2, c])
         for e in range(n):
             for r in range(width[e]):
                 for c in range(3):
@@ -253,4 +254,5 @@ def add_scaled_blocks(U, rows, blocks, slot, L):
         for r in range(rows.shape[1]):
             row = rows[e, r]
             for c in range(3):
-                U[row, 3 * s + c] += blocks[e, r, 0] * L[s, 0, c] + blocks[e, r, 1] * L[s, 1, c] + blocks[e, r, 2] * L[s, 2, c]
+                U[row, 3 * s + c] += (blocks[e, r, 0] * L[s, 0, c] + blocks[e, r, 1] * L[s, 1, c]
+                                      + blocks[e, r, 2] * L[s, 2, c])

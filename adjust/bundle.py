@@ -49,7 +49,7 @@ from .auxiliary_observations import apply_attitude_update
 from .blas_threads import blas_threads
 from .datum import DatumSpec, computational_base, held_exterior, helmert_fit, transform_state
 from .network import Network, State
-from .diagnostics import explain_ill_conditioning, explain_singular, outlying_images, precheck
+from .diagnostics import depths, explain_ill_conditioning, explain_singular, outlying_images, precheck
 from .errors import AdjustmentError
 from .reduced_factor import SingularReducedNormals, factor_scaled
 from .normals import (Linearisation, Reduced, SingularPointBlocks, back_substitute,
@@ -231,12 +231,6 @@ def _solve(lin: Linearisation, ix, net, damping: float, what: str):
 
 
 RUNAWAY_FACTOR = 100.0   # a point this many network radii from the network's centre has run away
-
-
-def depths(net: Network, st: State) -> np.ndarray:
-    """Zc of every image observation's point in its camera (negative: in front)."""
-    d = st.xyz[net.obs_point] - st.X0[net.obs_image]
-    return np.einsum("mb,mb->m", st.R[net.obs_image][:, 2, :], d)
 
 
 def check_runaway(net: Network, initial: State, before: State, after: State, iteration: int,

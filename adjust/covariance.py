@@ -108,16 +108,14 @@ class Cofactors:
 
     def E_rows(self, points) -> np.ndarray:
         """(k, 3, n1) rows of E of the chosen points (indices): for an eliminated point
-        E_j = -N2_j⁻¹ N̄_jᵀ from the blocks of N̄ (or the dense reduction's B where it has
-        one), for a coupled point the selector of its X1 rows."""
+        E_j = -N2_j⁻¹ N̄_jᵀ from the blocks of N̄, for a coupled point the selector of its X1
+        rows."""
         points = np.asarray(points, dtype=int)
         red, ix, m = self.sol._red, self.ix, self._columns
         out = np.zeros((len(points), 3, self.n1))
         slot = ix.point_slot[points]
         el = np.flatnonzero(slot >= 0)
-        if red._B is not None:
-            out[el[:, None, None], np.arange(3)[:, None], m] = -red._B[slot[el]]
-        elif len(el) == ix.n2:  # every eliminated point: all slots at once, straight into the columns of ix
+        if len(el) == ix.n2:  # every eliminated point: all slots at once, straight into the columns of ix
             out[el] = -red.coupling.inverse_times_transpose(red.M, m, self.n1)[slot[el]]
         elif len(el):
             out[el] = self._eliminated_rows(slot[el])

@@ -137,13 +137,17 @@ def intersection_check(net: Network, st: State):
             f"were these images taken from the same place?")
 
 
+def depths(net: Network, st: State) -> np.ndarray:
+    """Zc = (R (X - X0))_z of every image observation's point in its camera at ``st``
+    (negative: in front; the object is at negative camera z, ``adjust.collinearity``)."""
+    d = st.xyz[net.obs_point] - st.X0[net.obs_image]
+    return np.einsum("mb,mb->m", st.R[net.obs_image][:, 2, :], d)
+
+
 def observations_behind(net: Network, st: State) -> np.ndarray:
     """Indices of the image observations whose point lies behind (or on the plane of)
-    its camera at ``st``: Zc = R (X - X0) · e_z not negative (the object is at negative
-    camera z, ``adjust.collinearity``)."""
-    d = st.xyz[net.obs_point] - st.X0[net.obs_image]
-    zc = np.einsum("mb,mb->m", st.R[net.obs_image][:, 2, :], d)
-    return np.flatnonzero(~(zc < 0))
+    its camera at ``st`` (:func:`depths` not negative)."""
+    return np.flatnonzero(~(depths(net, st) < 0))
 
 
 def behind_check(net: Network, st: State):

@@ -65,12 +65,9 @@ def _structure(net: Network, ix: UnknownIndex) -> dict:
     slot = ix.point_slot[net.obs_point]
     up = slot >= 0
     su, img_u = slot[up], net.obs_image[up]
-    order, starts = _image_segments(net)
-    order_u, starts_u = (order, starts) if up.all() else _segments(img_u, net.n_images)
     blk = net.image_block[img_u]
     st = {"slot": slot, "up": up, "all_up": bool(up.all()), "su": su, "img_u": img_u,
-          "order": order, "starts": starts, "order_u": order_u, "starts_u": starts_u,
-          "by_point": indicator(su, ix.n2), "idx_img": np.concatenate([ix.io[net.image_block], ix.eo], axis=1)}
+          "idx_img": np.concatenate([ix.io[net.image_block], ix.eo], axis=1)}
     # the (IO block, point) pairs that occur: one interior row-block of N̄ each
     bp_keys, bp_of_obs = np.unique(blk * ix.n2 + su, return_inverse=True)
     obs_pair = np.full(len(slot), -1, dtype=np.int64)
@@ -86,11 +83,6 @@ def _segments(labels: np.ndarray, n: int):
     order = np.argsort(labels, kind="stable")
     counts = np.bincount(labels, minlength=n)
     return order, np.concatenate([[0], np.cumsum(counts)])
-
-
-def _image_segments(net: Network):
-    """Observation order sorted by image, and the start of each image's segment."""
-    return _segments(net.obs_image, net.n_images)
 
 
 @dataclass
@@ -205,10 +197,6 @@ class Coupling:
         out = S + H[:self.n1, :self.n1]
         out += H[:self.n1, :self.n1].T
         return out
-
-    def reduction(self, M: np.ndarray) -> np.ndarray:
-        """N̄ M N̄ᵀ (n1, n1) for the point blocks M (n2, 3, 3), blockwise."""
-        return -self.subtract_reduction(np.zeros((self.n1, self.n1)), M)
 
     def quadratic_per_point(self, Q: np.ndarray) -> np.ndarray:
         """N̄_jᵀ Q N̄_j (n2, 3, 3) for every slot j and a symmetric Q (n1, n1), over the
@@ -342,14 +330,6 @@ class Reduced:
     k: np.ndarray       # reduced right-hand side (n1,)
     M: np.ndarray       # (n2, 3, 3) inverses of the point blocks
     coupling: Coupling  # N̄
-    _B: np.ndarray | None = field(default=None, repr=False)
-
-    @property
-    def B(self) -> np.ndarray:
-        """(n2, 3, n1) = N2_j⁻¹ N̄_jᵀ, dense, formed once on first use."""
-        if self._B is None:
-            self._B = self.coupling.inverse_times_transpose(self.M)
-        return self._B
 
 
 # the blockwise reduction wins when its work is below this fraction of the dense product's
@@ -404,6 +384,4 @@ def reduce_normals(lin: Linearisation, damping: float = 0.0, method: str = "auto
 
 def back_substitute(lin: Linearisation, red: Reduced, dx1: np.ndarray) -> np.ndarray:
     """Point corrections X2_j = N2_j⁻¹ (rhs2_j - N̄_jᵀ X1) (Marshall 1989 eq. 4.12), (n2, 3)."""
-    if red._B is not None:  # the dense reduction's B = N2⁻¹ N̄ᵀ at hand
-        return np.einsum("kab,kb->ka", red.M, lin.rhs2) - np.einsum("kap,p->ka", red._B, dx1)
     return np.einsum("kab,kb->ka", red.M, lin.rhs2 - lin.coupling.transpose_times(dx1))

@@ -63,10 +63,13 @@ def test_blockwise_reduction_equals_dense(rng, damping):
         dense = reduce_normals(lin, damping, method="dense")
         _close(blocks.S, dense.S, f"{name}: S")
         _close(blocks.k, dense.k, f"{name}: k")
-        _close(blocks.B, dense.B, f"{name}: B")
+        # B = N2_j⁻¹ N̄_jᵀ from the dense N̄, against the one formed from N̄'s blocks
+        n1, n2 = lin.N1.shape[0], lin.N2.shape[0]
+        B = dense.M @ np.transpose(lin.Nbar.reshape(n1, n2, 3), (1, 2, 0))
+        _close(lin.coupling.inverse_times_transpose(blocks.M), B, f"{name}: B")
         dx1 = np.linalg.solve(dense.S, dense.k)
-        # the former back-substitution, from the dense B: M rhs2 - B dx1
-        ref = np.einsum("kab,kb->ka", dense.M, lin.rhs2) - np.einsum("kap,p->ka", dense.B, dx1)
+        # the back-substitution from the dense B: M rhs2 - B dx1
+        ref = np.einsum("kab,kb->ka", dense.M, lin.rhs2) - np.einsum("kap,p->ka", B, dx1)
         _close(back_substitute(lin, blocks, dx1), ref, f"{name}: back-substitution")
 
 

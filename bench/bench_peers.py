@@ -131,6 +131,11 @@ def solve_kembla(net: Network, st: State, pp: PinholeProblem) -> dict:
             "common_cost": half_chi2(pp, k, s.R, s.X0, s.xyz), "converged": sol.converged}
 
 
+#: Ceres tuned: started as Gauss-Newton (initial trust region radius), stopped at this
+#: relative cost change (:func:`solve_ceres`, :func:`colmap_options`)
+TUNED = (1e12, 1e-12)
+
+
 # -- Ceres (pyceres) ---------------------------------------------------------------------
 def bal_rows(theta, t, k, X, uv, sigma, jacobians):
     """The whitened residual of one observation in BAL's parameterisation (Agarwal et
@@ -214,8 +219,7 @@ def solve_ceres(pp: PinholeProblem, tuned: bool = False) -> dict | None:
     options.max_num_iterations = 100
     options.function_tolerance = options.gradient_tolerance = options.parameter_tolerance = 1e-14
     if tuned:
-        options.initial_trust_region_radius = 1e12
-        options.function_tolerance = 1e-12
+        options.initial_trust_region_radius, options.function_tolerance = TUNED
     summary = pyceres.SolverSummary()
     t0 = time.perf_counter()
     pyceres.solve(options, problem, summary)
@@ -270,8 +274,7 @@ def colmap_options(pp: PinholeProblem, pycolmap, tuned: bool = False):
     so.max_num_iterations = 100
     so.function_tolerance = so.gradient_tolerance = so.parameter_tolerance = 1e-14
     if tuned:
-        so.initial_trust_region_radius = 1e12
-        so.function_tolerance = 1e-12
+        so.initial_trust_region_radius, so.function_tolerance = TUNED
     return options
 
 

@@ -12,7 +12,8 @@ SLOW_FILES = {
     "test_install.py", "test_snooping_speed.py",
 }
 SLOW_TESTS = {"test_the_rendered_study_example_runs", "test_independent_models_monte_carlo_matches_the_predicted_precision",
-              "test_relative_orientation_monte_carlo_matches_its_covariance", "test_a_rendered_study_with_a_scale_bar_and_held_control"}
+              "test_relative_orientation_monte_carlo_matches_its_covariance",
+              "test_polynomial_strips_monte_carlo_matches_the_predicted_precision", "test_a_rendered_study_with_a_scale_bar_and_held_control"}
 
 
 def pytest_collection_modifyitems(config, items):

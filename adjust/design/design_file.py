@@ -23,7 +23,8 @@ from . import objects, stations as st_gen
 from .catalogue import CATALOGUE, CatalogueCamera, digital_camera
 from .design_schema import CameraTable, DesignFile, RingTable
 from .intersect import SIGHT_LINE_CHUNK, points_inside
-from .targets import Targets, cube_array, grid_target_count, grid_targets, random_targets, spread_subset
+from .targets import (Targets, cube_array, grid_target_count, grid_targets, plan_grid_count, random_targets,
+                      spread_subset, terrain_grid_targets)
 
 
 @dataclass
@@ -83,8 +84,8 @@ def load_design(path) -> Design:
     doc = validate(DesignFile, load_toml(path), str(path))
     ctx = TomlFields(path)
     cameras = {c.camera.id: c for c in (design_camera(t) for t in doc.camera)}
-    mesh = objects.build(doc.object.as_dict(), f"{path}: [object]", path.parent)
-    obstructions = [objects.build(o.as_dict(), f"{path}: [[obstruction]] #{k + 1}", path.parent)
+    mesh = objects.build(doc.object.as_dict(), f"{path}: [object]", path.parent, doc.design.seed)
+    obstructions = [objects.build(o.as_dict(), f"{path}: [[obstruction]] #{k + 1}", path.parent, doc.design.seed)
                     for k, o in enumerate(doc.obstruction)]
     targets = design_targets(ctx, doc, mesh, cameras, len(mesh.faces) + sum(len(o.faces) for o in obstructions))
     stations = hand_made_stations(ctx, doc, cameras, targets.xyz)
@@ -131,10 +132,11 @@ def design_camera(t: CameraTable) -> CatalogueCamera:
 
 def design_targets(ctx: TomlFields, doc: DesignFile, mesh: trimesh.Trimesh, cameras: dict,
                    n_triangles: int = 0) -> Targets:
-    """The targets of ``[targets]``: a grid on the faces, Marshall's cube array, random
-    points on the surface, or a file of id, X, Y, Z, nx, ny, nz. Their number is known
-    (or estimated from the face areas) before they are made, and a design whose targets
-    x stations would not fit in memory is refused first (:func:`check_design_size`)."""
+    """The targets of ``[targets]``: a grid on the faces, a plan grid dropped onto a
+    terrain, Marshall's cube array, random points on the surface, or a file of id, X, Y,
+    Z, nx, ny, nz. Their number is known (or estimated from the face areas) before they
+    are made, and a design whose targets x stations would not fit in memory is refused
+    first (:func:`check_design_size`)."""
     tt = doc.targets
     if tt.layout == "file":
         f = (ctx.path.parent / tt.file).resolve()
@@ -153,6 +155,15 @@ def design_targets(ctx: TomlFields, doc: DesignFile, mesh: trimesh.Trimesh, came
         check_design_size(ctx, doc, mesh, cameras, grid_target_count(mesh, tt.spacing, margin, tt.facing, max_angle),
                           n_triangles, f"[targets] spacing = {tt.spacing!r} {doc.design.units}")
         xyz, nrm = grid_targets(mesh, tt.spacing, margin, tt.facing, max_angle)
+    elif tt.layout == "terrain_grid":
+        margin = tt.diameter if tt.margin is None else tt.margin
+        check_design_size(ctx, doc, mesh, cameras, plan_grid_count(mesh, tt.spacing, margin), n_triangles,
+                          f"[targets] spacing = {tt.spacing!r} {doc.design.units}")
+        xyz, nrm, too_small = terrain_grid_targets(mesh, tt.spacing, margin, tt.diameter)
+        if too_small:
+            ctx.fail("[targets] field 'diameter'", f"{too_small} targets are larger than the face they lie on "
+                                                   "(a disc must lie on one flat face): make the object's faces "
+                                                   f"larger (a terrain's resolution lower), got {tt.diameter!r}")
     elif tt.layout == "cube_array":
         xyz, nrm = cube_array(tt.size, tt.centre or [0.0, 0.0, 0.0], tt.with_centre is not False)
         check_design_size(ctx, doc, mesh, cameras, len(xyz), n_triangles, "[targets] layout = 'cube_array'")

@@ -30,6 +30,7 @@ SHAPES = {  # shape -> (required parameters, optional parameters)
     "cylinder": (("radius", "height"), ("centre",)),
     "plate": (("width", "height"), ("thickness", "centre")),
     "frame": ((), ("length", "depth", "height", "bays", "levels", "section", "centre")),
+    "terrain": (("size", "relief", "wavelength"), ("resolution", "centre")),
     "wall": (("start", "end", "height"), ("thickness",)),
     "pole": (("at", "height"), ("radius",)),
     "file": (("path",), ()),
@@ -39,6 +40,7 @@ LAYOUTS = {  # target layout -> (required parameters, optional parameters)
     "grid": (("spacing",), ("margin", "facing", "max_angle_deg")),
     "cube_array": (("size",), ("centre", "with_centre")),
     "random": (("count",), ()),
+    "terrain_grid": (("spacing",), ("margin",)),
     "file": (("file",), ()),
 }
 
@@ -145,7 +147,7 @@ class CameraTable(Table):
 class ObjectTable(Table):
     shape: choice(SHAPES) = Field(description="the primitive, or a mesh file")
     extents: vector(3, positive=True) = Field(None, description="box: sizes along X, Y, Z")
-    centre: Vector3 = Field(None, description="box, cylinder, plate, frame: centre ([0, 0, 0])")
+    centre: Vector3 = Field(None, description="box, cylinder, plate, frame, terrain: centre ([0, 0, 0])")
     radius: Positive = Field(None, description="cylinder, pole (pole: 0.1)")
     height: Positive = Field(None, description="cylinder, plate, frame, wall, pole")
     width: Positive = Field(None, description="plate: along X")
@@ -159,6 +161,10 @@ class ObjectTable(Table):
     end: PlanPoint = Field(None, description="wall: the other end")
     at: Vector3 = Field(None, description="pole: its foot")
     path: Text = Field(None, description="file: an OBJ, PLY or STL mesh")
+    size: vector(2, positive=True) = Field(None, description="terrain: [length along X, width along Y]")
+    relief: NonNegative = Field(None, description="terrain: peak-to-peak height range")
+    wavelength: Positive = Field(None, description="terrain: of the seeded sinusoids summed into its surface")
+    resolution: whole(1, most=2000) = Field(None, description="terrain: grid cells along the longer side (64)")
 
     @model_validator(mode="after")
     def _shape_parameters(self):
@@ -169,8 +175,9 @@ class ObjectTable(Table):
 class TargetsTable(Table):
     layout: choice(LAYOUTS) = Field("grid", description="how the targets are placed")
     diameter: Positive = Field(description="target diameter, object units")
-    spacing: Positive = Field(None, description="grid: spacing on every planar face")
-    margin: NonNegative = Field(None, description="grid: kept inside the face edges (default: the diameter)")
+    spacing: Positive = Field(None, description="grid: spacing on every planar face; terrain_grid: in plan (XY)")
+    margin: NonNegative = Field(None, description="grid: kept inside the face edges; terrain_grid: inside the "
+                                "object's plan extent (default: the diameter)")
     facing: Directions = Field(None, description="grid: only faces whose normal is near one of these")
     max_angle_deg: number(0, 180, hi_open=False) = Field(None, description="grid: how near (30)")
     size: Positive = Field(None, description="cube_array: side of Marshall's 21-target cube")
@@ -187,8 +194,9 @@ class TargetsTable(Table):
     @model_validator(mode="after")
     def _targets_apart(self):
         """A grid's neighbours are ``spacing`` apart, centre to centre (the margin keeps
-        them off the face edges only): closer than a diameter, the discs overlap."""
-        if self.layout == "grid" and self.spacing < self.diameter:
+        them off the face edges only; a terrain grid's are at least that far apart on the
+        surface): closer than a diameter, the discs overlap."""
+        if self.layout in ("grid", "terrain_grid") and self.spacing < self.diameter:
             raise field_problem(("spacing",), f"must be at least 'diameter' ({self.diameter!r}) or the "
                                               f"targets overlap, got {self.spacing!r}")
         return self

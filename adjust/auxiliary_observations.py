@@ -44,6 +44,23 @@ def _chol_whitening(cov: np.ndarray) -> np.ndarray:
     return np.linalg.inv(np.linalg.cholesky(cov))
 
 
+def control_whitening(cov: np.ndarray) -> np.ndarray:
+    """C⁻¹ of the control covariances, (k, 3, 3), where a component of infinite
+    variance is not observed (horizontal-only or vertical-only control): its row of the
+    whitening is zero, so it adds neither a residual nor a weight."""
+    if len(cov) == 0:
+        return cov.copy()
+    observed = np.isfinite(np.diagonal(cov, axis1=1, axis2=2))
+    both = observed[:, :, None] & observed[:, None, :]
+    finite = np.where(both, cov, 0.0) + np.einsum("ka,ab->kab", (~observed).astype(float), np.eye(3))
+    return _chol_whitening(finite) * observed[:, :, None]
+
+
+def observed_control_components(cov: np.ndarray) -> int:
+    """How many control coordinates are observed (finite variance)."""
+    return int(np.isfinite(np.diagonal(cov, axis1=1, axis2=2)).sum()) if len(cov) else 0
+
+
 def _so3_left_jacobian_inverse(psi: np.ndarray) -> np.ndarray:
     """J_l⁻¹(ψ): dψ = J_l⁻¹(ψ) δθ when R = exp([ψ]×) R_obs is updated by exp([δθ]×)."""
     a = np.linalg.norm(psi, axis=-1)[:, None, None]
@@ -59,7 +76,7 @@ def control_blocks(net: Network, st: State, ix: UnknownIndex):
     pts = net.control_point
     slots = ix.point_slot[pts]
     sel = slots >= 0
-    Ci = _chol_whitening(net.control_cov[sel])
+    Ci = control_whitening(net.control_cov[sel])
     d = st.xyz[pts[sel]] - net.control_xyz[sel]
     J = Ci * (~ix.point_fixed[pts[sel]])[:, None, :]
     return slots[sel], np.einsum("kab,kb->ka", Ci, d), J
@@ -72,7 +89,7 @@ def auxiliary_groups(net: Network, st: State, ix: UnknownIndex) -> list[Group]:
     pts = net.control_point
     sel = ix.point_slot[pts] < 0
     if sel.any():
-        Ci = _chol_whitening(net.control_cov[sel])
+        Ci = control_whitening(net.control_cov[sel])
         d = st.xyz[pts[sel]] - net.control_xyz[sel]
         groups.append(Group("control", np.einsum("kab,kb->ka", Ci, d), Ci, ix.point_x1[pts[sel]], Ci))
     # projection centres

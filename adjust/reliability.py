@@ -115,7 +115,8 @@ def whitened_tests(R: np.ndarray, Lt: np.ndarray, e: np.ndarray):
     LtT = np.swapaxes(Lt, 1, 2)
     RLt = R @ Lt
     pqp = np.einsum("kaa->ka", LtT @ RLt)
-    f = np.einsum("kaa->ka", np.linalg.inv(Lt) @ RLt)
+    square = np.all(np.abs(np.linalg.det(Lt)) > 0) if len(Lt) else True
+    f = np.einsum("kaa->ka", (np.linalg.inv(Lt) if square else np.linalg.pinv(Lt)) @ RLt)   # pinv: unobserved control components
     testable = (f >= TESTABLE_REDUNDANCY) & (pqp > 0)
     w = np.einsum("kab,kb->ka", LtT, e) / np.sqrt(np.where(testable, pqp, 1.0))
     w[~testable] = np.nan
@@ -131,7 +132,8 @@ def control_reliability(sol, cf, delta0: float, estimated_sigma0: bool) -> Contr
     if not len(pts):
         return None
     Qx = cf.point_blocks()[pts]
-    Lt = np.linalg.inv(np.linalg.cholesky(net.control_cov))            # e = Lt v
+    from .auxiliary_observations import control_whitening
+    Lt = control_whitening(net.control_cov)                             # e = Lt v
     free = ~net.fixed_coordinates[pts]
     J = Lt * free[:, None, :]
     R = np.eye(3) - J @ Qx @ np.swapaxes(J, 1, 2)

@@ -110,4 +110,23 @@ def _combined(plan: BlockSolution, height: BlockSolution, iterations: int) -> Bl
     Q[k, :2, :2] = plan.cofactor[:, :2, :2]
     return BlockSolution(height.point_ids, xyz, Q, height.thetas, height.sigma0, height.redundancy, iterations,
                          height.residuals, height.control_residuals,
-                         sigma0_axes=np.array([plan.sigma0, plan.sigma0, height.sigma0]))
+                         sigma0_axes=np.array([plan.sigma0, plan.sigma0, height.sigma0]),
+                         joint_cofactor=_CombinedJoint(plan, height, k))
+
+
+class _CombinedJoint:
+    """Joint cofactors of ground points: X, Y from the planimetric step, Z from the
+    height step, no correlation between the two (PAT-M43's own precision)."""
+
+    def __init__(self, plan: BlockSolution, height: BlockSolution, plan_index: np.ndarray):
+        self.plan, self.height = plan, height
+        self.plan_of = {int(h): p for p, h in enumerate(plan_index)}
+
+    def __call__(self, k: np.ndarray) -> np.ndarray:
+        Q = np.zeros((3 * len(k), 3 * len(k)))
+        z = 3 * np.arange(len(k)) + 2
+        Q[np.ix_(z, z)] = self.height.joint_cofactor(k)[np.ix_(z, z)]
+        kp = np.array([self.plan_of[int(i)] for i in k], int)   # ground points only: the centres are not in it
+        xy = (3 * np.arange(len(k))[:, None] + np.arange(2)).ravel()
+        Q[np.ix_(xy, xy)] = self.plan.joint_cofactor(kp)[np.ix_(xy, xy)]
+        return Q

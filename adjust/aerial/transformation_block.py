@@ -52,6 +52,13 @@ class BlockSolution:
     residuals: list = field(default_factory=list)   # per set (n_g, 3), ground units
     control_residuals: np.ndarray | None = None
     sigma0_axes: np.ndarray | None = None   # (3,) where X, Y and Z come from separate adjustments
+    joint_cofactor: object = None            # callable: point indices -> their (3k, 3k) joint Q
+
+    def joint_covariance(self, indices) -> np.ndarray:
+        """σ0² Q of the given points jointly, (3k, 3k), coordinates in point order."""
+        s = np.full(3, self.sigma0) if self.sigma0_axes is None else self.sigma0_axes
+        scale = np.tile(s, len(indices))
+        return self.joint_cofactor(np.asarray(indices, int)) * np.outer(scale, scale)
 
     @property
     def covariance(self) -> np.ndarray:
@@ -315,8 +322,27 @@ def _solution(ids, sets, idx, transforms, thetas, X, P, control, ctrl_idx, offse
     vpv += float(np.einsum("na,nab,nb->", np.where(np.isfinite(vc), vc, 0.0), control.weights(), np.where(np.isfinite(vc), vc, 0.0)))
     r = _redundancy(P, control, nm.held, offsets)
     sigma0 = float(np.sqrt(vpv / r)) if r > 0 else float("nan")
-    Q = np.zeros((len(ids), 3, 3))
+    Q, joint = np.zeros((len(ids), 3, 3)), None
     if covariance:
         _, _, factor, C, Minv = _reduced_solve(nm)
         Q = point_cofactors(nm, factor, C, Minv)
-    return BlockSolution(ids, X, Q, thetas, sigma0, r, iterations, residuals, vc)
+        joint = _JointCofactor(nm, factor, C)
+    return BlockSolution(ids, X, Q, thetas, sigma0, r, iterations, residuals, vc, joint_cofactor=joint)
+
+
+class _JointCofactor:
+    """The joint cofactors of chosen points, N_pp⁻¹ + C Q_θθ Cᵀ on their rows."""
+
+    def __init__(self, nm: _Normals, factor: _ScaledFactor, C):
+        self.nm, self.factor, self.C = nm, factor, C
+
+    def __call__(self, k: np.ndarray) -> np.ndarray:
+        rows = (3 * k[:, None] + np.arange(3)).ravel()
+        Ck = self.C[rows].toarray()
+        Q = Ck @ self.factor.solve(Ck.T)
+        inv = np.linalg.inv(self.nm.N_pp[k])
+        for a in range(3):
+            for b in range(3):
+                Q[a::3, b::3][np.arange(len(k)), np.arange(len(k))] += inv[:, a, b]
+        keep = (~self.nm.held[k]).ravel().astype(float)
+        return Q * keep[:, None] * keep[None, :]

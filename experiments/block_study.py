@@ -1,0 +1,196 @@
+"""``kembla study BLOCK.toml --out DIR`` for an aerial block study (docs/aerial.md).
+
+The block is simulated (``experiments.block_twin``), photographed once, and adjusted by
+every method (``experiments.triangulation``) under every control configuration. For
+each it reports the check points' RMSE X / Y / Z (or, with all control used, the RMS
+residuals at the control, as Faig's table does) beside the published figures, and the
+predicted precision against the achieved accuracy over every point not used as
+control, with one verdict per method and configuration.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from kembla.adjust.aerial.transformation_block import Control
+from kembla.adjust.network import CameraSetup, Network
+
+from .block_schema import BlockFile, load_block_file
+from .block_twin import BlockSpec, BlockTwin, build_twin, observe, refined
+from .triangulation import LABELS, MethodResult, run_methods
+
+
+def block_spec(f: BlockFile) -> BlockSpec:
+    b, c, k = f.block, f.camera, f.control
+    return BlockSpec(name=b.name, seed=b.seed, models_per_strip=tuple(b.models_per_strip), photo_scale=b.photo_scale,
+                     overlap=b.overlap, sidelap=b.sidelap, ground_height_m=b.ground_height_m, relief_m=b.relief_m,
+                     relief_wavelength_m=b.relief_wavelength_m, position_sigma_m=b.position_sigma_m,
+                     tilt_sigma_deg=b.tilt_sigma_deg, kappa_sigma_deg=b.kappa_sigma_deg,
+                     alternate_direction=b.alternate_direction, c_mm=c.c_mm, format_mm=c.format_mm,
+                     sigma_um=c.sigma_um, systematic=dict(c.systematic), horizontal=k.horizontal, vertical=k.vertical,
+                     sigma_horizontal_m=k.sigma_horizontal_m, sigma_vertical_m=k.sigma_vertical_m,
+                     earth_curvature=b.earth_curvature, refraction=b.refraction)
+
+
+def twin_network(twin: BlockTwin, measured_mm: np.ndarray) -> Network:
+    """The photographs as a network of the calibrated camera (pixel coordinates)."""
+    cam = twin.camera
+    u, v = cam.image_to_pixel(measured_mm[:, 0], measured_mm[:, 1])
+    sigma_px = twin.spec.sigma_um / 1000.0 / cam.pixel_pitch_mm[0]
+    return Network([CameraSetup(cam)], list(twin.image_ids), np.zeros(len(twin.image_ids), int),
+                   list(twin.point_ids), twin.pairs_image, twin.pairs_point, np.column_stack([u, v]),
+                   np.full(len(u), sigma_px))
+
+
+def twin_strips(twin: BlockTwin) -> dict:
+    """Strip id -> image indices in flight order (the order the twin took them)."""
+    out: dict = {}
+    for j, s in enumerate(twin.strips):
+        out.setdefault(s, []).append(j)
+    return out
+
+
+@dataclass
+class Configuration:
+    name: str
+    control: Control
+    check_horizontal: list
+    check_vertical: list
+
+
+def configuration(twin: BlockTwin, table, rng: np.random.Generator) -> Configuration:
+    """The control a configuration uses (given coordinates: the truth with errors drawn
+    at the control's sigmas) and the check points it leaves (Faig §6.6: horizontal
+    control at the corners or everywhere; vertical control everywhere or in cross-chains
+    of ``bands`` lines across the strips, the block's ends included)."""
+    spec, where = twin.spec, {str(p): k for k, p in enumerate(twin.point_ids)}
+    h_used = list(twin.horizontal_ids) if table.horizontal == "all" else list(twin.horizontal_ids[:4])
+    if table.vertical == "all":
+        v_used = list(twin.vertical_ids)
+    else:
+        x = twin.xyz_map[[where[p] for p in twin.vertical_ids], 0]
+        lines = np.linspace(twin.X0_map[:, 0].min(), twin.X0_map[:, 0].max(), table.bands)
+        near = np.abs(x[:, None] - lines[None]).min(axis=1) <= table.band_width * spec.base_m
+        v_used = list(np.asarray(twin.vertical_ids, object)[near])
+    ids = h_used + v_used
+    sigma = np.full((len(ids), 3), np.inf)
+    sigma[:len(h_used), :2] = spec.sigma_horizontal_m
+    sigma[len(h_used):, 2] = spec.sigma_vertical_m
+    truth = twin.xyz_map[[where[p] for p in ids]]
+    given = truth + np.where(np.isfinite(sigma), sigma, 0.0) * rng.normal(size=truth.shape)
+    return Configuration(table.name, Control(np.array(ids, object), given, sigma),
+                         [p for p in twin.horizontal_ids if p not in set(h_used)],
+                         [p for p in twin.vertical_ids if p not in set(v_used)])
+
+
+def _rmse(e: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(e ** 2))) if len(e) else float("nan")
+
+
+def table_figures(res: MethodResult, twin: BlockTwin, conf: Configuration) -> dict:
+    """Faig's figures: RMSE X, Y over the horizontal check points and Z over the
+    vertical ones; with no check points, the RMS residuals at the control (adjusted
+    minus given). Beside them the RMS predicted sigma at the same points."""
+    where = {str(p): k for k, p in enumerate(twin.point_ids)}
+    truth = {"h": conf.check_horizontal, "v": conf.check_vertical}
+    if truth["h"] or truth["v"]:
+        kind = "check"
+        ph, pv = res.has(conf.check_horizontal), res.has(conf.check_vertical)
+        eh = res.xyz[res.index(ph), :2] - twin.xyz_map[[where[p] for p in ph], :2]
+        ev = res.xyz[res.index(pv), 2] - twin.xyz_map[[where[p] for p in pv], 2]
+    else:
+        kind = "control"
+        c = conf.control
+        present = np.isin(c.point_ids.astype(str), res.has(list(map(str, c.point_ids))))
+        h, v = np.isfinite(c.sigma[:, 0]) & present, np.isfinite(c.sigma[:, 2]) & present
+        ph, pv = list(c.point_ids[h]), list(c.point_ids[v])
+        eh = res.xyz[res.index(ph), :2] - c.xyz[h, :2]
+        ev = res.xyz[res.index(pv), 2] - c.xyz[v, 2]
+    sh = np.sqrt(np.einsum("kii->ki", res.covariance[res.index(ph)])[:, :2]) if ph else np.zeros((0, 2))
+    sv = np.sqrt(res.covariance[res.index(pv), 2, 2]) if pv else np.zeros(0)
+    return {"points": kind, "n_horizontal": len(ph), "n_vertical": len(pv),
+            "rmse_m": [_rmse(eh[:, 0]), _rmse(eh[:, 1]), _rmse(ev)],
+            "sigma_m": [_rmse(sh[:, 0]), _rmse(sh[:, 1]), _rmse(sv)]}
+
+
+def predicted_against_achieved(res: MethodResult, twin: BlockTwin, conf: Configuration) -> dict:
+    """Every ground point not used as control: its error against the method's own
+    covariance (``truth_comparison.compare_points``, joint intervals), and the verdict."""
+    from .truth_comparison import compare_points
+    used = set(map(str, conf.control.point_ids))
+    ids = res.has([str(p) for p in twin.point_ids if str(p) not in used])
+    where = {str(p): k for k, p in enumerate(twin.point_ids)}
+    k = res.index(ids)
+    pc = compare_points(res.xyz[k], res.covariance[k], twin.xyz_map[[where[p] for p in ids]], False, 1000.0,
+                        joint_cov=res.joint(k), redundancy=res.redundancy)
+    s = pc.summary
+    failed = []
+    lo, hi = s["mean_nees_interval"]
+    if not lo <= s["mean_nees"] <= hi:
+        failed.append(f"mean NEES {s['mean_nees']:.2f} outside [{lo:.2f}, {hi:.2f}]")
+    lo, hi = s["coverage_interval"]
+    if not lo <= s["coverage_95"] <= hi:
+        failed.append(f"coverage {100 * s['coverage_95']:.1f} % outside [{100 * lo:.1f}, {100 * hi:.1f}] %")
+    verdict = "consistent" if not failed else "inconsistent: " + "; ".join(failed)
+    keep = ("n_points_compared", "rmse_mm", "mean_sigma_mm", "rmse_over_sigma", "mean_nees", "mean_nees_interval",
+            "coverage_95", "coverage_interval")
+    return {**{key: s[key] for key in keep}, "verdict": verdict}
+
+
+def refinement_size(twin: BlockTwin, measured: np.ndarray) -> dict:
+    """How far the refinement moves the image points (µm): RMS and largest."""
+    d = np.linalg.norm(refined(twin, measured, True, True) - measured, axis=1) * 1000.0
+    return {"rms_um": float(np.sqrt(np.mean(d ** 2))), "max_um": float(d.max())}
+
+
+def run_configuration(twin, net, strips, table, f: BlockFile, k: int) -> dict:
+    conf = configuration(twin, table, np.random.default_rng([twin.spec.seed, 2, k]))
+    m = f.methods
+    results = run_methods(net, strips, conf.control, m.use, tuple(m.self_calibration),
+                          (m.planimetric_degree, m.height_degree))
+    out = {}
+    for name, res in results.items():   # the methods: a handful
+        out[name] = {"label": LABELS[name], **table_figures(res, twin, conf),
+                     "achieved": predicted_against_achieved(res, twin, conf),
+                     "sigma0": res.sigma0, "redundancy": res.redundancy, "seconds": res.seconds, "notes": res.notes}
+    return {"name": conf.name, "control": {"horizontal": int(np.isfinite(conf.control.sigma[:, 0]).sum()),
+                                           "vertical": int(np.isfinite(conf.control.sigma[:, 2]).sum())},
+            "check": {"horizontal": len(conf.check_horizontal), "vertical": len(conf.check_vertical)},
+            "methods": out}
+
+
+def run_block_study(path, out, say=print, result=None) -> dict:
+    """The block study (module doc); writes ``DIR/summary.json`` and ``DIR/report.html``."""
+    from pathlib import Path
+
+    from kembla.adjust.tables import atomic_write_json, atomic_write_text
+    from .block_report import report_html, summary_lines
+    result = result or say
+    t0 = time.perf_counter()
+    f = load_block_file(path)
+    spec = block_spec(f)
+    twin = build_twin(spec)
+    measured = observe(twin, np.random.default_rng([spec.seed, 1]))
+    say(f"kembla study: {Path(path).name}: {len(twin.image_ids)} photographs in {len(spec.models_per_strip)} strips, "
+        f"{len(twin.point_ids)} points, {len(measured)} image points")
+    obs = refined(twin, measured, spec.earth_curvature, spec.refraction) if f.methods.refine else measured
+    net, strips = twin_network(twin, obs), twin_strips(twin)
+    configs = []
+    for k, table in enumerate(f.configuration):   # the configurations: a handful
+        say(f"  {table.name}")
+        configs.append(run_configuration(twin, net, strips, table, f, k))
+    summary = {"name": spec.name, "photographs": len(twin.image_ids), "points": len(twin.point_ids),
+               "image_points": int(len(measured)), "flying_height_m": spec.flying_height_m,
+               "base_m": spec.base_m, "strip_spacing_m": spec.strip_spacing_m, "sigma_um": spec.sigma_um,
+               "refinement": refinement_size(twin, measured) | {"applied": f.methods.refine},
+               "configurations": configs, "published": [r.model_dump() for r in f.published],
+               "source": f.source, "timing_s": {"total": time.perf_counter() - t0}}
+    out = Path(out)
+    atomic_write_json(out / "summary.json", summary)
+    atomic_write_text(out / "report.html", report_html(summary))
+    for line in summary_lines(summary):
+        result(line)
+    return summary

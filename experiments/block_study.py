@@ -20,7 +20,7 @@ from kembla.adjust.network import CameraSetup, Network
 
 from .block_schema import BlockFile, load_block_file
 from .block_twin import BlockSpec, BlockTwin, build_twin, observe, refined
-from .triangulation import LABELS, MethodResult, run_methods
+from .triangulation import LABELS, MethodResult, compare_with_truth, run_methods
 
 
 def block_spec(f: BlockFile) -> BlockSpec:
@@ -117,27 +117,8 @@ def table_figures(res: MethodResult, twin: BlockTwin, conf: Configuration) -> di
 
 
 def predicted_against_achieved(res: MethodResult, twin: BlockTwin, conf: Configuration) -> dict:
-    """Every ground point not used as control: its error against the method's own
-    covariance (``truth_comparison.compare_points``, joint intervals), and the verdict."""
-    from .truth_comparison import compare_points
-    used = set(map(str, conf.control.point_ids))
-    ids = res.has([str(p) for p in twin.point_ids if str(p) not in used])
-    where = {str(p): k for k, p in enumerate(twin.point_ids)}
-    k = res.index(ids)
-    pc = compare_points(res.xyz[k], res.covariance[k], twin.xyz_map[[where[p] for p in ids]], False, 1000.0,
-                        joint_cov=res.joint(k), redundancy=res.redundancy)
-    s = pc.summary
-    failed = []
-    lo, hi = s["mean_nees_interval"]
-    if not lo <= s["mean_nees"] <= hi:
-        failed.append(f"mean NEES {s['mean_nees']:.2f} outside [{lo:.2f}, {hi:.2f}]")
-    lo, hi = s["coverage_interval"]
-    if not lo <= s["coverage_95"] <= hi:
-        failed.append(f"coverage {100 * s['coverage_95']:.1f} % outside [{100 * lo:.1f}, {100 * hi:.1f}] %")
-    verdict = "consistent" if not failed else "inconsistent: " + "; ".join(failed)
-    keep = ("n_points_compared", "rmse_mm", "mean_sigma_mm", "rmse_over_sigma", "mean_nees", "mean_nees_interval",
-            "coverage_95", "coverage_interval")
-    return {**{key: s[key] for key in keep}, "verdict": verdict}
+    """Every ground point not used as control against the method's own covariance."""
+    return compare_with_truth(res, twin.point_ids, twin.xyz_map, conf.control.point_ids, 1000.0)
 
 
 def refinement_size(twin: BlockTwin, measured: np.ndarray) -> dict:

@@ -90,6 +90,9 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
                + "/".join(f"{s['mean_sigma_mm'][a]:.4f}" for a in "xyz") + f" mm; mean NEES {s['mean_nees']:.2f} "
                f"[{s['mean_nees_interval'][0]:.2f}, {s['mean_nees_interval'][1]:.2f}], "
                f"coverage {100 * s['coverage_95']:.1f} %")
+        if opts["aerial_methods"]:
+            from .triangulation import study_methods
+            s["aerial_methods"] = study_methods(ctx, res, opts["aerial_methods"], result)
         variants = {}
         if opts["compare_eccentricity_correction"]:
             flipped = replace(ctx.measure, correct_eccentricity=not ctx.measure.correct_eccentricity)

@@ -23,7 +23,7 @@ from kembla.adjust.units import mm_per_unit
 STUDY_FIELDS = {"initial_camera": "nominal", "approximation_sigma": None, "station_sigma": None,
                 "attitude_sigma_deg": 0.5, "space": "image",
                 "compare_eccentricity_correction": False, "draws": 0, "redraw_render": True, "reject_blunders": False,
-                "alpha": 0.001, "inject_blunders": 0, "blunder_px": [0.5, 2.0]}
+                "alpha": 0.001, "inject_blunders": 0, "blunder_px": [0.5, 2.0], "aerial_methods": []}
 
 
 @dataclass

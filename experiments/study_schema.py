@@ -7,10 +7,12 @@ from __future__ import annotations
 
 from pydantic import Field, field_validator
 
-from kembla.adjust.schema import Bool, Count, NonNegative, Table, choice, number, problem, validate, value_type
+from kembla.adjust.schema import (Bool, Count, NonNegative, Table, choice, names_from, number, problem, validate,
+                                  value_type)
 from kembla.measure.measure_schema import MeasureOptionsTables
 
 from .study_file import STUDY_FIELDS
+from .triangulation import METHODS as AERIAL_METHODS
 
 
 def _blunder_sizes(v):
@@ -49,6 +51,9 @@ class StudyTable(Table):
         STUDY_FIELDS["inject_blunders"], description="displace this many measured observations (seeded)")
     blunder_px: value_type(list, _blunder_sizes, "[smallest, largest] in px") = Field(
         STUDY_FIELDS["blunder_px"], description="by this much, in a random direction")
+    aerial_methods: names_from(AERIAL_METHODS, "method") = Field(
+        STUDY_FIELDS["aerial_methods"], description="also adjust the measured photographs by these aerial "
+        "triangulation methods, each against the truth (docs/aerial.md)")
 
     @field_validator("draws")
     @classmethod

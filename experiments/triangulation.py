@@ -113,3 +113,86 @@ def run_methods(net: Network, strips: dict, control: Control, methods=METHODS, f
         out[m] = run_block_method(m, models, control, degrees)
         out[m].seconds += formation
     return out
+
+
+def strips_from_labels(image_ids) -> dict:
+    """Strip id -> image indices in flight order, from labels "<strip>.<number>" (the
+    labels a design's ``[aerial]`` block gives its stations)."""
+    from kembla.adjust.errors import InputError
+    out: dict = {}
+    for j, label in enumerate(image_ids):
+        strip, _, number = str(label).rpartition(".")
+        if not strip or not number.isdigit():
+            raise InputError(f"image '{label}': the aerial methods need images named '<strip>.<number>' "
+                             "(as [aerial] names its stations)")
+        out.setdefault(strip, []).append((int(number), j))
+    return {s: [j for _, j in sorted(v)] for s, v in out.items()}
+
+
+def network_control(net: Network) -> Control:
+    """The network's weighted control as the block methods take it (held coordinates:
+    a small sigma, a millionth of the network's extent)."""
+    ids = np.array([net.point_ids[k] for k in net.control_point], object)
+    sigma = np.sqrt(np.einsum("kaa->ka", net.control_cov)) if len(ids) else np.zeros((0, 3))
+    return Control(ids, np.asarray(net.control_xyz, float), sigma)
+
+
+def compare_with_truth(res: MethodResult, point_ids, truth_xyz: np.ndarray, leave_out, mm: float) -> dict:
+    """Every point of ``point_ids`` the method adjusted, but those in ``leave_out``
+    (control): its error against the method's own covariance
+    (``truth_comparison.compare_points`` with the joint intervals) and the verdict: the
+    mean NEES and the coverage inside their 95 % intervals."""
+    from .truth_comparison import compare_points
+    where = {str(p): k for k, p in enumerate(point_ids)}
+    skip = set(map(str, leave_out))
+    ids = res.has([str(p) for p in point_ids if str(p) not in skip])
+    k = res.index(ids)
+    s = compare_points(res.xyz[k], res.covariance[k], np.asarray(truth_xyz)[[where[p] for p in ids]], False, mm,
+                       joint_cov=res.joint(k), redundancy=res.redundancy).summary
+    failed = []
+    lo, hi = s["mean_nees_interval"]
+    if not lo <= s["mean_nees"] <= hi:
+        failed.append(f"mean NEES {s['mean_nees']:.2f} outside [{lo:.2f}, {hi:.2f}]")
+    lo, hi = s["coverage_interval"]
+    if not lo <= s["coverage_95"] <= hi:
+        failed.append(f"coverage {100 * s['coverage_95']:.1f} % outside [{100 * lo:.1f}, {100 * hi:.1f}] %")
+    keep = ("n_points_compared", "rmse_mm", "mean_sigma_mm", "rmse_over_sigma", "mean_nees", "mean_nees_interval",
+            "coverage_95", "coverage_interval")
+    return {**{key: s[key] for key in keep},
+            "verdict": "consistent" if not failed else "inconsistent: " + "; ".join(failed)}
+
+
+def study_methods(ctx, res, methods, say=lambda line: None) -> dict:
+    """The aerial methods on a rendered study's measured photographs: the network the
+    study adjusted (its measured observations and control), the strips from the station
+    labels, and the true camera as the calibrated one (what a calibration certificate
+    would give; ``bundle_self_calibration`` frees the study's parameters); each method
+    against the truth."""
+    from dataclasses import replace
+    net = res.adjustment.result.solution.net
+    true = ctx.image_camera[net.image_ids[0]]
+    if len(net.cameras) != 1 or any(ctx.image_camera[i] != true for i in net.image_ids):
+        from kembla.adjust.errors import InputError
+        raise InputError(f"{ctx.path}: the aerial methods take one camera for all photographs")
+    net = replace(net, cameras=[CameraSetup(true)])
+    control = network_control(net)
+    held = np.flatnonzero(net.fixed_coordinates.any(axis=1))
+    if len(held):
+        raise_held(net, held)
+    results = run_methods(net, strips_from_labels(net.image_ids), control, methods,
+                          tuple(ctx.free_io.get(true.id, ())))
+    truth_ids = list(ctx.point_ids)
+    out = {}
+    for name, r in results.items():
+        out[name] = {"label": LABELS[name], "sigma0": r.sigma0, "seconds": r.seconds,
+                     **compare_with_truth(r, truth_ids, ctx.truth_xyz, control.point_ids, ctx.mm)}
+        say(f"  {LABELS[name]}: RMSE x/y/z = " + "/".join(f"{out[name]['rmse_mm'][a]:.2f}" for a in "xyz")
+            + " mm against sigma " + "/".join(f"{out[name]['mean_sigma_mm'][a]:.2f}" for a in "xyz")
+            + f" mm; {out[name]['verdict']}")
+    return out
+
+
+def raise_held(net, held) -> None:
+    from kembla.adjust.errors import InputError
+    raise InputError(f"point {net.point_ids[held[0]]} has held coordinates: the aerial methods take weighted "
+                     "control only ([control] fixed = false)")

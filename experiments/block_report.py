@@ -23,7 +23,9 @@ def configuration_rows(summary: dict, conf: dict) -> list[dict]:
     rows = []
     for name, r in conf["methods"].items():
         pub = _published(summary, conf["name"], name)
+        over = r.get("over_draws")
         rows.append({"method": r["label"], "points": r["points"], "rmse": _m(r["rmse_m"]), "sigma": _m(r["sigma_m"]),
+                     "over_draws": f"{_m(over['rmse_m'])} (±{_m(over['rmse_sd_m'])}, {over['draws']} draws)" if over else "",
                      "published": f"{_m(pub['rmse_m'])} ({pub['program']})" if pub else "",
                      "nees": f"{r['achieved']['mean_nees']:.2f}", "coverage": f"{100 * r['achieved']['coverage_95']:.1f}",
                      "verdict": r["achieved"]["verdict"]})
@@ -41,6 +43,8 @@ def summary_lines(summary: dict) -> list[str]:
         for row in configuration_rows(summary, conf):
             pub = f" {{{row['published']}}}" if row["published"] else ""
             lines.append(f"    {row['method']:<52} {row['rmse']} [{row['sigma']}]{pub}  {row['verdict']}")
+            if row["over_draws"]:
+                lines.append(f"    {'':<52} over draws: {row['over_draws']}")
     return lines
 
 
@@ -56,13 +60,13 @@ def report_html(summary: dict) -> str:
              f"{summary['refinement']['rms_um']:.1f} µm RMS, {summary['refinement']['max_um']:.1f} µm largest.</p>"]
     if summary.get("source"):
         parts.append(f"<p>Published figures: {e(summary['source'])}</p>")
-    head = ("method", "points", "RMSE X / Y / Z [m]", "predicted σ [m]", "published [m]", "mean NEES",
-            "coverage [%]", "verdict")
+    head = ("method", "points", "RMSE X / Y / Z [m]", "over draws [m]", "predicted σ [m]", "published [m]",
+            "mean NEES", "coverage [%]", "verdict")
     for conf in summary["configurations"]:
         parts.append(f"<h2>{e(conf['name'])}</h2><table><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>")
         for row in configuration_rows(summary, conf):
-            cells = (row["method"], row["points"], row["rmse"], row["sigma"], row["published"], row["nees"],
-                     row["coverage"], row["verdict"])
+            cells = (row["method"], row["points"], row["rmse"], row["over_draws"], row["sigma"], row["published"],
+                     row["nees"], row["coverage"], row["verdict"])
             parts.append("<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in cells) + "</tr>")
         parts.append("</table>")
     parts.append("</body></html>")

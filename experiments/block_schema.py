@@ -56,6 +56,8 @@ class BlockTable(Table):
     alternate_direction: Bool = Field(True, description="every other strip flown the other way")
     earth_curvature: Bool = Field(True, description="the photographs are of a curved earth (map frame with heights)")
     refraction: Bool = Field(True, description="the rays are bent by the standard atmosphere")
+    draws: Count = Field(0, description="further photographings of the block (image noise and control errors "
+                         "drawn anew), for the RMSE over draws; --draws overrides")
 
 
 class CameraTable(Table):

@@ -143,7 +143,29 @@ def run_configuration(twin, net, strips, table, f: BlockFile, k: int) -> dict:
             "methods": out}
 
 
-def run_block_study(path, out, say=print, result=None) -> dict:
+def draw_figures(twin, f: BlockFile, draws: int, say) -> dict:
+    """The check-point RMSE of every method under every configuration over ``draws``
+    further photographings (their own image noise and control errors): configuration
+    -> method -> {rmse_m: the RMS over the draws, rmse_sd_m: the draws' spread}."""
+    spec, m = twin.spec, f.methods
+    per: dict = {}
+    for d in range(1, draws + 1):   # the draws: each a whole block adjustment per method
+        measured = observe(twin, np.random.default_rng([spec.seed, 1, d]))
+        obs = refined(twin, measured, spec.earth_curvature, spec.refraction) if m.refine else measured
+        net, strips = twin_network(twin, obs), twin_strips(twin)
+        for k, table in enumerate(f.configuration):
+            conf = configuration(twin, table, np.random.default_rng([spec.seed, 2, k, d]))
+            results = run_methods(net, strips, conf.control, m.use, tuple(m.self_calibration),
+                                  (m.planimetric_degree, m.height_degree))
+            for name, res in results.items():
+                per.setdefault(table.name, {}).setdefault(name, []).append(table_figures(res, twin, conf)["rmse_m"])
+        say(f"  draw {d} of {draws}")
+    return {c: {name: {"draws": len(v), "rmse_m": np.sqrt(np.mean(np.square(v), axis=0)).tolist(),
+                       "rmse_sd_m": np.std(v, axis=0, ddof=1).tolist() if len(v) > 1 else [0.0] * 3}
+                for name, v in methods.items()} for c, methods in per.items()}
+
+
+def run_block_study(path, out, say=print, result=None, draws: int | None = None) -> dict:
     """The block study (module doc); writes ``DIR/summary.json`` and ``DIR/report.html``."""
     from pathlib import Path
 
@@ -163,6 +185,12 @@ def run_block_study(path, out, say=print, result=None) -> dict:
     for k, table in enumerate(f.configuration):   # the configurations: a handful
         say(f"  {table.name}")
         configs.append(run_configuration(twin, net, strips, table, f, k))
+    draws = f.block.draws if draws is None else draws
+    if draws:
+        over = draw_figures(twin, f, draws, say)
+        for conf in configs:
+            for name, r in conf["methods"].items():
+                r["over_draws"] = over[conf["name"]][name]
     summary = {"name": spec.name, "photographs": len(twin.image_ids), "points": len(twin.point_ids),
                "image_points": int(len(measured)), "flying_height_m": spec.flying_height_m,
                "base_m": spec.base_m, "strip_spacing_m": spec.strip_spacing_m, "sigma_um": spec.sigma_um,

@@ -1,0 +1,108 @@
+"""The aerial block study: every method on the same simulated photographs, from the
+study file to the verdicts, and the file's refusals."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kembla.experiments.block_schema import load_block_file
+from kembla.experiments.block_study import block_spec, configuration, twin_network, twin_strips
+from kembla.experiments.block_twin import build_twin, observe
+from kembla.experiments.triangulation import METHODS, run_methods
+
+SMALL = """
+[block]
+name = "small"
+seed = 3
+models_per_strip = [4, 4, 4]
+photo_scale = 10000
+ground_height_m = 300
+relief_m = 80
+{block}
+
+[camera]
+sigma_um = {sigma}
+
+[control]
+horizontal = 6
+vertical = 30
+sigma_horizontal_m = {control}
+sigma_vertical_m = {control}
+
+[[configuration]]
+name = "all control"
+horizontal = "all"
+vertical = "all"
+
+[[configuration]]
+name = "corners, 3 bands"
+horizontal = "corners"
+vertical = "bands"
+bands = 3
+"""
+
+
+def write(tmp_path, text, name="b.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def kembla(*args):
+    return subprocess.run([sys.executable, "-m", "kembla.experiments.cli", *map(str, args)], capture_output=True,
+                          text=True)
+
+
+def test_every_method_recovers_noiseless_photographs_of_a_flat_earth(tmp_path):
+    """No noise (1e-6 µm), no refraction, no earth curvature, control to 1 µm: every
+    method's check points land on the truth to well below a millimetre at 1:10,000."""
+    f = load_block_file(write(tmp_path, SMALL.format(sigma=1e-6, control=1e-6,
+                                                      block="earth_curvature = false\nrefraction = false")))
+    twin = build_twin(block_spec(f))
+    net, strips = twin_network(twin, observe(twin, np.random.default_rng(1))), twin_strips(twin)
+    conf = configuration(twin, f.configuration[1], np.random.default_rng(2))
+    where = {p: k for k, p in enumerate(twin.point_ids)}
+    for name, res in run_methods(net, strips, conf.control, METHODS).items():
+        ids = res.has(conf.check_horizontal + conf.check_vertical)
+        err = res.xyz[res.index(ids)] - twin.xyz_map[[where[p] for p in ids]]
+        assert np.abs(err).max() < 1e-4, (name, np.abs(err).max())
+
+
+def test_kembla_study_reports_every_method_with_a_verdict(tmp_path):
+    p = write(tmp_path, SMALL.format(sigma=4.0, control=0.05, block=""))
+    r = kembla("study", p, "--out", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert [c["name"] for c in s["configurations"]] == ["all control", "corners, 3 bands"]
+    for c in s["configurations"]:
+        assert list(c["methods"]) == list(METHODS)
+        for m in c["methods"].values():
+            assert m["achieved"]["verdict"].startswith(("consistent", "inconsistent: "))
+            assert len(m["rmse_m"]) == 3 and len(m["sigma_m"]) == 3
+    assert s["configurations"][0]["methods"]["bundle"]["points"] == "control"
+    assert s["configurations"][1]["methods"]["bundle"]["points"] == "check"
+    assert "verdict" not in r.stdout or "consistent" in r.stdout
+    assert (tmp_path / "out" / "report.html").read_text().count("<table>") == 2
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("[camera]", "[camera]\nsigma_nm = 4"), "unknown field 'sigma_nm'"),
+    (('vertical = "bands"', 'vertical = "band"'), "vertical"),
+    (("models_per_strip = [4, 4, 4]", "models_per_strip = [4, 0]"), "models_per_strip"),
+    (("[methods]", "[methods]"), ""),
+])
+def test_a_bad_block_file_is_one_line_and_exit_2(tmp_path, edit, message):
+    text = SMALL.format(sigma=4.0, control=0.05, block="")
+    if not message:
+        text += '\n[[published]]\nconfiguration = "nowhere"\nmethod = "pat_m7"\nprogram = "X"\nrmse_m = [1, 1, 1]\n'
+        message = "is not a configuration"
+    else:
+        text = text.replace(*edit, 1)
+    r = kembla("study", write(tmp_path, text), "--out", tmp_path / "out")
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and message in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists()

@@ -97,7 +97,7 @@ DESIGN_CASES = [  # (old, new, the line the user sees)
     ('seed = 1', 'seed = 1.5',
      "kembla design: error: s.toml: [design] field 'seed': must be a whole number >= 0, got 1.5"),
     ('shape = "box"', 'shape = "sphere"',
-     "kembla design: error: s.toml: [object] field 'shape': must be 'box', 'cylinder', 'plate', 'frame', 'wall', 'pole' or 'file', got 'sphere'"),
+     "kembla design: error: s.toml: [object] field 'shape': must be 'box', 'cylinder', 'plate', 'frame', 'terrain', 'wall', 'pole' or 'file', got 'sphere'"),
     ('extents = [1.0, 1.0, 1.0]', 'extents = [1.0, 1.0]',
      "kembla design: error: s.toml: [object] field 'extents': must be a list of 3 positive numbers, got [1.0, 1.0]"),
     ('extents = [1.0, 1.0, 1.0]', 'extents = [1.0, 1.0, 1.0]\nradius = 0.5',

@@ -13,19 +13,22 @@ scatter of one noise draw). Total and limiting error propagation (Marshall eq. 4
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .. import size_limits
 from ..bundle import SolverOptions
 from ..covariance import Cofactors
+from ..datum import computational_base
 from ..errors import InputError
-from ..network import Network, State
+from ..network import FIXED, Network, State
+from ..normals import linearise, reduce_normals
 from ..precision import distance_sigma, global_measures
 from ..run import run_adjustment
 from ..simulate import project_state
 from ..units import mm_per_unit
+from ..unknowns import build_unknown_index, unknown_name
 from .design_network import TargetObservations, design_network
 from .targets import spread_subset
 from .visibility import REASONS, Visibility, visibility
@@ -60,6 +63,76 @@ def simulated_observations(design, stations, vis: Visibility, keep: np.ndarray,
     uv, _ = project_state(template, truth, [design.cameras[c].camera for c in cam_ids], state_interior=False)
     noise = rng.normal(0.0, 1.0, size=uv.shape) * sig[:, None] if design.noise else 0.0
     return TargetObservations(img, keep[tgt], uv + noise, sig), truth
+
+
+#: an eigenvalue of the reduced normals, Jacobi-scaled by the diagonal of the unreduced
+#: normals, below this fraction of the largest is a direction the observations do not
+#: determine (c of vertical photographs at one height leaves 1e-29; the weakest
+#: determined direction of the shipped self-calibrating studies lies at 1e-5)
+UNDETERMINED_EIGENVALUE = 1e-10
+
+
+def undetermined_interior(net: Network, truth: State) -> list[tuple]:
+    """The labels (``adjust.unknowns``) of the interior parameters that the image
+    observations of ``net`` under inner constraints cannot determine.
+
+    The reduced normals S = N1 - N̄ N2⁻¹ N̄ᵀ (Marshall 1989 eq. 4.11) at the truth, in the
+    free network's computational base (``adjust.datum.computational_base``, which
+    removes the seven similarity motions), are Jacobi-scaled by the diagonal of N1; any
+    eigenvalue left near zero (``UNDETERMINED_EIGENVALUE``) is a motion the images do not
+    see. Holding an X1 unknown deletes its row and column of S, so the interior
+    parameter with the largest share of that null space is held and the rest tested
+    again, until no null direction is left or none involves an interior parameter (that
+    defect is the adjustment's to name). With vertical photographs at one height, c is
+    one such parameter: a change of c is a change of the depth scale below the flight
+    plane, which only control at different heights fixes (in the bundle's collinearity
+    equations, Faig 1976 ch. 7, c and the depths enter as their ratio only)."""
+    fixed_eo = computational_base(net, truth, len(net.distance_value) > 0)
+    ix = build_unknown_index(net, fixed_eo)
+    is_io = np.array([label[0] == "io" for label in ix.labels], bool)
+    if not is_io.any():
+        return []
+    lin = linearise(net, truth, ix, *net.observations_mm())
+    d = np.sqrt(np.diag(lin.N1))
+    d[d <= 0] = 1.0
+    S = reduce_normals(lin).S / d[:, None] / d[None, :]
+    keep, held = np.ones(ix.n1, bool), []
+    for _ in range(int(is_io.sum())):  # one interior parameter held a round, a handful at most
+        w, V = np.linalg.eigh(S[np.ix_(keep, keep)])
+        null = w < UNDETERMINED_EIGENVALUE * w.max()
+        share = np.where(is_io[keep], (V[:, null] ** 2).sum(axis=1), 0.0)
+        if not null.any() or share.max() < 0.01:
+            break
+        k = int(np.flatnonzero(keep)[np.argmax(share)])
+        keep[k] = False
+        held.append(ix.labels[k])
+    return held
+
+
+def holding_interior(net: Network, labels: list[tuple]) -> Network:
+    """``net`` with the interior parameters ``labels`` held (FIXED) in their cameras."""
+    setups = list(net.cameras)
+    for _, block, name in labels:
+        c = int(net.block_camera[block])
+        status = setups[c].status.copy()
+        status[setups[c].camera.parameter_names.index(name)] = FIXED
+        setups[c] = replace(setups[c], status=status)
+    return replace(net, cameras=setups)
+
+
+def free_network_solution(design, observations: TargetObservations, stations, truth: State):
+    """The free network of the image observations alone (inner constraints, no control,
+    no scale bars; Marshall 1989 §8.2), for datum-invariant measures, and the names of
+    the interior parameters held in it because without the control it cannot determine
+    them (:func:`undetermined_interior`): holding them is said in the report, where
+    adjusting them anyway would fail or give a precision of nothing."""
+    image_only = design_network(design, observations, stations=stations, datum="free", scale_bars=False)
+    net = image_only.network
+    held = undetermined_interior(net, truth)
+    sol = run_adjustment(holding_interior(net, held), initial=truth, datum=image_only.datum,
+                         solver=PREANALYSIS_SOLVER, reliability=None, covariance="a_priori",
+                         units=design.units).solution
+    return sol, [unknown_name(label, net) for label in held]
 
 
 def _measures(sol, Q, lep, net, mm, sigma_image_mm, diameter=None, free=None):
@@ -151,13 +224,8 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
                     "rays": int(r)} for i, r in enumerate(net.rays_per_point())],
     }
     # datum-invariant measures (Marshall §11.2): the free network, and distances
-    if datum == "free":
-        free_sol = sol
-    else:
-        image_only = design_network(design, observations, stations=stations, datum="free", scale_bars=False)
-        free_sol = run_adjustment(image_only.network, initial=truth, datum=image_only.datum,
-                                  solver=PREANALYSIS_SOLVER, reliability=None, covariance="a_priori",
-                                  units=design.units).solution
+    free_sol, held_interior = (sol, []) if datum == "free" else free_network_solution(design, observations,
+                                                                                       stations, truth)
     Qf = free_sol.covariance_a_priori.points()
     fm = global_measures(Qf, free_sol.state.xyz, None, S, sig_img / mm)
     if design.diameter:
@@ -186,5 +254,11 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
                                     "range_xy_mm": gm["range_xy"] * mm, "range_z_mm": gm["range_z"] * mm,
                                     "max_sigma_mm": sk.max(axis=0).tolist() if len(k) else []}
     summary["free_network"] = _mm(fm, mm)
+    summary["free_network"]["held_interior"] = held_interior
+    if held_interior:
+        summary["free_network"]["note"] = (
+            f"the free network (inner constraints, without the control) cannot determine "
+            f"{', '.join(held_interior)}: held at the true value there, so its measures are those of a "
+            f"network whose {'parameters are' if len(held_interior) > 1 else 'parameter is'} known")
     summary["distances"] = dist
     return Analysis(net, truth, vis, keep, sol, cf, summary, result)

@@ -16,6 +16,7 @@ from kembla.adjust.errors import InputError
 from kembla.adjust.project_schema import CameraTable, ProjectFile
 from kembla.adjust.schema import field_rows, nearest, validate
 from kembla.adjust.units import MM_PER_UNIT, mm_per_unit
+from kembla.experiments.block_schema import BlockFile
 from kembla.experiments.cli import main
 from kembla.experiments.study_schema import StudySections
 from kembla.measure.measure_schema import MeasureFile
@@ -102,7 +103,9 @@ def test_did_you_mean_ignores_case_and_gives_up_on_nonsense():
 
 # --- every shipped file and the files kembla writes ---------------------------------------
 
-SHIPPED_STUDIES = sorted(STUDIES.glob("*.toml")) + sorted((STUDIES / "marshall").glob("*.toml"))
+BLOCK_STUDIES = [p for p in sorted((STUDIES / "aerial").glob("*.toml")) if "block" in tomllib.loads(p.read_text())]
+SHIPPED_STUDIES = sorted(STUDIES.glob("*.toml")) + sorted((STUDIES / "marshall").glob("*.toml")) + [
+    p for p in sorted((STUDIES / "aerial").glob("*.toml")) if p not in BLOCK_STUDIES]
 
 
 @pytest.mark.parametrize("path", SHIPPED_STUDIES, ids=[p.name for p in SHIPPED_STUDIES])
@@ -111,6 +114,12 @@ def test_every_shipped_study_validates(path):
     validate(DesignFile, doc, str(path))
     validate(RenderSection, {"render": doc.get("render", {})}, str(path))
     validate(StudySections, {k: doc[k] for k in ("study", "measure") if k in doc}, str(path))
+
+
+@pytest.mark.parametrize("path", BLOCK_STUDIES, ids=[p.name for p in BLOCK_STUDIES])
+def test_every_shipped_block_study_validates(path):
+    from kembla.experiments.block_schema import load_block_file
+    load_block_file(path)
 
 
 def test_the_shipped_projects_and_measure_file_load():
@@ -140,7 +149,7 @@ def test_object_units_are_one_closed_set(project):
 # --- the docs list exactly the fields the schemas accept ---------------------------------
 
 DOCS = {"project-file.md": ProjectFile, "design-file.md": DesignFile, "render.md": RenderSection,
-        "measure.md": MeasureFile, "study.md": StudySections}
+        "measure.md": MeasureFile, "study.md": StudySections, "aerial.md": BlockFile}
 
 
 def documented_fields(doc: Path) -> set[tuple[str, str]]:

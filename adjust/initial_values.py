@@ -261,7 +261,30 @@ def intersect(net: Network, R, X0, io, oriented: np.ndarray, rays: np.ndarray, b
 
 
 def approximate_orientations(net: Network, known_xyz: np.ndarray, known: np.ndarray, io=None, given=None,
-                             *, batched: bool = True):
+                             *, batched: bool = True, strips_fallback: bool = True):
+    """Initial R, X0 of every image and xyz of every point (:func:`resected_orientations`).
+
+    Where resection from the known points cannot orient every image (an aerial block
+    whose control is at its corners and in chains) and no orientation is given, an
+    aerial block, its images named "<strip>.<number>", is started the way the USC&GS
+    Block Analytic Aerotriangulation starts its bundle (Faig 1976 §7.2): stereo models
+    connected into strips, the strips adjusted by polynomials to the control, every
+    image resected from the points they give (``adjust.aerial.network_models``)."""
+    try:
+        return resected_orientations(net, known_xyz, known, io, given, batched=batched)
+    except AdjustmentError as failed:
+        from .aerial.network_models import known_control, strip_start, strips_from_labels
+        strips = strips_from_labels(net.image_ids) if strips_fallback and given is None else None
+        if strips is None:
+            raise
+        try:
+            return strip_start(net, strips, known_control(net, np.asarray(known_xyz, float), np.asarray(known, bool)))
+        except AdjustmentError:
+            raise failed from None
+
+
+def resected_orientations(net: Network, known_xyz: np.ndarray, known: np.ndarray, io=None, given=None,
+                          *, batched: bool = True):
     """Initial R, X0 of every image and xyz of every point from the known points.
 
     ``known_xyz`` (n_points, 3) with ``known`` (n_points,) bool marking points whose

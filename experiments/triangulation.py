@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from kembla.adjust.aerial.independent_models import pat_m7, pat_m43
-from kembla.adjust.aerial.network_models import network_models, strip_start
+from kembla.adjust.aerial.network_models import network_models, strip_start, strips_from_labels
 from kembla.adjust.aerial.polynomial_strips import strip_adjustment
 from kembla.adjust.aerial.transformation_block import Control
 from kembla.adjust.network import CameraSetup, Network
@@ -115,20 +115,6 @@ def run_methods(net: Network, strips: dict, control: Control, methods=METHODS, f
     return out
 
 
-def strips_from_labels(image_ids) -> dict:
-    """Strip id -> image indices in flight order, from labels "<strip>.<number>" (the
-    labels a design's ``[aerial]`` block gives its stations)."""
-    from kembla.adjust.errors import InputError
-    out: dict = {}
-    for j, label in enumerate(image_ids):
-        strip, _, number = str(label).rpartition(".")
-        if not strip or not number.isdigit():
-            raise InputError(f"image '{label}': the aerial methods need images named '<strip>.<number>' "
-                             "(as [aerial] names its stations)")
-        out.setdefault(strip, []).append((int(number), j))
-    return {s: [j for _, j in sorted(v)] for s, v in out.items()}
-
-
 def network_control(net: Network) -> Control:
     """The network's weighted control as the block methods take it (held coordinates:
     a small sigma, a millionth of the network's extent)."""
@@ -179,7 +165,12 @@ def study_methods(ctx, res, methods, say=lambda line: None) -> dict:
     held = np.flatnonzero(net.fixed_coordinates.any(axis=1))
     if len(held):
         raise_held(net, held)
-    results = run_methods(net, strips_from_labels(net.image_ids), control, methods,
+    strips = strips_from_labels(net.image_ids)
+    if strips is None:
+        from kembla.adjust.errors import InputError
+        raise InputError(f"{ctx.path}: the aerial methods need images named '<strip>.<number>' in strips of two or "
+                         "more (as [aerial] names its stations)")
+    results = run_methods(net, strips, control, methods,
                           tuple(ctx.free_io.get(true.id, ())))
     truth_ids = list(ctx.point_ids)
     out = {}

@@ -65,6 +65,34 @@ def network_models(net: Network, strips: dict):
     return form_models(stereo_pairs(net, strips))
 
 
+def strips_from_labels(image_ids) -> dict | None:
+    """Strip id -> image indices in flight order, from labels "<strip>.<number>" (as a
+    design's ``[aerial]`` block names its stations); None when the labels are not of
+    that form or no strip has two photographs."""
+    out: dict = {}
+    for j, label in enumerate(image_ids):
+        strip, _, number = str(label).rpartition(".")
+        if not strip or not number.isdigit():
+            return None
+        out.setdefault(strip, []).append((int(number), j))
+    strips = {s: [j for _, j in sorted(v)] for s, v in out.items()}
+    return strips if any(len(v) > 1 for v in strips.values()) else None
+
+
+def known_control(net: Network, known_xyz: np.ndarray, known: np.ndarray) -> Control:
+    """The points of known position as control for a start: the network's weighted
+    control with its sigmas (unobserved components stay unobserved), the other known
+    points with a millionth of the network's extent."""
+    sigma = np.full((net.n_points, 3), 1e-6 * max(float(np.ptp(known_xyz[known])), 1.0))
+    if len(net.control_point):
+        sigma[net.control_point] = np.sqrt(np.einsum("kaa->ka", net.control_cov))
+    xyz = np.where(np.isfinite(known_xyz), known_xyz, 0.0)
+    xyz[net.control_point] = net.control_xyz
+    use = known.copy()
+    use[net.control_point] = True
+    return Control(np.asarray(net.point_ids, object)[use], xyz[use], sigma[use])
+
+
 def strip_start(net: Network, strips: dict, control: Control, form: str = "uscgs") -> State:
     """Start values for the bundle: every point's ground coordinates from the models
     connected into strips and adjusted by polynomials to the control, every projection
@@ -80,4 +108,4 @@ def strip_start(net: Network, strips: dict, control: Control, form: str = "uscgs
     centres = np.array([centre_id(i) in where for i in net.image_ids])
     X0 = np.zeros((net.n_images, 3))
     X0[centres] = sol.xyz[[where[centre_id(i)] for i in np.asarray(net.image_ids, object)[centres]]]
-    return approximate_orientations(net, xyz, known)
+    return approximate_orientations(net, xyz, known, strips_fallback=False)

@@ -16,6 +16,14 @@ Networks and their adjustment (``kembla.adjust``):
 - project files: :func:`load_project`, :func:`adjust_project`, :func:`write_project`;
   the files of ``kembla adjust``: :func:`build_results`, :func:`write_results`.
 
+Aerial triangulation (``kembla.adjust.aerial``, docs/aerial.md):
+
+- :func:`network_models` (a network's stereo models by relative orientation, strip by
+  strip), :class:`PointSet`, :class:`Control` (control with unobserved components);
+- :func:`pat_m7`, :func:`pat_m43` (independent models), :func:`strip_adjustment`
+  (polynomial strips), each giving a :class:`BlockSolution`; :func:`refine_image_points`
+  (refraction and earth curvature).
+
 Design and study:
 
 - :func:`load_design`, :func:`analyse_design` (the pre-analysis of ``kembla design``),
@@ -27,6 +35,12 @@ Design and study:
 
 from __future__ import annotations
 
+from kembla.adjust.aerial.image_refinement import refine_image_points
+from kembla.adjust.aerial.independent_models import pat_m7, pat_m43
+from kembla.adjust.aerial.network_models import network_models
+from kembla.adjust.aerial.point_sets import PointSet
+from kembla.adjust.aerial.polynomial_strips import strip_adjustment
+from kembla.adjust.aerial.transformation_block import BlockSolution, Control
 from kembla.adjust.bundle import SolverOptions
 from kembla.adjust.camera import IO_NAMES, Camera, camera_of_model
 from kembla.adjust.camera_conversion import convert as convert_camera
@@ -57,7 +71,8 @@ def run_study(study_path, out, *, draws: int | None = None, report: bool = True,
     return run(study_path, out, draws, say=say or (lambda *a: None), report=report)
 
 
-__all__ = ["AdjustmentResult", "CAMERA_MODELS", "Camera", "CameraSetup", "DatumSpec", "IO_NAMES", "Network",
+__all__ = ["BlockSolution", "Control", "PointSet", "network_models", "pat_m7", "pat_m43", "refine_image_points",
+           "strip_adjustment", "AdjustmentResult", "CAMERA_MODELS", "Camera", "CameraSetup", "DatumSpec", "IO_NAMES", "Network",
            "ReliabilityOptions", "camera_of_model", "compare_models", "convert_camera", "read_colmap_text",
            "read_opencv_yaml", "write_colmap_text", "write_opencv_yaml",
            "SolverOptions", "State", "TargetObservations", "VarianceComponentOptions", "adjust_project",

@@ -18,7 +18,7 @@ import numpy as np
 from kembla.adjust.aerial.network_models import network_models
 from kembla.adjust.blas_threads import blas_threads
 from kembla.experiments.block_schema import load_block_file
-from kembla.experiments.block_study import block_spec, configuration, twin_network, twin_strips
+from kembla.experiments.block_study import block_spec, configuration, self_calibration, twin_network, twin_strips
 from kembla.experiments.block_twin import build_twin, observe, refined
 from kembla.experiments.triangulation import METHODS, run_methods
 from kembla.shipped import shipped_path
@@ -42,7 +42,7 @@ def main():
             times["model formation"].append(time.perf_counter() - t0)
             for m in METHODS:
                 t0 = time.perf_counter()
-                run_methods(net, strips, conf.control, (m,), tuple(f.methods.self_calibration))
+                run_methods(net, strips, conf.control, (m,), self_calibration(f, spec))
                 times[m].append(time.perf_counter() - t0)
     print(f"Calgary twin: {net.n_images} photographs, {net.n_points} points, {len(net.obs_point)} image points; "
           f"{platform.machine()}, {args.repeats} repeats, median")

@@ -12,6 +12,7 @@ from kembla.adjust.schema import (Bool, Count, NonNegative, Positive, Table, Tex
 from .triangulation import METHODS
 
 FRASER_TERMS = ("xp", "yp", "K1", "K2", "K3", "P1", "P2", "B1", "B2")
+EBNER_TERMS = tuple(f"b{k}" for k in range(1, 13))
 
 
 def _models(v):
@@ -73,6 +74,10 @@ class ControlTable(Table):
     vertical: whole(3, most=100000) = Field(10, description="vertical control points")
     sigma_horizontal_m: Positive = Field(0.1, description="their sigma (errors drawn with it), m")
     sigma_vertical_m: Positive = Field(0.1, description="their sigma, m")
+    gnss_sigma_m: NonNegative = Field(0.0, description="projection centres observed (GNSS) with this sigma, "
+                                      "errors drawn (0: not observed), m")
+    attitude_sigma_deg: NonNegative = Field(0.0, description="attitudes observed (INS) with this sigma about each "
+                                            "axis, errors drawn (0: not observed; the bundle only), degrees")
 
 
 class ConfigurationTable(Table):
@@ -86,8 +91,12 @@ class ConfigurationTable(Table):
 
 class MethodsTable(Table):
     use: names_from(METHODS, "method") = Field(list(METHODS), description="the methods to run")
-    self_calibration: names_from(FRASER_TERMS, "parameter") = Field(
-        ["K1", "K2", "P1", "P2", "B1", "B2"], description="free in bundle_self_calibration")
+    self_calibration_model: choice(("fraser", "ebner")) = Field(
+        "fraser", description="the additional parameters of bundle_self_calibration: Fraser's terms, or Ebner's "
+        "twelve on a grid of the image base")
+    self_calibration: names_from(FRASER_TERMS + EBNER_TERMS, "parameter") = Field(
+        ["K1", "K2", "P1", "P2", "B1", "B2"], description="free in bundle_self_calibration (Fraser's names, or "
+        "b1 ... b12 with the ebner model)")
     refine: Bool = Field(True, description="correct refraction and earth curvature (docs/image-refinement.md)")
     planimetric_degree: whole(1, 4) = Field(2, description="Schut's planimetric polynomial")
     height_degree: whole(1, 4) = Field(2, description="Schut's height polynomial")
@@ -116,6 +125,13 @@ def load_block_file(path) -> BlockFile:
     from kembla.adjust.toml_fields import load_toml
     doc = load_toml(path)
     out = validate(BlockFile, doc, str(path))
+    m = out.methods
+    own = FRASER_TERMS if m.self_calibration_model == "fraser" else EBNER_TERMS
+    stray = [n for n in m.self_calibration if n not in own]
+    if stray:
+        from kembla.adjust.errors import InputError
+        raise InputError(f"{path}: [methods] field 'self_calibration': '{stray[0]}' is not a parameter of the "
+                         f"{m.self_calibration_model} model ({', '.join(own)})")
     names = [c.name for c in out.configuration]
     for row in out.published:
         if row.configuration not in names:

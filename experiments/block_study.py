@@ -19,7 +19,7 @@ from kembla.adjust.aerial.transformation_block import Control
 from kembla.adjust.network import CameraSetup, Network
 
 from .block_schema import BlockFile, load_block_file
-from .block_twin import BlockSpec, BlockTwin, build_twin, observe, refined
+from .block_twin import BlockSpec, BlockTwin, build_twin, observe, observe_exterior, refined
 from .triangulation import LABELS, MethodResult, compare_with_truth, run_methods
 
 
@@ -32,17 +32,33 @@ def block_spec(f: BlockFile) -> BlockSpec:
                      alternate_direction=b.alternate_direction, c_mm=c.c_mm, format_mm=c.format_mm,
                      sigma_um=c.sigma_um, systematic=dict(c.systematic), horizontal=k.horizontal, vertical=k.vertical,
                      sigma_horizontal_m=k.sigma_horizontal_m, sigma_vertical_m=k.sigma_vertical_m,
+                     gnss_sigma_m=k.gnss_sigma_m, attitude_sigma_deg=k.attitude_sigma_deg,
                      earth_curvature=b.earth_curvature, refraction=b.refraction)
 
 
-def twin_network(twin: BlockTwin, measured_mm: np.ndarray) -> Network:
-    """The photographs as a network of the calibrated camera (pixel coordinates)."""
-    cam = twin.camera
+def twin_network(twin: BlockTwin, measured_mm: np.ndarray, exterior=(None, None)) -> Network:
+    """The photographs as a network of the calibrated camera (pixel coordinates), with
+    ``exterior``'s observed projection centres and attitudes (``observe_exterior``)."""
+    cam, spec, n = twin.camera, twin.spec, len(twin.image_ids)
     u, v = cam.image_to_pixel(measured_mm[:, 0], measured_mm[:, 1])
-    sigma_px = twin.spec.sigma_um / 1000.0 / cam.pixel_pitch_mm[0]
-    return Network([CameraSetup(cam)], list(twin.image_ids), np.zeros(len(twin.image_ids), int),
-                   list(twin.point_ids), twin.pairs_image, twin.pairs_point, np.column_stack([u, v]),
-                   np.full(len(u), sigma_px))
+    sigma_px = spec.sigma_um / 1000.0 / cam.pixel_pitch_mm[0]
+    positions, attitudes = exterior
+    extra = {}
+    if positions is not None:
+        extra.update(position_image=np.arange(n), position_xyz=positions,
+                     position_cov=np.broadcast_to(spec.gnss_sigma_m ** 2 * np.eye(3), (n, 3, 3)).copy())
+    if attitudes is not None:
+        extra.update(attitude_image=np.arange(n), attitude_R=attitudes,
+                     attitude_sigma=np.full((n, 3), np.radians(spec.attitude_sigma_deg)))
+    return Network([CameraSetup(cam)], list(twin.image_ids), np.zeros(n, int), list(twin.point_ids),
+                   twin.pairs_image, twin.pairs_point, np.column_stack([u, v]), np.full(len(u), sigma_px), **extra)
+
+
+def self_calibration(f: BlockFile, spec: BlockSpec):
+    """``[methods]``'s additional parameters (Ebner's grid spacing: the image base)."""
+    from .triangulation import SelfCalibration
+    return SelfCalibration(f.methods.self_calibration_model, tuple(f.methods.self_calibration),
+                           spec.format_mm * (1.0 - spec.overlap))
 
 
 def twin_strips(twin: BlockTwin) -> dict:
@@ -130,7 +146,7 @@ def refinement_size(twin: BlockTwin, measured: np.ndarray) -> dict:
 def run_configuration(twin, net, strips, table, f: BlockFile, k: int) -> dict:
     conf = configuration(twin, table, np.random.default_rng([twin.spec.seed, 2, k]))
     m = f.methods
-    results = run_methods(net, strips, conf.control, m.use, tuple(m.self_calibration),
+    results = run_methods(net, strips, conf.control, m.use, self_calibration(f, twin.spec),
                           (m.planimetric_degree, m.height_degree))
     out = {}
     for name, res in results.items():   # the methods: a handful
@@ -152,10 +168,11 @@ def draw_figures(twin, f: BlockFile, draws: int, say) -> dict:
     for d in range(1, draws + 1):   # the draws: each a whole block adjustment per method
         measured = observe(twin, np.random.default_rng([spec.seed, 1, d]))
         obs = refined(twin, measured, spec.earth_curvature, spec.refraction) if m.refine else measured
-        net, strips = twin_network(twin, obs), twin_strips(twin)
+        net = twin_network(twin, obs, observe_exterior(twin, np.random.default_rng([spec.seed, 3, d])))
+        strips = twin_strips(twin)
         for k, table in enumerate(f.configuration):
             conf = configuration(twin, table, np.random.default_rng([spec.seed, 2, k, d]))
-            results = run_methods(net, strips, conf.control, m.use, tuple(m.self_calibration),
+            results = run_methods(net, strips, conf.control, m.use, self_calibration(f, spec),
                                   (m.planimetric_degree, m.height_degree))
             for name, res in results.items():
                 per.setdefault(table.name, {}).setdefault(name, []).append(table_figures(res, twin, conf)["rmse_m"])
@@ -180,7 +197,8 @@ def run_block_study(path, out, say=print, result=None, draws: int | None = None)
     say(f"kembla study: {Path(path).name}: {len(twin.image_ids)} photographs in {len(spec.models_per_strip)} strips, "
         f"{len(twin.point_ids)} points, {len(measured)} image points")
     obs = refined(twin, measured, spec.earth_curvature, spec.refraction) if f.methods.refine else measured
-    net, strips = twin_network(twin, obs), twin_strips(twin)
+    net = twin_network(twin, obs, observe_exterior(twin, np.random.default_rng([spec.seed, 3])))
+    strips = twin_strips(twin)
     configs = []
     for k, table in enumerate(f.configuration):   # the configurations: a handful
         say(f"  {table.name}")

@@ -49,6 +49,8 @@ class BlockSpec:
     vertical: int = 10
     sigma_horizontal_m: float = 0.1
     sigma_vertical_m: float = 0.1
+    gnss_sigma_m: float = 0.0
+    attitude_sigma_deg: float = 0.0
     earth_curvature: bool = True
     refraction: bool = True
 
@@ -203,6 +205,18 @@ def build_twin(spec: BlockSpec) -> BlockTwin:
 def observe(twin: BlockTwin, rng: np.random.Generator) -> np.ndarray:
     """One set of measured image coordinates (mm): the exact ones plus image noise."""
     return twin.exact_mm + rng.normal(0.0, twin.spec.sigma_um / 1000.0, twin.exact_mm.shape)
+
+
+def observe_exterior(twin: BlockTwin, rng: np.random.Generator):
+    """Observed projection centres (GNSS) and attitudes (INS) in the map frame, each
+    with its errors drawn, or None where the block has none."""
+    spec, n = twin.spec, len(twin.image_ids)
+    positions = twin.X0_map + rng.normal(0, spec.gnss_sigma_m, (n, 3)) if spec.gnss_sigma_m > 0 else None
+    attitudes = None
+    if spec.attitude_sigma_deg > 0:
+        turn = rotation_from_vector(rng.normal(0, np.radians(spec.attitude_sigma_deg), (n, 3)))
+        attitudes = turn @ twin.R_map
+    return positions, attitudes
 
 
 def refined(twin: BlockTwin, measured_mm: np.ndarray, earth_curvature: bool, refraction: bool) -> np.ndarray:

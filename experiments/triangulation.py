@@ -62,23 +62,42 @@ class MethodResult:
         return [p for p in ids if str(p) in known]
 
 
-def control_network(net: Network, control: Control, free: tuple = ()) -> Network:
+@dataclass(frozen=True)
+class SelfCalibration:
+    """The additional parameters of ``bundle_self_calibration``: Fraser's terms of the
+    calibrated camera, or Ebner's twelve (``model = "ebner"``, grid spacing
+    ``ap_spacing_mm``, the image base) added to it."""
+    model: str = "fraser"
+    free: tuple = ()
+    ap_spacing_mm: float = 0.0
+
+    def setup(self, camera) -> CameraSetup:
+        if self.model == "ebner":
+            from kembla.adjust.camera import camera_of_model
+            camera = camera_of_model("ebner", [camera.c, camera.xp, camera.yp] + [0.0] * 12, like=camera,
+                                     ap_spacing_mm=self.ap_spacing_mm)
+        return CameraSetup.self_calibrating(camera, free=self.free)
+
+
+def control_network(net: Network, control: Control, calibration: SelfCalibration | None = None) -> Network:
     """The network with ``control`` as its weighted control (infinite sigmas: components
-    not observed) and the named interior parameters free."""
+    not observed) and ``calibration``'s interior parameters free."""
     from dataclasses import replace
     index = {str(p): k for k, p in enumerate(net.point_ids)}
     cov = np.einsum("ka,ab->kab", np.asarray(control.sigma, float) ** 2, np.eye(3))
-    setup = CameraSetup.self_calibrating(net.cameras[0].camera, free=free) if free else net.cameras[0]
+    setup = calibration.setup(net.cameras[0].camera) if calibration and calibration.free else net.cameras[0]
     return replace(net, cameras=[setup], control_point=np.array([index[str(p)] for p in control.point_ids], int),
                    control_xyz=np.asarray(control.xyz, float), control_cov=cov)
 
 
-def run_bundle(net: Network, strips: dict, control: Control, free: tuple = (), name: str = "bundle") -> MethodResult:
+def run_bundle(net: Network, strips: dict, control: Control, calibration: SelfCalibration | None = None,
+               name: str = "bundle") -> MethodResult:
     from kembla.adjust.datum import DatumSpec
     from kembla.adjust.run import ReliabilityOptions, run_adjustment
     t0 = time.perf_counter()
-    start = strip_start(net, strips, control)
-    adjusted = run_adjustment(control_network(net, control, free), initial=start, datum=DatumSpec("control"),
+    adjusted_net = control_network(net, control, calibration)
+    start = strip_start(adjusted_net, strips, control)
+    adjusted = run_adjustment(adjusted_net, initial=start, datum=DatumSpec("control"),
                               reliability=ReliabilityOptions(test="none"))
     sol = adjusted.solution
     return MethodResult(name, np.array(net.point_ids, object), sol.state.xyz, adjusted.precision.points.covariance,
@@ -98,19 +117,33 @@ def run_block_method(method: str, models, control: Control, degrees=(2, 2)) -> M
                         sol.sigma0, time.perf_counter() - t0, [f"{sol.iterations} iterations"])
 
 
-def run_methods(net: Network, strips: dict, control: Control, methods=METHODS, free: tuple = (),
-                degrees=(2, 2)) -> dict:
-    """Every method on the same photographs and control: method -> ``MethodResult``."""
+def centre_control(net: Network) -> Control:
+    """The network's observed projection centres (GNSS) as control of the models'
+    centres (``point_sets.centre_id``)."""
+    from kembla.adjust.aerial.point_sets import centre_id
+    ids = np.array([centre_id(net.image_ids[j]) for j in net.position_image], object)
+    sigma = np.sqrt(np.einsum("kaa->ka", net.position_cov)) if len(ids) else np.zeros((0, 3))
+    return Control(ids, np.asarray(net.position_xyz, float).reshape(-1, 3), sigma)
+
+
+def run_methods(net: Network, strips: dict, control: Control, methods=METHODS,
+                calibration: SelfCalibration | None = None, degrees=(2, 2)) -> dict:
+    """Every method on the same photographs and control: method -> ``MethodResult``.
+    Observed projection centres (GNSS) and attitudes in the network go into the bundle;
+    the centres are control of the models' centres for the other methods."""
     out, models = {}, None
+    centres = centre_control(net)
+    block_control = Control(np.concatenate([control.point_ids, centres.point_ids]),
+                            np.vstack([control.xyz, centres.xyz]), np.vstack([control.sigma, centres.sigma]))
     for m in methods:   # the methods: a handful
         if m.startswith("bundle"):
-            out[m] = run_bundle(net, strips, control, free if m == "bundle_self_calibration" else (), m)
+            out[m] = run_bundle(net, strips, control, calibration if m == "bundle_self_calibration" else None, m)
             continue
         if models is None:
             t0 = time.perf_counter()
             models = network_models(net, strips)
             formation = time.perf_counter() - t0
-        out[m] = run_block_method(m, models, control, degrees)
+        out[m] = run_block_method(m, models, block_control, degrees)
         out[m].seconds += formation
     return out
 
@@ -170,8 +203,7 @@ def study_methods(ctx, res, methods, say=lambda line: None) -> dict:
         from kembla.adjust.errors import InputError
         raise InputError(f"{ctx.path}: the aerial methods need images named '<strip>.<number>' in strips of two or "
                          "more (as [aerial] names its stations)")
-    results = run_methods(net, strips, control, methods,
-                          tuple(ctx.free_io.get(true.id, ())))
+    results = run_methods(net, strips, control, methods, SelfCalibration("fraser", tuple(ctx.free_io.get(true.id, ()))))
     truth_ids = list(ctx.point_ids)
     out = {}
     for name, r in results.items():

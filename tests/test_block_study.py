@@ -106,3 +106,30 @@ def test_a_bad_block_file_is_one_line_and_exit_2(tmp_path, edit, message):
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and message in r.stderr, r.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_observed_projection_centres_hold_the_strips_and_ebner_parameters_are_free(tmp_path):
+    """GNSS centres (5 cm) go into the bundle as observations and into the other methods
+    as control of the models' centres: the polynomial strips, weakest with corner
+    control, gain most. Ebner's twelve add twelve unknowns to the bundle."""
+    ebner = ('[methods]\nself_calibration_model = "ebner"\n'
+             'self_calibration = ["b1","b2","b3","b4","b5","b6","b7","b8","b9","b10","b11","b12"]\n')
+    base = SMALL.format(sigma=4.0, control=0.05, block="") + ebner
+    with_gnss = base.replace("[control]", "[control]\ngnss_sigma_m = 0.05\nattitude_sigma_deg = 0.003")
+    runs = {}
+    for name, text in (("without", base), ("with", with_gnss)):
+        assert kembla("study", write(tmp_path, text, f"{name}.toml"), "--out", tmp_path / name).returncode == 0
+        runs[name] = json.loads((tmp_path / name / "summary.json").read_text())["configurations"][1]["methods"]
+    for m in ("strips_uscgs", "strips_schut"):   # the predicted planimetric sigma, at least a third less
+        assert max(runs["with"][m]["sigma_m"][:2]) < 0.67 * max(runs["without"][m]["sigma_m"][:2]), m
+        assert max(runs["with"][m]["rmse_m"][:2]) < max(runs["without"][m]["rmse_m"][:2]), m
+    b, sc = runs["without"]["bundle"], runs["without"]["bundle_self_calibration"]
+    assert b["redundancy"] - sc["redundancy"] == 12
+    g = runs["with"]["bundle"]["redundancy"] - b["redundancy"]
+    assert g == 2 * 3 * 15          # 15 photographs, a centre and an attitude each
+
+
+def test_parameters_of_another_model_are_refused(tmp_path):
+    text = SMALL.format(sigma=4.0, control=0.05, block="") + '[methods]\nself_calibration_model = "ebner"\n'
+    r = kembla("study", write(tmp_path, text), "--out", tmp_path / "out")
+    assert r.returncode == 2 and "'K1' is not a parameter of the ebner model" in r.stderr, r.stderr

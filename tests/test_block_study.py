@@ -57,6 +57,17 @@ def kembla(*args):
                           text=True)
 
 
+def refused(capsys, *args) -> tuple[int, str]:
+    """``kembla`` in this process (a refusal needs no subprocess): exit status, stderr."""
+    from kembla.experiments.cli import main
+    capsys.readouterr()
+    try:
+        rc = main([str(a) for a in args])
+    except SystemExit as exc:
+        rc = exc.code
+    return rc, capsys.readouterr().err
+
+
 def test_every_method_recovers_noiseless_photographs_of_a_flat_earth(tmp_path):
     """No noise (1e-6 µm), no refraction, no earth curvature, control to 1 µm: every
     method's check points land on the truth to well below a millimetre at 1:10,000."""
@@ -95,16 +106,16 @@ def test_kembla_study_reports_every_method_with_a_verdict(tmp_path):
     (("models_per_strip = [4, 4, 4]", "models_per_strip = [4, 0]"), "models_per_strip"),
     (("[methods]", "[methods]"), ""),
 ])
-def test_a_bad_block_file_is_one_line_and_exit_2(tmp_path, edit, message):
+def test_a_bad_block_file_is_one_line_and_exit_2(tmp_path, capsys, edit, message):
     text = SMALL.format(sigma=4.0, control=0.05, block="")
     if not message:
         text += '\n[[published]]\nconfiguration = "nowhere"\nmethod = "pat_m7"\nprogram = "X"\nrmse_m = [1, 1, 1]\n'
         message = "is not a configuration"
     else:
         text = text.replace(*edit, 1)
-    r = kembla("study", write(tmp_path, text), "--out", tmp_path / "out")
-    assert r.returncode == 2
-    assert len(r.stderr.strip().splitlines()) == 1 and message in r.stderr, r.stderr
+    rc, err = refused(capsys, "study", write(tmp_path, text), "--out", tmp_path / "out")
+    assert rc == 2
+    assert len(err.strip().splitlines()) == 1 and message in err, err
     assert not (tmp_path / "out").exists()
 
 
@@ -129,7 +140,7 @@ def test_observed_projection_centres_hold_the_strips_and_ebner_parameters_are_fr
     assert g == 2 * 3 * 15          # 15 photographs, a centre and an attitude each
 
 
-def test_parameters_of_another_model_are_refused(tmp_path):
+def test_parameters_of_another_model_are_refused(tmp_path, capsys):
     text = SMALL.format(sigma=4.0, control=0.05, block="") + '[methods]\nself_calibration_model = "ebner"\n'
-    r = kembla("study", write(tmp_path, text), "--out", tmp_path / "out")
-    assert r.returncode == 2 and "'K1' is not a parameter of the ebner model" in r.stderr, r.stderr
+    rc, err = refused(capsys, "study", write(tmp_path, text), "--out", tmp_path / "out")
+    assert rc == 2 and "'K1' is not a parameter of the ebner model" in err, err

@@ -25,7 +25,9 @@ def configuration_rows(summary: dict, conf: dict) -> list[dict]:
         pub = _published(summary, conf["name"], name)
         over = r.get("over_draws")
         rows.append({"method": r["label"], "points": r["points"], "rmse": _m(r["rmse_m"]), "sigma": _m(r["sigma_m"]),
-                     "over_draws": f"{_m(over['rmse_m'])} (±{_m(over['rmse_sd_m'])}, {over['draws']} draws)" if over else "",
+                     "over_draws": (f"{_m(over['rmse_m'])} (±{_m(over['rmse_sd_m'])}, {over['draws']} draws; "
+                                    f"mean NEES {over['mean_nees']:.2f}, {100 * over['inside_95']:.1f} % inside 95 %)")
+                     if over else "",
                      "published": f"{_m(pub['rmse_m'])} ({pub['program']})" if pub else "",
                      "nees": f"{r['achieved']['mean_nees']:.2f}", "coverage": f"{100 * r['achieved']['coverage_95']:.1f}",
                      "verdict": r["achieved"]["verdict"]})

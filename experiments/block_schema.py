@@ -125,6 +125,13 @@ def load_block_file(path) -> BlockFile:
     from kembla.adjust.toml_fields import load_toml
     doc = load_toml(path)
     out = validate(BlockFile, doc, str(path))
+    b, c = out.block, out.camera
+    height = b.ground_height_m + b.photo_scale * c.c_mm / 1000.0
+    if b.refraction and height > 20000.0:
+        from kembla.adjust.errors import InputError
+        raise InputError(f"{path}: [block] field 'photo_scale': 1:{b.photo_scale:g} with c = {c.c_mm:g} mm flies "
+                         f"{height:.0f} m above sea level; the standard atmosphere of the refraction ends at 20 km "
+                         "(refraction = false to leave it out)")
     m = out.methods
     own = FRASER_TERMS if m.self_calibration_model == "fraser" else EBNER_TERMS
     stray = [n for n in m.self_calibration if n not in own]

@@ -109,7 +109,8 @@ def _rmse(e: np.ndarray) -> float:
 def table_figures(res: MethodResult, twin: BlockTwin, conf: Configuration) -> dict:
     """Faig's figures: RMSE X, Y over the horizontal check points and Z over the
     vertical ones; with no check points, the RMS residuals at the control (adjusted
-    minus given). Beside them the RMS predicted sigma at the same points."""
+    minus given). Beside them the RMS predicted sigma of the same quantities: of the
+    check points' coordinates, or of the residuals at the control."""
     where = {str(p): k for k, p in enumerate(twin.point_ids)}
     truth = {"h": conf.check_horizontal, "v": conf.check_vertical}
     if truth["h"] or truth["v"]:
@@ -125,8 +126,14 @@ def table_figures(res: MethodResult, twin: BlockTwin, conf: Configuration) -> di
         ph, pv = list(c.point_ids[h]), list(c.point_ids[v])
         eh = res.xyz[res.index(ph), :2] - c.xyz[h, :2]
         ev = res.xyz[res.index(pv), 2] - c.xyz[v, 2]
-    sh = np.sqrt(np.einsum("kii->ki", res.covariance[res.index(ph)])[:, :2]) if ph else np.zeros((0, 2))
-    sv = np.sqrt(res.covariance[res.index(pv), 2, 2]) if pv else np.zeros(0)
+    vh = np.einsum("kii->ki", res.covariance[res.index(ph)])[:, :2] if ph else np.zeros((0, 2))
+    vv = res.covariance[res.index(pv), 2, 2] if pv else np.zeros(0)
+    if kind == "control":   # the residual's sigma: σ_given² − σ_adjusted² (the residual and the estimate are uncorrelated)
+        given = conf.control.sigma[np.isin(conf.control.point_ids.astype(str), np.asarray(ph, str))][:, :2] ** 2
+        vh = np.maximum(given - vh, 0.0)
+        vv = np.maximum(conf.control.sigma[np.isin(conf.control.point_ids.astype(str), np.asarray(pv, str)), 2] ** 2
+                        - vv, 0.0)
+    sh, sv = np.sqrt(vh), np.sqrt(vv)
     return {"points": kind, "n_horizontal": len(ph), "n_vertical": len(pv),
             "rmse_m": [_rmse(eh[:, 0]), _rmse(eh[:, 1]), _rmse(ev)],
             "sigma_m": [_rmse(sh[:, 0]), _rmse(sh[:, 1]), _rmse(sv)]}
@@ -138,8 +145,12 @@ def predicted_against_achieved(res: MethodResult, twin: BlockTwin, conf: Configu
 
 
 def refinement_size(twin: BlockTwin, measured: np.ndarray) -> dict:
-    """How far the refinement moves the image points (µm): RMS and largest."""
-    d = np.linalg.norm(refined(twin, measured, True, True) - measured, axis=1) * 1000.0
+    """How far the refinement of the effects the block has moves the image points (µm):
+    RMS and largest (zero where the block has neither refraction nor earth curvature)."""
+    spec = twin.spec
+    if not (spec.earth_curvature or spec.refraction):
+        return {"rms_um": 0.0, "max_um": 0.0}
+    d = np.linalg.norm(refined(twin, measured, spec.earth_curvature, spec.refraction) - measured, axis=1) * 1000.0
     return {"rms_um": float(np.sqrt(np.mean(d ** 2))), "max_um": float(d.max())}
 
 
@@ -175,11 +186,30 @@ def draw_figures(twin, f: BlockFile, draws: int, say) -> dict:
             results = run_methods(net, strips, conf.control, m.use, self_calibration(f, spec),
                                   (m.planimetric_degree, m.height_degree))
             for name, res in results.items():
-                per.setdefault(table.name, {}).setdefault(name, []).append(table_figures(res, twin, conf)["rmse_m"])
+                per.setdefault(table.name, {}).setdefault(name, []).append(
+                    (table_figures(res, twin, conf)["rmse_m"], point_nees(res, twin, conf)))
         say(f"  draw {d} of {draws}")
-    return {c: {name: {"draws": len(v), "rmse_m": np.sqrt(np.mean(np.square(v), axis=0)).tolist(),
-                       "rmse_sd_m": np.std(v, axis=0, ddof=1).tolist() if len(v) > 1 else [0.0] * 3}
-                for name, v in methods.items()} for c, methods in per.items()}
+    return {c: {name: _over_draws(v) for name, v in methods.items()} for c, methods in per.items()}
+
+
+def _over_draws(runs: list) -> dict:
+    rmse = np.array([r for r, _ in runs])
+    nees = np.concatenate([n for _, n in runs])
+    return {"draws": len(runs), "rmse_m": np.sqrt(np.mean(rmse ** 2, axis=0)).tolist(),
+            "rmse_sd_m": np.std(rmse, axis=0, ddof=1).tolist() if len(runs) > 1 else [0.0] * 3,
+            "mean_nees": float(nees.mean()), "inside_95": float((nees <= 7.8147279).mean())}
+
+
+def point_nees(res: MethodResult, twin: BlockTwin, conf: Configuration) -> np.ndarray:
+    """The NEES of every point not used as control, each with its own covariance (over
+    many draws their mean is 3 and 95 % lie below the χ²(3) point 7.81 where the
+    method's prediction is right)."""
+    used = set(map(str, conf.control.point_ids))
+    ids = res.has([str(p) for p in twin.point_ids if str(p) not in used])
+    where = {str(p): k for k, p in enumerate(twin.point_ids)}
+    k = res.index(ids)
+    e = res.xyz[k] - twin.xyz_map[[where[p] for p in ids]]
+    return np.einsum("ka,ka->k", e, np.linalg.solve(res.covariance[k], e[:, :, None])[:, :, 0])
 
 
 def run_block_study(path, out, say=print, result=None, draws: int | None = None) -> dict:

@@ -21,6 +21,7 @@ import numpy as np
 
 from kembla.adjust.aerial import image_refinement as refinement
 from kembla.adjust.camera import Camera
+from kembla.adjust.errors import AdjustmentError
 from kembla.adjust.rotation import rotation_from_vector
 
 
@@ -83,7 +84,7 @@ class BlockTwin:
     R_map: np.ndarray              # (n_images, 3, 3) R_cam_world in the map frame (the nominal vertical ones turned)
     point_ids: np.ndarray          # (n_points,)
     xyz_map: np.ndarray            # (n_points, 3) map E, N, height
-    horizontal_ids: list           # horizontal control candidates, the four corners first
+    horizontal_ids: list           # horizontal control candidates, the block's four corners first
     vertical_ids: list             # vertical control candidates
     pairs_image: np.ndarray        # (m,) image index of each visible (image, point)
     pairs_point: np.ndarray        # (m,) point index
@@ -124,7 +125,9 @@ def stations(spec: BlockSpec, rng):
 
 def ground_points(spec: BlockSpec, rng):
     """Pass points on the nadir lines (x = i·base) at the strips' axes and halfway
-    between them (jittered), then the control candidates spread over the block."""
+    between them (jittered), then the control candidates spread over the block: the
+    horizontal ones at the four corners of the photographed area first (the ends of the
+    first and the last strip)."""
     longest = max(spec.models_per_strip)
     xs = np.arange(longest + 1) * spec.base_m
     ys = np.arange(-1, 2 * len(spec.models_per_strip)) * spec.strip_spacing_m / 2
@@ -132,8 +135,9 @@ def ground_points(spec: BlockSpec, rng):
     jitter = rng.normal(0, 0.03 * spec.base_m, (gx.size, 2))
     pass_en = np.column_stack([gx.ravel(), gy.ravel()]) + jitter
     L, W = longest * spec.base_m, (len(spec.models_per_strip) - 1) * spec.strip_spacing_m
+    first, last = spec.models_per_strip[0] * spec.base_m, spec.models_per_strip[-1] * spec.base_m
     inset = 0.1 * spec.base_m
-    corners = np.array([[inset, -inset], [L - inset, -inset], [inset, W + inset], [L - inset, W + inset]])
+    corners = np.array([[inset, -inset], [first - inset, -inset], [inset, W + inset], [last - inset, W + inset]])
     lo, hi = np.array([inset, -0.3 * spec.strip_spacing_m]), np.array([L - inset, W + 0.3 * spec.strip_spacing_m])
     h_en = np.vstack([corners, rng.uniform(lo, hi, (max(spec.horizontal - 4, 0), 2))])[:spec.horizontal]
     v_en = rng.uniform(lo, hi, (spec.vertical, 2))
@@ -190,6 +194,9 @@ def build_twin(spec: BlockSpec) -> BlockTwin:
     seen[:, seen.sum(axis=0) < 2] = False           # a point needs two rays
     keep = seen.any(axis=0)
     pids, xyz, P, seen, x = pids[keep], xyz[keep], P[keep], seen[:, keep], x[:, keep]
+    lost = [p for p in h_ids[:4] if p not in set(pids)]
+    if lost:
+        raise AdjustmentError(f"the corner control point {lost[0]} is seen in fewer than two photographs")
     h_ids, v_ids = [p for p in h_ids if p in set(pids)], [p for p in v_ids if p in set(pids)]
     img, pt = np.nonzero(seen)
     xy = x[img, pt]

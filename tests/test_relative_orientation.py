@@ -10,14 +10,16 @@ from kembla.adjust.rotation import rotation_from_vector
 C, H, B, SIGMA = 152.0, 1500.0, 900.0, 0.005
 
 
-def pairs(rng, n_models=3, points=30, noise=True):
+def pairs(rng, n_models=3, points=30, noise=True, kappa_right_deg=0.0, tilt_deg=1.0):
     """Vertical pairs (tilts 1 deg, kappa 10 deg) over rough ground; the true model
     coordinates: the points in the left camera's frame over the held base component."""
     model, ids, left, right, truth = [], [], [], [], []
     for j in range(n_models):
         CL = np.array([0, 0, H]) + rng.normal(0, [10, 10, 5])
         CR = CL + [B, rng.normal(0, 10), rng.normal(0, 5)]
-        RL, RR = (rotation_from_vector(rng.normal(0, [0.02, 0.02, 0.2])) for _ in range(2))
+        t = np.radians(tilt_deg)
+        RL = rotation_from_vector(rng.normal(0, [t, t, 0.2]))
+        RR = rotation_from_vector(rng.normal(0, [t, t, 0.2]) + [0, 0, np.radians(kappa_right_deg)])
         P = np.column_stack([rng.uniform(0.1 * B, 0.9 * B, points), rng.uniform(-600, 600, points),
                              rng.normal(0, 30, points)])
         uL, uR = (P - CL) @ RL.T, (P - CR) @ RR.T
@@ -73,6 +75,24 @@ def test_relative_orientation_monte_carlo_matches_its_covariance(rng):
 
 
 def test_a_model_with_too_few_common_points_is_refused(rng):
-    p, _ = pairs(rng, n_models=1, points=4)
-    with pytest.raises(AdjustmentError, match="at least 5"):
+    p, _ = pairs(rng, n_models=1, points=5)
+    with pytest.raises(AdjustmentError, match="needs 6 points common to its two photographs, it has 5"):
+        orient_pairs(p)
+
+
+@pytest.mark.parametrize("kappa_deg", [10.0, 45.0, 170.0])
+def test_a_pair_turned_far_about_its_axes_is_oriented(kappa_deg):
+    """The right photograph turned by kappa and tilted by 3 degrees against the left:
+    the start from the image points' plane similarity brings it home, noiseless, exactly."""
+    rng = np.random.default_rng(7)
+    p, truth = pairs(rng, n_models=2, points=8, noise=False, kappa_right_deg=kappa_deg, tilt_deg=3.0)
+    omega, b, X, *_ = orient_pairs(p)
+    for j, (xyz, base) in enumerate(truth):
+        assert np.abs(X[p.model == j] - xyz).max() < 1e-10
+
+
+def test_a_pair_that_does_not_fit_is_refused(rng):
+    p, _ = pairs(rng, n_models=1, points=12)
+    p.right[3] += 2.0                      # a 2 mm blunder: 400 sigmas
+    with pytest.raises(AdjustmentError, match="residuals of sigma0"):
         orient_pairs(p)

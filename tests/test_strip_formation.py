@@ -162,11 +162,11 @@ def test_flight_axis_frame_of_a_hand_made_strip():
     strip = PointSet("S", ids, xyz, np.zeros((4, 3, 3)), ("a", "b", "c"))
     origin, R_axis, D = flight_axis_frame(strip)
     assert D == pytest.approx(5.0)
-    assert np.allclose(origin, [2.5, 4.0, 10.5])
+    assert np.allclose(origin, [2.5, 4.0, 0.0])     # midway in plan, at the ground point's height
     xf = (xyz - origin) @ R_axis.T
-    assert np.allclose(xf[[0, 3]], [[-2.5, 0, -0.5], [2.5, 0, 0.5]])
+    assert np.allclose(xf[[0, 3]], [[-2.5, 0, 10.0], [2.5, 0, 11.0]])
     assert np.allclose(R_axis @ R_axis.T, np.eye(3)) and np.allclose(R_axis[2], [0, 0, 1])
-    assert np.allclose(xf[1], [0.6 * 2.5 + 0.8 * 1, -0.8 * 2.5 + 0.6 * 1, -10.5])
+    assert np.allclose(xf[1], [0.6 * 2.5 + 0.8 * 1, -0.8 * 2.5 + 0.6 * 1, 0.0])
 
 
 def test_flight_axis_frame_of_a_connected_strip_keeps_the_scale():

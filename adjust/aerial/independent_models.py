@@ -56,7 +56,7 @@ def _planimetric_step(models, control):
     P = _masked_weights(ties, lambda m: np.repeat([[True, True, False]], len(m.xyz), axis=0))
     ctrl = replace(control, sigma=np.column_stack([control.sigma[:, :2], np.full(len(control.sigma), np.inf)]))
     sol = adjust_block(ties, T, ctrl, thetas=[np.array([1.0, 0.0, 0.0, 0.0])] * len(ties), weights=P,
-                       max_iterations=2)
+                       max_iterations=2, must_converge=False)   # linear: the first step solves it
     moved = []
     for m, Tg, th in zip(models, T, sol.thetas):
         xyz = Tg.apply(th, m.xyz)
@@ -71,7 +71,8 @@ def _height_step(models, control):
     T = [Height3(m.xyz[~m.is_centre].mean(axis=0)) for m in models]   # tilts about the ground points
     P = _masked_weights(models, lambda m: np.column_stack([m.is_centre, m.is_centre, np.ones(len(m.xyz), bool)]))
     ctrl = replace(control, sigma=np.column_stack([np.full((len(control.sigma), 2), np.inf), control.sigma[:, 2]]))
-    sol = adjust_block(models, T, ctrl, thetas=[np.zeros(4)] * len(models), weights=P, max_iterations=1)
+    sol = adjust_block(models, T, ctrl, thetas=[np.zeros(4)] * len(models), weights=P, max_iterations=1,
+                       must_converge=False)   # one linear step, then the rigorous transformation
     moved = []
     for m, Tg, th in zip(models, T, sol.thetas):
         R = rotation_from_vector(th[:3])
@@ -94,6 +95,11 @@ def pat_m43(models: list[PointSet], control: Control, approximations: dict | Non
         if previous is not None and np.abs(result.xyz - previous).max() < tolerance * scale:
             break
         previous = result.xyz
+    else:
+        from ..errors import AdjustmentError
+        change = np.abs(result.xyz - previous).max() if previous is not None else float("nan")
+        raise AdjustmentError(f"PAT-M43's plan-height iteration did not converge in {max_iterations} cycles "
+                              f"(last change {change:.3g})")
     return result
 
 

@@ -95,17 +95,13 @@ def known_control(net: Network, known_xyz: np.ndarray, known: np.ndarray) -> Con
 
 def strip_start(net: Network, strips: dict, control: Control, form: str = "uscgs") -> State:
     """Start values for the bundle: every point's ground coordinates from the models
-    connected into strips and adjusted by polynomials to the control, every projection
-    centre from the strips, every attitude by resection (``initial_values``)."""
+    connected into strips and adjusted by polynomials to the control, every photograph
+    resected from them (``initial_values``)."""
     from ..initial_values import approximate_orientations
     from .polynomial_strips import strip_adjustment
-    from .point_sets import centre_id
     sol = strip_adjustment(network_models(net, strips), control, form)
     where = {str(p): k for k, p in enumerate(sol.point_ids)}
     known = np.array([str(p) in where for p in net.point_ids])
     xyz = np.zeros((net.n_points, 3))
     xyz[known] = sol.xyz[[where[str(p)] for p in np.asarray(net.point_ids, object)[known]]]
-    centres = np.array([centre_id(i) in where for i in net.image_ids])
-    X0 = np.zeros((net.n_images, 3))
-    X0[centres] = sol.xyz[[where[centre_id(i)] for i in np.asarray(net.image_ids, object)[centres]]]
     return approximate_orientations(net, xyz, known, strips_fallback=False)

@@ -27,7 +27,7 @@ from ..errors import AdjustmentError
 from ..rotation import rotation_from_vector, skew
 from .point_sets import PointSet, centre_id
 
-ITERATIONS = 12
+ITERATIONS = 50
 
 
 @dataclass
@@ -58,14 +58,29 @@ def _project(u, c):
 
 
 def _start(pairs: StereoPairs, n: int):
-    """The base along the mean parallax, R = I; the held component is the larger of
-    the base's x and y (vertical photography)."""
+    """The right photograph turned about its axis by the angle of the plane similarity
+    that maps the left image points onto the right ones, the base along the parallax
+    that remains (x_left minus the turned-back x_right: (c/H) b for vertical
+    photographs); the held base component is the larger of its x and y."""
+    k = pairs.model
+    count = np.bincount(k, minlength=n)[:, None]
+    mean_l = np.zeros((n, 2))
+    mean_r = np.zeros((n, 2))
+    np.add.at(mean_l, k, pairs.left)
+    np.add.at(mean_r, k, pairs.right)
+    l, r = pairs.left - (mean_l / count)[k], pairs.right - (mean_r / count)[k]
+    cos, sin = np.zeros(n), np.zeros(n)
+    np.add.at(cos, k, (l * r).sum(axis=1))
+    np.add.at(sin, k, l[:, 0] * r[:, 1] - l[:, 1] * r[:, 0])
+    kappa = np.arctan2(sin, cos)
+    c, s_ = np.cos(kappa)[k], np.sin(kappa)[k]
+    back = np.column_stack([c * pairs.right[:, 0] + s_ * pairs.right[:, 1], -s_ * pairs.right[:, 0] + c * pairs.right[:, 1]])
     par = np.zeros((n, 2))
-    np.add.at(par, pairs.model, pairs.left - pairs.right)
+    np.add.at(par, k, pairs.left - back)
     axis = np.argmax(np.abs(par), axis=1)
     b = np.zeros((n, 3))
     b[np.arange(n), axis] = np.sign(par[np.arange(n), axis])
-    return np.zeros((n, 3)), b, axis
+    return np.column_stack([np.zeros((n, 2)), kappa]), b, axis
 
 
 def _intersect(pairs, R, b):
@@ -116,34 +131,72 @@ def _reduced(pairs, misclosure, Jp, Jt, n):
     return Ninv, G, rp, Nbar, rbar
 
 
+MIN_POINTS = 6          # five determine a model; the sixth is the first check of it
+WORST_SIGMA0 = 30.0     # a model whose residuals are this many sigmas does not fit its photographs
+
+
+def _cost(pairs, misclosure, n):
+    return np.bincount(pairs.model, (misclosure ** 2).sum(axis=1) / pairs.sigma ** 2, minlength=n)
+
+
+def _refuse(pairs, j: int, why: str):
+    raise AdjustmentError(f"model {pairs.images[j][0]}-{pairs.images[j][1]}: relative orientation {why}")
+
+
+def _levenberg_marquardt(pairs, omega, b, X, free, n):
+    """Each model's rotation, free base components and points by Levenberg-Marquardt on
+    the reduced normals (a step that raises a model's cost is refused and its damping
+    raised); returns them and which models converged."""
+    lam = np.full(n, 1e-3)
+    done = np.zeros(n, bool)
+    for _ in range(ITERATIONS):
+        misclosure, Jp, Jt = _linearised(pairs, omega, b, X, free)
+        cost = _cost(pairs, misclosure, n)
+        Ninv, G, rp, Nbar, rbar = _reduced(pairs, misclosure, Jp, Jt, n)
+        damped = Nbar + lam[:, None, None] * np.einsum("kaa,ab->kab", Nbar, np.eye(5))
+        dt = np.linalg.solve(damped, rbar[:, :, None])[:, :, 0]
+        dX = np.einsum("mab,mb->ma", Ninv, rp) - np.einsum("mab,mb->ma", G, dt[pairs.model])
+        b_new = b.copy()
+        b_new[np.arange(n)[:, None], free] += dt[:, 3:]
+        omega_new, X_new = _turned(omega, dt[:, :3]), X + dX
+        better = _cost(pairs, _linearised(pairs, omega_new, b_new, X_new, free)[0], n) <= cost
+        take = better[pairs.model]
+        omega, b, X = np.where(better[:, None], omega_new, omega), np.where(better[:, None], b_new, b), \
+            np.where(take[:, None], X_new, X)
+        lam = np.where(better, lam / 10, lam * 10)
+        done = done | (np.abs(dt).max(axis=1) < 1e-11)     # a step this small: converged (to rounding)
+        if done.all():
+            break
+    return omega, b, X, done
+
+
 def orient_pairs(pairs: StereoPairs):
     """Rotation vectors (n, 3) and bases (n, 3) of the right photographs, the model
     coordinates (m, 3) and their covariances (m, 3, 3), the base's cofactors and each
-    model's σ0 (Gauss-Newton, :data:`ITERATIONS` steps at most)."""
+    model's σ0. A model with fewer than :data:`MIN_POINTS` points, one that does not
+    converge in :data:`ITERATIONS` steps, and one left with residuals of more than
+    :data:`WORST_SIGMA0` sigmas are refused (``AdjustmentError`` naming it)."""
     n = len(pairs.images)
     counts = np.bincount(pairs.model, minlength=n)
-    if counts.min() < 5:
+    if counts.min() < MIN_POINTS:
         bad = int(np.argmin(counts))
-        raise AdjustmentError(f"model {pairs.images[bad][0]}-{pairs.images[bad][1]} has {counts[bad]} points "
-                              "common to its two photographs; relative orientation needs at least 5")
+        _refuse(pairs, bad, f"needs {MIN_POINTS} points common to its two photographs, it has {counts[bad]}")
     omega, b, axis = _start(pairs, n)
     free = _free_columns(axis)
     X = _intersect(pairs, rotation_from_vector(omega), b)
-    for _ in range(ITERATIONS):
-        misclosure, Jp, Jt = _linearised(pairs, omega, b, X, free)
-        Ninv, G, rp, Nbar, rbar = _reduced(pairs, misclosure, Jp, Jt, n)
-        dt = np.linalg.solve(Nbar, rbar[:, :, None])[:, :, 0]
-        X = X + np.einsum("mab,mb->ma", Ninv, rp) - np.einsum("mab,mb->ma", G, dt[pairs.model])
-        omega = _turned(omega, dt[:, :3])
-        b[np.arange(n)[:, None], free] += dt[:, 3:]
-        if np.abs(dt).max() < 1e-13:
-            break
+    with np.errstate(all="ignore"):
+        omega, b, X, done = _levenberg_marquardt(pairs, omega, b, X, free, n)
+    if not done.all():
+        _refuse(pairs, int(np.argmin(done)), f"did not converge in {ITERATIONS} steps")
     misclosure, Jp, Jt = _linearised(pairs, omega, b, X, free)
     Ninv, G, rp, Nbar, rbar = _reduced(pairs, misclosure, Jp, Jt, n)
     Qt = np.linalg.inv(Nbar)
     cov = Ninv + G @ Qt[pairs.model] @ np.swapaxes(G, 1, 2)
-    vpv = np.bincount(pairs.model, (misclosure ** 2).sum(axis=1) / pairs.sigma ** 2, minlength=n)
-    sigma0 = np.sqrt(vpv / np.maximum(counts - 5, 1))
+    sigma0 = np.sqrt(_cost(pairs, misclosure, n) / (counts - 5))
+    if sigma0.max() > WORST_SIGMA0:
+        j = int(np.argmax(sigma0))
+        _refuse(pairs, j, f"leaves residuals of sigma0 = {sigma0[j]:.1f} (a blunder, a wrong camera, or "
+                          f"points it cannot intersect)")
     return omega, b, X, cov, Qt, free, sigma0
 
 

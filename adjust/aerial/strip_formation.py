@@ -250,7 +250,10 @@ def flight_axis_frame(strip: PointSet) -> tuple[np.ndarray, np.ndarray, float]:
     """The axis-of-flight system of a strip (Faig §5.2 eq. 21-23).
 
     The x axis runs in plan from the projection centre of the strip's first image to
-    that of its last, the origin midway between the two centres, the scale unchanged:
+    that of its last, the origin midway between the two centres in plan and at the mean
+    height of the strip's ground points (the index elevation of eq. 29; Schut puts the
+    origin at a control point, §6.3.2), so that the polynomials' slope terms act from
+    the ground and not from the flight level; the scale unchanged:
     x_f = R_axis (x − origin), with R_axis the rotation about z of eq. 22,
     [[a1, −b1, 0], [b1, a1, 0], [0, 0, 1]], a1 = −Δx/D, b1 = Δy/D, Δx = x1 − x2,
     Δy = y1 − y2, and D = (Δx² + Δy²)^½ (eq. 21), so that the two centres have
@@ -276,4 +279,8 @@ def flight_axis_frame(strip: PointSet) -> tuple[np.ndarray, np.ndarray, float]:
                               f"no axis of flight")
     a1, b1 = -dx / D, dy / D
     R_axis = np.array([[a1, -b1, 0.0], [b1, a1, 0.0], [0.0, 0.0, 1.0]])
-    return (first + last) / 2.0, R_axis, D
+    ground = ~strip.is_centre
+    origin = (first + last) / 2.0
+    if ground.any():
+        origin[2] = float(np.mean(np.asarray(strip.xyz, float)[ground, 2]))
+    return origin, R_axis, D

@@ -288,13 +288,14 @@ def _redundancy(P, control, held, offsets) -> int:
 
 def adjust_block(sets: list[PointSet], transforms, control: Control, approximations: dict | None = None,
                  thetas=None, weights=None, max_iterations: int = 30, tolerance: float = 1e-12,
-                 covariance: bool = True) -> BlockSolution:
+                 covariance: bool = True, must_converge: bool = True) -> BlockSolution:
     """Least squares of every set's θ and every point's ground coordinates (module doc).
 
     ``thetas`` default: ``start_values``; ``weights`` default: ``set_weights`` at the
-    start. ``max_iterations = 1`` gives one linear step from the start (PAT-M43's
-    vertical adjustment). Raises ``AdjustmentError`` when the control leaves the datum
-    of a set undetermined."""
+    start. ``max_iterations = 1`` with ``must_converge = False`` gives one linear step
+    from the start (PAT-M43's vertical adjustment). Raises ``AdjustmentError`` when the
+    control leaves the datum of a set undetermined, and when the corrections have not
+    vanished after ``max_iterations`` (unless ``must_converge`` is false)."""
     ids, idx, ctrl_idx = _index(sets, control)
     known = {}
     if thetas is None:
@@ -311,6 +312,10 @@ def adjust_block(sets: list[PointSet], transforms, control: Control, approximati
         X = X + dX
         if np.abs(dX).max() < tolerance * scale:
             break
+    else:
+        if must_converge:
+            raise AdjustmentError(f"the block adjustment of {len(sets)} point sets did not converge in "
+                                  f"{max_iterations} iterations (last correction {np.abs(dX).max():.3g})")
     return _solution(ids, sets, idx, transforms, thetas, X, P, control, ctrl_idx, offsets, it, covariance)
 
 

@@ -51,4 +51,6 @@ def test_sparse_control_is_started_from_strips_and_reaches_the_solution_from_the
     from_truth = run_adjustment(net, initial=truth, **opts).solution
     assert from_strips.converged
     assert np.abs(from_strips.state.xyz - from_truth.state.xyz).max() < 1e-6
-    assert np.abs(start.xyz - twin.xyz_map).max() < 5.0          # metres, at 1:10,000
+    # a start, not a solution: with heights at the ends of the strips only, the strips'
+    # height curves are weak (metres); 1 % of the flying height is close enough
+    assert np.abs(start.xyz - twin.xyz_map).max() < 0.01 * twin.spec.flying_height_m

@@ -85,6 +85,17 @@ def _scalar_if_0d(value: np.ndarray):
     return float(value) if np.ndim(value) == 0 else value
 
 
+def _heights(flying_height_m, ground_height_m):
+    """Flying and ground heights as arrays, finite and the camera above the ground."""
+    flying = np.asarray(flying_height_m, dtype=float)
+    ground = np.asarray(ground_height_m, dtype=float)
+    if not (np.all(np.isfinite(flying)) and np.all(np.isfinite(ground))):
+        raise InputError("flying and ground heights must be finite")
+    if np.any(flying <= ground):
+        raise InputError("the flying height must be above the ground height")
+    return flying, ground
+
+
 def refraction_constant(flying_height_m, ground_height_m):
     """The refraction constant K (radians) of a vertical aerial photograph.
 
@@ -110,12 +121,7 @@ def refraction_constant(flying_height_m, ground_height_m):
     float or ndarray
         K in radians (about 5 × 10⁻⁵ for a camera 4 km above ground at 1 km).
     """
-    flying = np.asarray(flying_height_m, dtype=float)
-    ground = np.asarray(ground_height_m, dtype=float)
-    if not (np.all(np.isfinite(flying)) and np.all(np.isfinite(ground))):
-        raise InputError("flying and ground heights must be finite")
-    if np.any(flying <= ground):
-        raise InputError("the flying height must be above the ground height")
+    flying, ground = _heights(flying_height_m, ground_height_m)
     if np.any(flying <= 0):
         raise InputError("the flying height must be above sea level (the model is in heights above sea level)")
     H, h = flying / 1000.0, ground / 1000.0
@@ -161,12 +167,7 @@ def standard_atmosphere_refraction_constant(flying_height_m, ground_height_m,
     sea_level_refractivity : float
         n − 1 at sea level (2.78 × 10⁻⁴: dry air, 15 °C, 101.325 kPa, 550 nm).
     """
-    flying = np.asarray(flying_height_m, dtype=float)
-    ground = np.asarray(ground_height_m, dtype=float)
-    if not (np.all(np.isfinite(flying)) and np.all(np.isfinite(ground))):
-        raise InputError("flying and ground heights must be finite")
-    if np.any(flying <= ground):
-        raise InputError("the flying height must be above the ground height")
+    flying, ground = _heights(flying_height_m, ground_height_m)
     if np.any(flying > _ISA_TOP_M) or np.any(ground < -1000.0):
         raise InputError("the standard atmosphere is modelled from 1 km below sea level to 20 km above it")
     n_minus_1_at_camera = sea_level_refractivity * standard_atmosphere_density_ratio(flying)

@@ -286,6 +286,14 @@ def _redundancy(P, control, held, offsets) -> int:
     return n_obs - int(offsets[-1]) - int((~held).sum())
 
 
+def _insignificant(dX: np.ndarray, nm: _Normals) -> bool:
+    """Corrections below a thousandth of each point's own standard deviation (from its
+    weights alone, a lower bound): a weak block whose Gauss-Newton steps shrink only
+    linearly has converged for every purpose once they are this small."""
+    sigma = np.sqrt(np.maximum(np.einsum("kaa->ka", np.linalg.inv(nm.N_pp)), 0.0))
+    return bool(np.all(np.abs(dX)[~nm.held] <= 1e-3 * sigma[~nm.held]))
+
+
 def adjust_block(sets: list[PointSet], transforms, control: Control, approximations: dict | None = None,
                  thetas=None, weights=None, max_iterations: int = 30, tolerance: float = 1e-12,
                  covariance: bool = True, must_converge: bool = True) -> BlockSolution:
@@ -294,8 +302,9 @@ def adjust_block(sets: list[PointSet], transforms, control: Control, approximati
     ``thetas`` default: ``start_values``; ``weights`` default: ``set_weights`` at the
     start. ``max_iterations = 1`` with ``must_converge = False`` gives one linear step
     from the start (PAT-M43's vertical adjustment). Raises ``AdjustmentError`` when the
-    control leaves the datum of a set undetermined, and when the corrections have not
-    vanished after ``max_iterations`` (unless ``must_converge`` is false)."""
+    control leaves the datum of a set undetermined, and when after ``max_iterations``
+    the corrections are still above a thousandth of the points' sigmas (unless
+    ``must_converge`` is false)."""
     ids, idx, ctrl_idx = _index(sets, control)
     known = {}
     if thetas is None:
@@ -313,7 +322,7 @@ def adjust_block(sets: list[PointSet], transforms, control: Control, approximati
         if np.abs(dX).max() < tolerance * scale:
             break
     else:
-        if must_converge:
+        if must_converge and not _insignificant(dX, nm):
             raise AdjustmentError(f"the block adjustment of {len(sets)} point sets did not converge in "
                                   f"{max_iterations} iterations (last correction {np.abs(dX).max():.3g})")
     return _solution(ids, sets, idx, transforms, thetas, X, P, control, ctrl_idx, offsets, it, covariance)

@@ -15,6 +15,7 @@ SLOW_TESTS = {"test_the_rendered_study_example_runs", "test_independent_models_m
               "test_relative_orientation_monte_carlo_matches_its_covariance",
               "test_polynomial_strips_monte_carlo_matches_the_predicted_precision",
               "test_kembla_study_reports_every_method_with_a_verdict",
+              "test_the_design_reports_and_its_precision_matches_a_monte_carlo",
               "test_observed_projection_centres_hold_the_strips_and_ebner_parameters_are_free", "test_a_rendered_study_with_a_scale_bar_and_held_control"}
 
 

@@ -121,8 +121,9 @@ def test_a_bad_block_file_is_one_line_and_exit_2(tmp_path, capsys, edit, message
 
 def test_observed_projection_centres_hold_the_strips_and_ebner_parameters_are_free(tmp_path):
     """GNSS centres (5 cm) go into the bundle as observations and into the other methods
-    as control of the models' centres: the polynomial strips, weakest with corner
-    control, gain most. Ebner's twelve add twelve unknowns to the bundle."""
+    as control of the models' centres: the polynomial strips' heights, weakest with
+    corner control, gain most; PAT-M43's planimetry, which leaves the centres out, gains
+    nothing. Ebner's twelve add twelve unknowns to the bundle."""
     ebner = ('[methods]\nself_calibration_model = "ebner"\n'
              'self_calibration = ["b1","b2","b3","b4","b5","b6","b7","b8","b9","b10","b11","b12"]\n')
     base = SMALL.format(sigma=4.0, control=0.05, block="") + ebner
@@ -131,9 +132,12 @@ def test_observed_projection_centres_hold_the_strips_and_ebner_parameters_are_fr
     for name, text in (("without", base), ("with", with_gnss)):
         assert kembla("study", write(tmp_path, text, f"{name}.toml"), "--out", tmp_path / name).returncode == 0
         runs[name] = json.loads((tmp_path / name / "summary.json").read_text())["configurations"][1]["methods"]
-    for m in ("strips_uscgs", "strips_schut"):   # the predicted planimetric sigma, at least a third less
-        assert max(runs["with"][m]["sigma_m"][:2]) < 0.67 * max(runs["without"][m]["sigma_m"][:2]), m
-        assert max(runs["with"][m]["rmse_m"][:2]) < max(runs["without"][m]["rmse_m"][:2]), m
+    for m in ("strips_uscgs", "strips_schut"):   # the strips' heights, held by the centres: half the sigma or less
+        assert runs["with"][m]["sigma_m"][2] < 0.5 * runs["without"][m]["sigma_m"][2], m
+        assert runs["with"][m]["rmse_m"][2] < runs["without"][m]["rmse_m"][2], m
+    assert all(a < b for a, b in zip(runs["with"]["bundle"]["sigma_m"], runs["without"]["bundle"]["sigma_m"]))
+    # PAT-M43's planimetric step leaves the projection centres out: its planimetry cannot gain
+    assert np.allclose(runs["with"]["pat_m43"]["sigma_m"][:2], runs["without"]["pat_m43"]["sigma_m"][:2], rtol=0.02)
     b, sc = runs["without"]["bundle"], runs["without"]["bundle_self_calibration"]
     assert b["redundancy"] - sc["redundancy"] == 12
     g = runs["with"]["bundle"]["redundancy"] - b["redundancy"]

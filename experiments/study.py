@@ -57,6 +57,8 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
     doc = load_toml(study_path)
     if "block" in doc:   # an aerial block study: simulated, every method (docs/aerial.md)
         from .block_study import run_block_study
+        if wants_cluster(scheduler, workers):
+            say("  note: a block study runs in this process; --scheduler and --workers are not used")
         return run_block_study(study_path, out, say=say, result=result, draws=draws)
     opts = study_options(study_path, doc)
     study_measure_options(study_path, doc)  # a bad [measure] field fails before anything is rendered

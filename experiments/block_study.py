@@ -77,19 +77,35 @@ class Configuration:
     check_vertical: list
 
 
+def band_lines(twin: BlockTwin, bands: int) -> np.ndarray:
+    """(n_strips, bands) x of the cross-chains in each strip: evenly spaced from its first
+    to its last projection centre, both ends included."""
+    order = list(dict.fromkeys(twin.strips))
+    x = np.array([twin.X0_map[[j for j, s in enumerate(twin.strips) if s == sid], 0] for sid in order], object)
+    return np.array([np.linspace(v.min(), v.max(), bands) for v in x])
+
+
+def nearest_strip(twin: BlockTwin, y: np.ndarray) -> np.ndarray:
+    """The strip whose axis (the mean y of its projection centres) is nearest each y."""
+    order = list(dict.fromkeys(twin.strips))
+    axes = np.array([twin.X0_map[[j for j, s in enumerate(twin.strips) if s == sid], 1].mean() for sid in order])
+    return np.argmin(np.abs(np.asarray(y)[:, None] - axes[None]), axis=1)
+
+
 def configuration(twin: BlockTwin, table, rng: np.random.Generator) -> Configuration:
     """The control a configuration uses (given coordinates: the truth with errors drawn
     at the control's sigmas) and the check points it leaves (Faig §6.6: horizontal
     control at the corners or everywhere; vertical control everywhere or in cross-chains
-    of ``bands`` lines across the strips, the block's ends included)."""
+    of ``bands`` lines across the strips, each strip's ends included: a vertical control
+    point belongs to the strip whose axis is nearest)."""
     spec, where = twin.spec, {str(p): k for k, p in enumerate(twin.point_ids)}
     h_used = list(twin.horizontal_ids) if table.horizontal == "all" else list(twin.horizontal_ids[:4])
     if table.vertical == "all":
         v_used = list(twin.vertical_ids)
     else:
-        x = twin.xyz_map[[where[p] for p in twin.vertical_ids], 0]
-        lines = np.linspace(twin.X0_map[:, 0].min(), twin.X0_map[:, 0].max(), table.bands)
-        near = np.abs(x[:, None] - lines[None]).min(axis=1) <= table.band_width * spec.base_m
+        xy = twin.xyz_map[[where[p] for p in twin.vertical_ids], :2]
+        lines = band_lines(twin, table.bands)[nearest_strip(twin, xy[:, 1])]
+        near = np.abs(xy[:, :1] - lines).min(axis=1) <= table.band_width * spec.base_m
         v_used = list(np.asarray(twin.vertical_ids, object)[near])
     ids = h_used + v_used
     sigma = np.full((len(ids), 3), np.inf)

@@ -86,3 +86,9 @@ def test_independent_models_monte_carlo_matches_the_predicted_precision(method, 
     cofactors (σ = 1), per axis, within 10 % (bootstrap SD of the ratio about 3 %)."""
     ratio = _monte_carlo(method, draws)
     assert np.all(np.abs(ratio - 1) < 0.10), ratio
+
+
+def test_pat_m43_that_does_not_converge_says_by_how_much():
+    models, truth = block(np.random.default_rng(1), strips=2, photos=5)
+    with pytest.raises(AdjustmentError, match=r"did not converge in 2 cycles \(last change 0\.0[1-9]"):
+        pat_m43(models, corner_control(truth, 2, 5), max_iterations=2)

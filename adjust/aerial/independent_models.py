@@ -87,17 +87,18 @@ def pat_m43(models: list[PointSet], control: Control, approximations: dict | Non
     last height step, and σ0 of the last height step."""
     current = _to_ground(models, control, approximations)
     scale = max(float(np.ptp(np.concatenate([m.xyz for m in current]))), 1.0)
-    previous = None
+    previous, change = None, float("nan")
     for it in range(1, max_iterations + 1):
         current, plan = _planimetric_step(current, control)
         current, height = _height_step(current, control)
         result = _combined(plan, height, it)
-        if previous is not None and np.abs(result.xyz - previous).max() < tolerance * scale:
-            break
+        if previous is not None:
+            change = float(np.abs(result.xyz - previous).max())
+            if change < tolerance * scale:
+                break
         previous = result.xyz
     else:
         from ..errors import AdjustmentError
-        change = np.abs(result.xyz - previous).max() if previous is not None else float("nan")
         raise AdjustmentError(f"PAT-M43's plan-height iteration did not converge in {max_iterations} cycles "
                               f"(last change {change:.3g})")
     return result

@@ -149,8 +149,8 @@ def run_methods(net: Network, strips: dict, control: Control, methods=METHODS,
 
 
 def network_control(net: Network) -> Control:
-    """The network's weighted control as the block methods take it (held coordinates:
-    a small sigma, a millionth of the network's extent)."""
+    """The network's weighted control as the block methods take it (its sigmas from the
+    diagonal of each control covariance; held coordinates are refused by the caller)."""
     ids = np.array([net.point_ids[k] for k in net.control_point], object)
     sigma = np.sqrt(np.einsum("kaa->ka", net.control_cov)) if len(ids) else np.zeros((0, 3))
     return Control(ids, np.asarray(net.control_xyz, float), sigma)

@@ -4,7 +4,6 @@ study file to the verdicts, and the file's refusals."""
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -96,7 +95,9 @@ def test_kembla_study_reports_every_method_with_a_verdict(tmp_path):
             assert len(m["rmse_m"]) == 3 and len(m["sigma_m"]) == 3
     assert s["configurations"][0]["methods"]["bundle"]["points"] == "control"
     assert s["configurations"][1]["methods"]["bundle"]["points"] == "check"
-    assert "verdict" not in r.stdout or "consistent" in r.stdout
+    verdict_lines = [ln for ln in r.stdout.splitlines() if ln.strip().startswith(("bundle", "independent", "polynomial"))]
+    assert len(verdict_lines) == 2 * len(METHODS)                 # one line per method and configuration
+    assert all(ln.rstrip().endswith("consistent") or "inconsistent: " in ln for ln in verdict_lines)
     assert (tmp_path / "out" / "report.html").read_text().count("<table>") == 2
 
 

@@ -6,6 +6,8 @@
 * exterior orientation as observations (their second method): projection centres
   (3x3 covariance) and attitudes (the small rotation ψ with R = exp([ψ]×) R_obs, sigma
   about each camera axis);
+* a smooth orbit: successive projection centres on a polynomial in time
+  (``adjust.orbit_model``);
 * distances between object points (scale bars), sigma in object units;
 * interior parameters with a prior value and sigma;
 * ties between the image groups of a camera: the difference of a parameter between
@@ -105,6 +107,13 @@ def auxiliary_groups(net: Network, st: State, ix: UnknownIndex) -> list[Group]:
         Ji = _so3_left_jacobian_inverse(psi) / net.attitude_sigma[:, :, None]
         groups.append(Group("attitude", psi / net.attitude_sigma, Ji, ix.eo[j, :3],
                             np.einsum("ka,ab->kab", 1.0 / net.attitude_sigma, np.eye(3))))
+    # a smooth orbit: each window's last centre on the polynomial through the others
+    images, coef = net.orbit_windows()
+    if len(images):
+        e = np.einsum("kw,kwa->ka", coef, st.X0[images]) / net.orbit_sigma_m
+        J = np.einsum("kw,ab->kawb", coef / net.orbit_sigma_m, np.eye(3)).reshape(len(images), 3, -1)
+        groups.append(Group("orbit", e, J, ix.eo[images, 3:].reshape(len(images), -1),
+                            np.broadcast_to(np.eye(3) / net.orbit_sigma_m, (len(images), 3, 3)).copy()))
     # distances
     if len(net.distance_value):
         a, b = net.distance_points[:, 0], net.distance_points[:, 1]

@@ -163,7 +163,7 @@ def count_observations(net: Network) -> int:
     from .auxiliary_observations import observed_control_components
     from .network import WEIGHTED
     n = 2 * len(net.obs_point) + observed_control_components(net.control_cov) + 3 * len(net.position_image)
-    n += 3 * len(net.attitude_image) + len(net.distance_value)
+    n += 3 * len(net.attitude_image) + len(net.distance_value) + 3 * len(net.orbit_windows()[0])
     n += int((net.block_status() == WEIGHTED).sum()) + len(net.group_ties()[0])
     return n
 

@@ -83,6 +83,10 @@ class Network:
     camera axes). Distances: ``distance_points`` (d, 2), ``distance_value``,
     ``distance_sigma``, in object units. ``residual_space``: "image" (rigorous) or
     "corrected" (DBAT/Australis form), see ``adjust.collinearity``.
+
+    A smooth orbit (``adjust.orbit_model``): the images ``orbit_image`` exposed at
+    ``orbit_time`` (s) on arcs ``orbit_arc`` (default one arc) have their projection
+    centres on a polynomial of degree ``orbit_degree`` in time, to ``orbit_sigma_m``.
     """
 
     cameras: list[CameraSetup]
@@ -107,6 +111,11 @@ class Network:
     distance_value: np.ndarray = field(default_factory=lambda: np.zeros(0))
     distance_sigma: np.ndarray = field(default_factory=lambda: np.zeros(0))
     residual_space: str = "image"
+    orbit_image: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    orbit_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    orbit_arc: np.ndarray | None = None
+    orbit_degree: int = 2
+    orbit_sigma_m: float = 1.0
 
     def __post_init__(self):
         self.image_camera = np.asarray(self.image_camera, dtype=int)
@@ -120,6 +129,14 @@ class Network:
         if self.fixed_coordinates is None:
             self.fixed_coordinates = np.zeros((len(self.point_ids), 3), bool)
         self.distance_points = np.asarray(self.distance_points, dtype=int).reshape(-1, 2)
+        self.orbit_image = np.asarray(self.orbit_image, dtype=int)
+        self.orbit_time = np.asarray(self.orbit_time, dtype=float)
+        if self.orbit_arc is None or (len(self.orbit_arc) == 0 and len(self.orbit_image)):   # one arc
+            self.orbit_arc = np.zeros(len(self.orbit_image), int)
+        self.orbit_arc = np.asarray(self.orbit_arc)
+        from .orbit_model import check_orbit
+        check_orbit(self.orbit_image, self.orbit_time, self.orbit_arc, self.orbit_degree, self.orbit_sigma_m,
+                    len(self.image_ids))
         self._blocks()
 
     # -- IO blocks ---------------------------------------------------------------------
@@ -241,6 +258,11 @@ class Network:
         T[:, 1, 1] = -pitch[:, 1]
         cov = T @ self.obs_cov_px @ T
         return np.stack([x, y], axis=1), cov
+
+    def orbit_windows(self) -> tuple[np.ndarray, np.ndarray]:
+        """The orbit model's windows: (k, d + 2) images and coefficients (``adjust.orbit_model``)."""
+        from .orbit_model import orbit_windows
+        return orbit_windows(self.orbit_image, self.orbit_time, self.orbit_arc, self.orbit_degree)
 
     def coupled_points(self) -> np.ndarray:
         """Indices of points whose coordinates are correlated with other points'

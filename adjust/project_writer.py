@@ -254,6 +254,8 @@ def project_text(network: Network, approximations: np.ndarray, *, datum: DatumSp
                  image_paths: dict | None = None, initial=None, comment: str | None = None) -> ProjectText:
     """The project file of ``network`` and its tables, in memory (:func:`write_project`)."""
     net = network
+    if len(net.orbit_image):
+        raise ValueError("the project file has no orbit model (successive centres on a polynomial in time)")
     datum = datum or DatumSpec()
     tables = {"images.csv": images_table(net, image_paths), "observations.csv": observations_table(net),
               "points.csv": points_table(net, approximations)}

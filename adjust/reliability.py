@@ -178,6 +178,8 @@ def _group_labels(net, name: str) -> tuple[list, tuple]:
         return [net.image_ids[j] for j in net.position_image], ("X0", "Y0", "Z0")
     if name == "attitude":
         return [net.image_ids[j] for j in net.attitude_image], ("rx", "ry", "rz")
+    if name == "orbit":
+        return [net.image_ids[j] for j in net.orbit_windows()[0][:, -1]], ("X0", "Y0", "Z0")
     if name == "distance":
         return [f"{net.point_ids[a]}-{net.point_ids[b]}" for a, b in net.distance_points], ("length",)
     if name == "interior_ties":

@@ -220,6 +220,15 @@ class ControlFrame:
         """The axes of the covariances, in metres: the map's or the local level frame's."""
         return ("E", "N", "h") if self.projected else ("east", "north", "up")
 
+    def outside(self, coords) -> np.ndarray:
+        """(n,) bool: the rows of finite (n, 3) coordinates that are no point of this
+        frame (a latitude beyond ±90°, map coordinates the projection cannot invert)."""
+        c = np.asarray(coords, float)
+        if not self.projected:
+            return np.abs(c[:, 0]) > 90
+        lon, lat, _ = self._to_geographic.transform(c[:, 0], c[:, 1], c[:, 2])
+        return ~(np.isfinite(lon) & np.isfinite(lat))
+
     def geodetic(self, coords):
         """(lat_deg, lon_deg, h_m) of (n, 3) coordinates of this frame."""
         c = np.asarray(coords, float)
@@ -304,8 +313,7 @@ def _parse_crs(text: str) -> pyproj.CRS:
 def _check_kind(crs: pyproj.CRS, text: str) -> None:
     """Geographic or projected, on Greenwich, in degrees or metres east and north."""
     if crs.is_compound or crs.is_geocentric or not (crs.is_geographic or crs.is_projected):
-        kind = "compound" if crs.is_compound else crs.type_name
-        raise ValueError(f"crs {text!r} is a {kind} CRS: give 'geodetic', a geographic or a projected CRS "
+        raise ValueError(f"crs {text!r} is a {crs.type_name}: give 'geodetic', a geographic or a projected CRS "
                          f"(heights are ellipsoidal)")
     if crs.prime_meridian is None or crs.prime_meridian.longitude != 0:
         raise ValueError(f"crs {text!r}: prime meridian {crs.prime_meridian.name}, not Greenwich")

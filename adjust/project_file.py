@@ -47,6 +47,7 @@ class Project:
     variance_components: dict | None = None            # [variance_components], None: not estimated
     warnings: list = field(default_factory=list)       # lines about inputs read but not used
     image_paths: dict = field(default_factory=dict)    # image id -> path as the [images] file gives it
+    frame: object = None   # adjust.geocentric.ControlFrame of [control] crs: the object frame is geocentric
 
 
 @dataclass
@@ -93,13 +94,14 @@ def load_project(path) -> Project:
                                    f"{distorting[0]} has a model that predicts the measurement itself (use 'image')")
     ofile, obs, cov_px = read_observations(ctx, doc)
     image_ids, img_cams, image_paths = read_images(ctx, doc, ofile, obs)
-    control = read_control(ctx, doc)
-    approx = read_points(ctx, doc, control, ofile, obs)
+    frame = control_frame(doc)
+    control = read_control(ctx, doc, frame)
+    approx = read_points(ctx, doc, control, ofile, obs, frame)
     seen = index_observations(ofile, obs, cov_px, image_ids, img_cams, doc.camera_ids)
     observations_inside_formats(ofile, obs, seen, setups)
     known, known_xyz = known_coordinates(seen, approx, control)
     held = control_constraints(ctx, doc, control, seen, known_xyz)
-    initial_eo, pos, att = exterior_orientation(ctx, doc, seen.image_ids)
+    initial_eo, pos, att = exterior_orientation(ctx, doc, seen.image_ids, frame)
     d_pts, d_val, d_sig = distance_observations(ctx, doc, seen)
     datum, fixed = datum_definition(ctx, doc, seen, known, known_xyz, held.fixed, len(d_val) > 0)
     check_image_groups(ctx, doc, setups, seen)
@@ -117,7 +119,7 @@ def load_project(path) -> Project:
                    SolverOptions(max_iterations=doc.solver.max_iterations, tolerance=doc.solver.tolerance),
                    doc.observations.space, doc.output.covariance, joint, held.check_points, doc.project.units,
                    pairs, doc.reliability.model_dump(), variance_components(doc),
-                   unobserved_control(control, seen, doc), image_paths)
+                   unobserved_control(control, seen, doc), image_paths, frame)
 
 
 def unobserved_control(control: dict | None, seen: Observed, doc: ProjectFile) -> list[str]:
@@ -255,34 +257,82 @@ def read_images(ctx: TomlFields, doc: ProjectFile, ofile: Path, obs: dict) -> tu
     return image_ids, img_cams, paths
 
 
-def read_control(ctx: TomlFields, doc: ProjectFile) -> dict | None:
-    """The control file's columns (id [, label], X, Y, Z [, sigma]), or None."""
+def control_frame(doc: ProjectFile):
+    """The ``adjust.geocentric.ControlFrame`` of [control] crs, or None (Cartesian
+    control in object units)."""
+    if doc.control is None or doc.control.crs is None:
+        return None
+    from .geocentric import ControlFrame
+    return ControlFrame(doc.control.crs)
+
+
+def coordinate_aliases(frame, names=("X", "Y", "Z")) -> dict:
+    """Header names of the coordinate columns besides X, Y, Z: the control CRS's own
+    (lat_deg, lon_deg, h_m or E_m, N_m, h_m, as the points file in it is written)."""
+    if frame is None:
+        return {}
+    spelt = ((("lat_deg", "lat", "latitude"), ("lon_deg", "lon", "longitude"), ("h_m", "h", "height"))
+             if not frame.projected else (("E_m", "E", "easting"), ("N_m", "N", "northing"), ("h_m", "h", "height")))
+    return dict(zip(names, spelt))
+
+
+def to_object_frame(path: Path, table: dict, frame, names=("X", "Y", "Z")) -> None:
+    """With [control] crs: the coordinate columns of ``table`` (coordinates of
+    ``frame``) replaced by geocentric X, Y, Z, and ``_jacobian`` set to each row's
+    ∂(X, Y, Z)/∂(the frame's covariance axes) (``adjust.geocentric``)."""
+    if frame is None:
+        return
+    coords = np.stack([table[n] for n in names], 1)
+    bad = np.flatnonzero(frame.outside(coords))
+    if len(bad):
+        k, line = bad[0], table["_line"][bad[0]]
+        if not frame.projected:
+            raise InputError(f"{path}:{line}: field '{names[0]}': latitude {coords[k, 0]:g}° lies outside "
+                             f"[-90°, 90°] (with crs '{frame.name}', {names[0]} is the latitude)")
+        raise InputError(f"{path}:{line}: fields '{names[0]}', '{names[1]}': ({coords[k, 0]:g}, {coords[k, 1]:g}) "
+                         f"is no point that crs '{frame.name}' can invert")
+    xyz, _ = frame.to_geocentric(coords)
+    for n, column in zip(names, xyz.T):
+        table[n] = column.copy()
+    table["_jacobian"] = frame.jacobian(coords)
+
+
+def read_control(ctx: TomlFields, doc: ProjectFile, frame=None) -> dict | None:
+    """The control file's columns (id [, label], X, Y, Z [, sigma]), or None; with
+    [control] crs, X, Y, Z converted to the geocentric frame (:func:`to_object_frame`)."""
     if doc.control is None:
         return None
     cfile = ctx.existing_file(doc.control.file, "[control] field 'file'")
     row = first_row(cfile)
-    has_label = len(row) > 1 and not is_number(row[1]) and "x" not in [f.lower() for f in row]
+    aliases = coordinate_aliases(frame)
+    x_names = {"x", *(a.lower() for a in aliases.get("X", ()))}
+    has_label = len(row) > 1 and not is_number(row[1]) and not x_names & {f.lower() for f in row}
     cols = [("id", "id")] + ([("label", "text")] if has_label else []) + [
         ("X", "float"), ("Y", "float"), ("Z", "float"), ("sigma", "float")]
     if (not has_label and len(row) == 5 and all(is_number(f) for f in row[1:])
             and doc.control.fixed):  # id, label, X, Y, Z or id, X, Y, Z, sigma?
         raise InputError(f"{cfile}: 5 numeric columns without a header: the second could be a label or the "
                          "fifth a sigma; name them in a header line (id, label, X, Y, Z or id, X, Y, Z, sigma)")
-    control = read_table(cfile, cols, optional=("label", "sigma"), aliases={"sigma": ("sxyz", "sigma_xyz")})
+    control = read_table(cfile, cols, optional=("label", "sigma"),
+                         aliases={"sigma": ("sxyz", "sigma_xyz", "sigma_m"), **aliases})
     refuse_repeats(cfile, control, "id", "control point")
     if "sigma" in control and doc.control.sigma is not None:
         ctx.fail("[control]", f"field 'sigma': {cfile.name} has its own sigma column; give one or the other")
+    to_object_frame(cfile, control, frame)
     return control
 
 
-def read_points(ctx: TomlFields, doc: ProjectFile, control: dict | None, ofile: Path, obs: dict) -> dict | None:
+def read_points(ctx: TomlFields, doc: ProjectFile, control: dict | None, ofile: Path, obs: dict,
+                frame=None) -> dict | None:
     """Approximate coordinates from [points] (every observed point listed there or in
-    the control file), or None."""
+    the control file), or None; with [control] crs in that CRS, converted."""
     if doc.points is None:
         return None
     pfile = ctx.existing_file(doc.points.file, "[points] field 'file'")
-    approx = read_table(pfile, [("id", "id"), ("X", "float"), ("Y", "float"), ("Z", "float")])
+    approx = read_table(pfile, [("id", "id"), ("X", "float"), ("Y", "float"), ("Z", "float")],
+                        aliases={**coordinate_aliases(frame), "id": ("point",)})
     refuse_repeats(pfile, approx, "id", "point")
+    to_object_frame(pfile, approx, frame)
     listed = set(approx["id"]) | (set(control["id"]) if control else set())
     unknown = [k for k, p in enumerate(obs["point"]) if p not in listed]
     if unknown:
@@ -335,7 +385,7 @@ def known_coordinates(seen: Observed, approx: dict | None, control: dict | None)
 def control_constraints(ctx: TomlFields, doc: ProjectFile, control: dict | None, seen: Observed,
                         known_xyz: np.ndarray) -> ControlConstraints:
     """With datum 'control': the observed control points held (fixed) or weighted
-    (sigmas from the file or [control] sigma); with another datum they are check points."""
+    (:func:`control_covariances`); with another datum they are check points."""
     n = len(seen.point_ids)
     out = ControlConstraints(np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((n, 3), bool), {})
     if control is None:
@@ -346,21 +396,42 @@ def control_constraints(ctx: TomlFields, doc: ProjectFile, control: dict | None,
         out.check_points = {seen.point_ids[j]: known_xyz[j] for j in idx}
         return out
     ct = doc.control
-    hold = ct.fixed if ct.fixed is not None else ("sigma" not in control and ct.sigma is None)
+    hold = ct.fixed if ct.fixed is not None else ("sigma" not in control and ct.sigma is None
+                                                  and ct.rounding_m is None)
     if hold:
         out.fixed[idx] = True
         return out
+    out.point, out.xyz = idx, known_xyz[idx]
+    out.cov = control_covariances(ctx, doc, control, sel)
+    return out
+
+
+def control_covariances(ctx: TomlFields, doc: ProjectFile, control: dict, sel: list) -> np.ndarray:
+    """(n, 3, 3) covariances of the weighted control rows ``sel``: σ² + Δ²/12 per
+    coordinate, independent (σ from the file's column or [control] sigma, Δ from
+    rounding_m, ``adjust.geocentric.rounding_variance``), in the control CRS's metres
+    and carried to the geocentric frame by each row's Jacobian (C_xyz = J C Jᵀ) when
+    [control] crs is given, else in object units."""
+    from .geocentric import propagate, rounding_variance
+    from .units import METRES_PER_UNIT
+    ct = doc.control
     if "sigma" in control:
         s = control["sigma"][sel]
     elif ct.sigma is not None:
         s = np.full(len(sel), ct.sigma)
+    elif ct.rounding_m is not None:
+        s = np.zeros(len(sel))   # the rounding alone weights the control
     else:
         ctx.fail("[control]", "field 'sigma' is missing (weighted control: the file has no sigma column)")
-    if (s <= 0).any():
+    rounding = np.zeros(3)
+    if ct.rounding_m is not None:
+        per_unit = 1.0 if ct.crs is not None else METRES_PER_UNIT[doc.project.units]
+        rounding = rounding_variance(np.array(ct.rounding_m) / per_unit)
+    variances = s[:, None] ** 2 + rounding[None, :]
+    if (s < 0).any() or (variances <= 0).any():
         ctx.fail("[control]", "control sigmas must be positive")
-    out.point, out.xyz = idx, known_xyz[idx]
-    out.cov = s[:, None, None] ** 2 * np.eye(3)
-    return out
+    local = variances[:, :, None] * np.eye(3)
+    return propagate(control["_jacobian"][sel], local) if "_jacobian" in control else local
 
 
 ANGLE_COLUMNS = {"omega_phi_kappa": (("omega_deg", "phi_deg", "kappa_deg"), rotation_from_opk),
@@ -377,10 +448,12 @@ def _check_exterior_rows(ctx: TomlFields, efile, eo: dict, image_ids: list, obse
         ctx.fail("[exterior]", f"field 'observed': true needs the columns sigma_xyz and sigma_deg in {efile.name}")
 
 
-def exterior_orientation(ctx: TomlFields, doc: ProjectFile, image_ids: list):
+def exterior_orientation(ctx: TomlFields, doc: ProjectFile, image_ids: list, frame=None):
     """[exterior]: approximate orientations (R, X0, given) of the images the file lists
     (``given`` marks them; the others are resected, ``adjust.initial_values``), and,
-    when ``observed``, the weighted position and attitude observations."""
+    when ``observed``, the weighted position and attitude observations. With [control]
+    crs, X0 is in that CRS and the angles relative to the local east-north-up frame at
+    the projection centre (:func:`exterior_in_frame`)."""
     pos = (np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3)))
     att = (np.zeros(0, int), np.zeros((0, 3, 3)), np.zeros((0, 3)))
     et = doc.exterior
@@ -392,13 +465,14 @@ def exterior_orientation(ctx: TomlFields, doc: ProjectFile, image_ids: list):
                     + [(n, "float") for n in names] + [("sigma_xyz", "float"), ("sigma_deg", "float")],
                     optional=("sigma_xyz", "sigma_deg"))
     _check_exterior_rows(ctx, efile, eo, image_ids, et.observed)
+    level = exterior_in_frame(efile, eo, frame)
     R = np.tile(np.eye(3), (len(image_ids), 1, 1))
     X0 = np.zeros((len(image_ids), 3))
     local = {i: k for k, i in enumerate(image_ids)}
     rows = [k for k, i in enumerate(eo["image"]) if i in local]
     j = np.array([local[eo["image"][k]] for k in rows], dtype=int)
     X0[j] = np.stack([eo["X0"], eo["Y0"], eo["Z0"]], 1)[rows]
-    R[j] = to_matrix(*(np.radians(eo[n][rows]) for n in names))
+    R[j] = to_matrix(*(np.radians(eo[n][rows]) for n in names)) @ level[rows]
     given = np.zeros(len(image_ids), bool)
     given[j] = True
     initial = (R, X0, given) if given.any() else None
@@ -406,13 +480,28 @@ def exterior_orientation(ctx: TomlFields, doc: ProjectFile, image_ids: list):
         s = eo["sigma_xyz"][rows]
         if (s <= 0).any():
             raise InputError(f"{efile}: field 'sigma_xyz': must be positive")
-        pos = (j, X0[j], s[:, None, None] ** 2 * np.eye(3))
+        J = eo["_jacobian"][rows] if "_jacobian" in eo else np.broadcast_to(np.eye(3), (len(rows), 3, 3))
+        pos = (j, X0[j], s[:, None, None] ** 2 * np.einsum("kab,kcb->kac", J, J))   # σ² J Jᵀ
     if et.observed and "sigma_deg" in eo:
         s = np.radians(eo["sigma_deg"][rows])
         if (s <= 0).any():
             raise InputError(f"{efile}: field 'sigma_deg': must be positive")
         att = (j, R[j], np.repeat(s[:, None], 3, axis=1))
     return initial, pos, att
+
+
+def exterior_in_frame(efile: Path, eo: dict, frame) -> np.ndarray:
+    """With [control] crs: X0, Y0, Z0 of the [exterior] rows converted to the geocentric
+    frame (:func:`to_object_frame`), and each row's local level frame A (rows east,
+    north, up at the projection centre, ``adjust.geocentric.local_axes``): the file's
+    angles give R_cam_local, and R_cam_world = R_cam_local A. Without crs, identities."""
+    if frame is None:
+        return np.broadcast_to(np.eye(3), (len(eo["image"]), 3, 3))
+    from .geocentric import local_axes
+    given = np.stack([eo["X0"], eo["Y0"], eo["Z0"]], 1)
+    to_object_frame(efile, eo, frame, ("X0", "Y0", "Z0"))   # refuses what is no point of the CRS
+    lat, lon, _ = frame.geodetic(given)
+    return local_axes(lat, lon)
 
 
 def distance_observations(ctx: TomlFields, doc: ProjectFile, seen: Observed):

@@ -228,15 +228,56 @@ class ObservationsTable(Table):
                                                   "or in corrected coordinates (DBAT's form)")
 
 
+def _control_crs(v):
+    """``crs``: "geodetic" or a geographic or projected CRS that PROJ knows
+    (``adjust.geocentric.ControlFrame`` says what it refuses)."""
+    from .geocentric import ControlFrame
+    if not isinstance(v, str):
+        raise problem("must be 'geodetic' or a CRS PROJ knows, in quotes (e.g. 'EPSG:32617')", v)
+    try:
+        ControlFrame(v)
+    except ValueError as exc:
+        raise field_problem((), str(exc).removeprefix("crs ")) from None
+    return v
+
+
+def _positive_finite(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x < float("inf")
+
+
+def _rounding_m(v):
+    """``rounding_m``: the grid step of the control coordinates, one for all three or
+    [first, second, third]; returned as three."""
+    if _positive_finite(v):
+        return (float(v),) * 3
+    if isinstance(v, list) and len(v) == 3 and all(_positive_finite(x) for x in v):
+        return tuple(float(x) for x in v)
+    raise problem("must be a positive number of metres or a list of three (one per coordinate)", v)
+
+
+ControlCrs = value_type(str, _control_crs, '"geodetic" or a CRS PROJ knows')
+RoundingSteps = value_type(tuple, _rounding_m, "number > 0 or [three numbers > 0], m")
+
+
 class ControlTable(Table):
     file: Text = Field(description="table of id [, label], X, Y, Z [, sigma]")
-    fixed: Bool = Field(None, description="hold the coordinates (default: when there is no sigma)")
+    fixed: Bool = Field(None, description="hold the coordinates (default: when there is no sigma and no "
+                        "rounding_m)")
     sigma: Positive = Field(None, description="sigma in object units when the file has none")
+    crs: ControlCrs = Field(
+        None, description="the control's CRS: X, Y, Z are latitude°, longitude°, ellipsoidal height m, or "
+        "easting, northing, ellipsoidal height m; the object frame is then geocentric (docs/geocentric-frame.md)")
+    rounding_m: RoundingSteps = Field(
+        None, description="the grid the coordinates were rounded to: adds step²/12 to each coordinate's "
+        "variance (m east/north/up or of the map with crs)")
 
     @model_validator(mode="after")
     def _fixed_or_weighted(self):
         if self.fixed and self.sigma is not None:
             raise field_problem(("sigma",), "held control (fixed = true) takes no sigma")
+        if self.fixed and self.rounding_m is not None:
+            raise field_problem(("rounding_m",), "held control (fixed = true) takes no rounding: rounded "
+                                "coordinates are weighted by step²/12")
         return self
 
 
@@ -335,6 +376,9 @@ class ProjectFile(Table):
             raise field_problem(("images", "camera"),
                                 f"unknown camera '{self.images.camera}' (known: {', '.join(ids)})")
         self._check_datum()
+        if self.control is not None and self.control.crs is not None and self.project.units != "m":
+            raise field_problem(("control", "crs"), f"the geocentric frame is in metres: [project] units must be "
+                                f"\"m\", not \"{self.project.units}\"")
         return self
 
     def _check_datum(self):

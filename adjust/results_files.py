@@ -117,6 +117,30 @@ def points_table(result: AdjustmentResult) -> str:
          *axes.T, *dirs[:, :, 0].T, *dirs[:, :, 1].T, net.rays_per_point(), pp.kind])
 
 
+def points_crs_table(result: AdjustmentResult, frame) -> str:
+    """points_crs.csv: the adjusted points in the control CRS of [control] crs
+    (``adjust.geocentric.ControlFrame``): latitude, longitude, ellipsoidal height with
+    the covariance in metres east, north, up, or easting, northing, ellipsoidal height
+    with it in the map's metres; C = J⁻¹ C_xyz J⁻ᵀ (J the CRS's Jacobian at the point)."""
+    from .geocentric import propagate_inverse
+    net, pp = result.network, result.precision.points
+    coords, _ = frame.from_geocentric(result.state.xyz)
+    C = propagate_inverse(frame.jacobian(coords), pp.covariance)
+    a = frame.covariance_axes
+    return format_csv(
+        ["point", *frame.columns, *(f"sigma_{x}_m" for x in a), f"cov_{a[0]}_{a[1]}", f"cov_{a[0]}_{a[2]}",
+         f"cov_{a[1]}_{a[2]}", "kind"],
+        [np.array(net.point_ids), *coords.T, *np.sqrt(np.einsum("nii->in", C).clip(0)), C[:, 0, 1], C[:, 0, 2],
+         C[:, 1, 2], pp.kind])
+
+
+def object_frame_entry(frame) -> dict:
+    """summary.json's ``object_frame`` with [control] crs: the geocentric frame of the
+    control CRS's ellipsoid."""
+    return {"type": "geocentric", "control_crs": frame.name, "crs_name": frame.crs.name,
+            "ellipsoid": {"a_m": frame.a, "inverse_flattening": frame.rf}, "points_file": "points_crs.csv"}
+
+
 def residuals_table(result: AdjustmentResult) -> str:
     net, res, rel = result.network, result.residuals, result.reliability
     cols = ["image", "point", "x_px", "y_px", "vx_px", "vy_px", "normalised"]
@@ -312,9 +336,16 @@ def arrays_of(result: AdjustmentResult) -> dict:
     return {"covariance.npz": arrays}
 
 
-def build_results(result: AdjustmentResult) -> Results:
-    """Everything ``kembla adjust`` writes, formatted from ``result`` (docs/files.md)."""
-    return Results(summary_of(result), tables_of(result), arrays_of(result), result.reliability)
+def build_results(result: AdjustmentResult, frame=None) -> Results:
+    """Everything ``kembla adjust`` writes, formatted from ``result`` (docs/files.md);
+    with ``frame`` (the ``adjust.geocentric.ControlFrame`` of [control] crs,
+    ``Project.frame``) also the points in the control CRS (points_crs.csv) and the
+    object frame in the summary."""
+    summary, tables = summary_of(result), tables_of(result)
+    if frame is not None:
+        summary["object_frame"] = object_frame_entry(frame)
+        tables["points_crs.csv"] = points_crs_table(result, frame)
+    return Results(summary, tables, arrays_of(result), result.reliability)
 
 
 def write_results(res: Results, out_dir):

@@ -39,7 +39,7 @@ def _adjust(args) -> int:
     for line in project.warnings:
         console.warn(f"  {line}")
     result = adjust_project(project, log=lambda line: (console.warn if line.startswith("warning:") else say)(f"  {line}"))
-    res = build_results(result)
+    res = build_results(result, project.frame)
     sol, comp = result.solution, result.variance_components
     if args.pictures:   # before the files: summary.json comes last, when everything is there
         from kembla.experiments.adjust_plots import draw_all

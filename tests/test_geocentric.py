@@ -238,7 +238,7 @@ def test_rounding_variance_is_that_of_rounded_coordinates(rng):
     ("", "crs must be"),
     ("EPSG:4978", "Geocentric CRS"),
     ("EPSG:5703", "Vertical CRS"),
-    ("EPSG:32617+5703", "compound"),
+    ("EPSG:32617+5703", "Compound CRS"),
     ("EPSG:2227", "US survey foot, not metres"),
     ("EPSG:27572", "prime meridian Paris"),
     ("EPSG:2053", "axes towards west, south"),

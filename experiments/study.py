@@ -60,6 +60,11 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
         if wants_cluster(scheduler, workers):
             say("  note: a block study runs in this process; --scheduler and --workers are not used")
         return run_block_study(study_path, out, say=say, result=result, draws=draws)
+    if "space" in doc:   # a space-photography study: simulated, the bundle methods (docs/space.md)
+        from .space_study import run_space_study
+        if wants_cluster(scheduler, workers):
+            say("  note: a space study runs in this process; --scheduler and --workers are not used")
+        return run_space_study(study_path, out, say=say, result=result, draws=draws)
     opts = study_options(study_path, doc)
     study_measure_options(study_path, doc)  # a bad [measure] field fails before anything is rendered
     draws = opts["draws"] if draws is None else draws

@@ -34,10 +34,10 @@ def rounding_variance(step_m):
     """The variance of a coordinate rounded to a grid of ``step_m``: the rounding error
     is uniform on [−Δ/2, Δ/2], whose variance is Δ²/12 (σ = Δ/√12 ≈ 0.289 Δ; the
     RMS of Ali & Brandenberger's (1981, Table 1) rounded map coordinates, 27-33 m for
-    Δ = 100 m). ``step_m``: a number or an array, each positive and finite."""
+    Δ = 100 m). ``step_m``: a number or an array, each finite and >= 0 (0: not rounded)."""
     step = np.asarray(step_m, float)
-    if not np.all(np.isfinite(step)) or np.any(step <= 0):
-        raise ValueError(f"rounding step must be positive and finite metres, got {step_m!r}")
+    if not np.all(np.isfinite(step)) or np.any(step < 0):
+        raise ValueError(f"rounding step must be finite metres >= 0, got {step_m!r}")
     return step ** 2 / 12.0
 
 

@@ -426,12 +426,47 @@ def control_covariances(ctx: TomlFields, doc: ProjectFile, control: dict, sel: l
     rounding = np.zeros(3)
     if ct.rounding_m is not None:
         per_unit = 1.0 if ct.crs is not None else METRES_PER_UNIT[doc.project.units]
-        rounding = rounding_variance(np.array(ct.rounding_m) / per_unit)
+        steps = np.array(ct.rounding_m) / per_unit
+        refuse_common_rounding(ctx, doc, control, sel, steps, per_unit)
+        rounding = rounding_variance(steps)
     variances = s[:, None] ** 2 + rounding[None, :]
     if (s < 0).any() or (variances <= 0).any():
         ctx.fail("[control]", "control sigmas must be positive")
     local = variances[:, :, None] * np.eye(3)
     return propagate(control["_jacobian"][sel], local) if "_jacobian" in control else local
+
+
+def control_axes_coordinates(control: dict, sel: list) -> np.ndarray:
+    """The control rows ``sel`` in the axes their sigmas and rounding refer to: object
+    coordinates, or with [control] crs metres along the CRS's axes (east, north, up or
+    the map's) about their mean (each row's Jacobian inverted at the mean)."""
+    xyz = np.stack([control[n][sel] for n in ("X", "Y", "Z")], 1).astype(float)
+    if "_jacobian" not in control:
+        return xyz
+    J = control["_jacobian"][sel].mean(axis=0)
+    return np.linalg.solve(J, (xyz - xyz.mean(axis=0)).T).T
+
+
+def refuse_common_rounding(ctx: TomlFields, doc: ProjectFile, control: dict, sel: list, steps, per_unit) -> None:
+    """Rounded coordinates that span less than their grid step share one rounding
+    offset: weights of Δ²/12 each, independent, would understate the variance of their
+    mean (``adjust.control_rounding``), so the predicted precision would be optimistic.
+    ``steps`` in object units, ``per_unit`` metres per object unit."""
+    from .control_rounding import common_offset_factor
+    local = control_axes_coordinates(control, sel)
+    factor = common_offset_factor(local, steps)
+    bad = [a for a in range(3) if factor[a] > 2.0]
+    if not bad:
+        return
+    a = bad[0]
+    names = ("eastings", "northings", "heights") if doc.control.crs is not None else ("X", "Y", "Z")
+    fix = ["0" if k in bad else f"{x * per_unit:g}" for k, x in enumerate(steps)]
+    how = "leave rounding_m out" if all(f == "0" for f in fix) else f"rounding_m = [{', '.join(fix)}]"
+    ctx.fail("[control] field 'rounding_m'",
+             f"the {len(local)} control {names[a]} span {np.ptp(local[:, a]) * per_unit:.3g} m, less than their "
+             f"rounding step {steps[a] * per_unit:g} m: their rounding errors are mostly one common offset, whose "
+             f"variance independent weights of step²/12 understate {factor[a]:.0f} times; give such coordinates "
+             f"no rounding ({how}) and a sigma that covers the offset")
 
 
 ANGLE_COLUMNS = {"omega_phi_kappa": (("omega_deg", "phi_deg", "kappa_deg"), rotation_from_opk),

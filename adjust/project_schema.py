@@ -245,18 +245,22 @@ def _positive_finite(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x < float("inf")
 
 
+def _step(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and 0 <= x < float("inf")
+
+
 def _rounding_m(v):
     """``rounding_m``: the grid step of the control coordinates, one for all three or
-    [first, second, third]; returned as three."""
+    [first, second, third] (0: that coordinate not rounded); returned as three."""
     if _positive_finite(v):
         return (float(v),) * 3
-    if isinstance(v, list) and len(v) == 3 and all(_positive_finite(x) for x in v):
+    if isinstance(v, list) and len(v) == 3 and all(_step(x) for x in v) and any(x > 0 for x in v):
         return tuple(float(x) for x in v)
-    raise problem("must be a positive number of metres or a list of three (one per coordinate)", v)
+    raise problem("must be a positive number of metres or a list of three (one per coordinate, 0: not rounded)", v)
 
 
 ControlCrs = value_type(str, _control_crs, '"geodetic" or a CRS PROJ knows')
-RoundingSteps = value_type(tuple, _rounding_m, "number > 0 or [three numbers > 0], m")
+RoundingSteps = value_type(tuple, _rounding_m, "number > 0 or [three numbers >= 0], m")
 
 
 class ControlTable(Table):

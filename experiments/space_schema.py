@@ -30,12 +30,13 @@ def _latitude_longitude(v):
 
 
 Three = value_type(list, _three, "[X, Y, Z] in m")
+LatitudeLongitude = value_type(list, _latitude_longitude, "[latitude, longitude]")
 
 
 class SpaceTable(Table):
     name: Text = Field("space", description="the study's name")
     seed: Count = Field(1, description="every random draw comes from it")
-    centre_deg: value_type(list, _latitude_longitude, "[latitude, longitude]") = Field(
+    centre_deg: LatitudeLongitude = Field(
         [42.25, -82.95], description="the model's centre, geodetic latitude and longitude, degrees")
     heading_deg: number(-360, 360) = Field(55.0, description="azimuth of the ground track, degrees from north")
     orbit_height_m: number(50_000, 2_000_000) = Field(435_000.0, description="the stations' ellipsoidal height, m")

@@ -263,8 +263,8 @@ def test_refused_coordinates_and_covariances():
         (lambda: frame.to_geocentric(good, np.eye(3)), r"must be an \(1, 3, 3\) array"),
         (lambda: frame.from_geocentric(np.zeros((1, 3)) + 6e6, np.full((1, 3, 3), np.nan)), "not finite"),
         (lambda: ControlFrame("EPSG:32617").to_geocentric(np.array([[5e5, np.nan, 0.0]])), "N_m of point 0"),
-        (lambda: rounding_variance(0.0), "rounding step must be positive"),
-        (lambda: rounding_variance([1.0, np.inf]), "rounding step must be positive"),
+        (lambda: rounding_variance(-1.0), "rounding step must be finite metres >= 0"),
+        (lambda: rounding_variance([1.0, np.inf]), "rounding step must be finite metres >= 0"),
     ]
     for call, says in bad_cases:
         with pytest.raises(ValueError, match=says) as e:

@@ -194,3 +194,20 @@ def test_rounding_without_crs_is_in_metres_of_the_object_units(tmp_path, rng):
     expected = 0.002 ** 2 + 0.050 ** 2 / 12          # km²
     np.testing.assert_allclose(project.net.control_cov, np.broadcast_to(np.eye(3) * expected,
                                                                         project.net.control_cov.shape), rtol=1e-12)
+
+
+def test_a_coordinate_rounded_coarser_than_the_control_spans_is_refused(tmp_path, rng):
+    """Heights rounded to 5 km over a block whose heights span a few hundred metres share
+    one rounding offset: independent weights would be optimistic, so the file is refused,
+    naming the fix; with that coordinate not rounded (0) and a sigma it is read."""
+    from kembla.adjust.errors import InputError
+    block = Block(rng)
+    p = write_block(tmp_path, block, UTM, rng, rounding="[100.0, 100.0, 5000.0]", control_extra="sigma = 7.0")
+    with pytest.raises(InputError, match=r"heights span .* less than their rounding step 5000: .* one common "
+                                         r"offset.*rounding_m = \[100, 100, 0\]"):
+        load_project(p)
+    project = load_project(write_block(tmp_path, block, UTM, rng, rounding="[100.0, 100.0, 0]",
+                                       control_extra="sigma = 7.0"))
+    up = np.einsum("na,nab,nb->n", project.net.control_xyz / np.linalg.norm(project.net.control_xyz, axis=1)[:, None],
+                   project.net.control_cov, project.net.control_xyz / np.linalg.norm(project.net.control_xyz, axis=1)[:, None])
+    np.testing.assert_allclose(up, 49.0, rtol=5e-3)     # geocentric radial ≈ up: the height's 7 m alone

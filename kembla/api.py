@@ -24,6 +24,15 @@ Aerial triangulation (``kembla.adjust.aerial``, docs/aerial.md):
   (polynomial strips), each giving a :class:`BlockSolution`; :func:`refine_image_points`
   (refraction and earth curvature).
 
+Space photography (docs/space.md, docs/geocentric-frame.md):
+
+- :class:`ControlFrame` (control in latitude, longitude and height or in a map
+  projection, to the geocentric frame and back with its covariance),
+  :func:`rounding_variance` (Δ²/12);
+- :func:`special_solution` (Ali & Brandenberger's second method: the pass points the
+  only unknowns, one iteration or iterated), giving a :class:`SpecialSolution`; a
+  smooth orbit is a :class:`Network`'s ``orbit_*`` fields (``adjust.orbit_model``).
+
 Design and study:
 
 - :func:`load_design`, :func:`analyse_design` (the pre-analysis of ``kembla design``),
@@ -58,7 +67,9 @@ from kembla.adjust.project_writer import write_project
 from kembla.adjust.results_files import build_results, write_results
 from kembla.adjust.run import (AdjustmentResult, ReliabilityOptions, VarianceComponentOptions, adjust_project,
                                approximate_values, run_adjustment)
+from kembla.adjust.geocentric import ControlFrame, rounding_variance
 from kembla.adjust.simulate import look_at
+from kembla.adjust.special_solution import SpecialSolution, special_solution
 from kembla.shipped import shipped_path
 
 
@@ -72,7 +83,8 @@ def run_study(study_path, out, *, draws: int | None = None, report: bool = True,
 
 
 __all__ = ["BlockSolution", "Control", "PointSet", "network_models", "pat_m7", "pat_m43", "refine_image_points",
-           "strip_adjustment", "AdjustmentResult", "CAMERA_MODELS", "Camera", "CameraSetup", "DatumSpec", "IO_NAMES", "Network",
+           "strip_adjustment", "ControlFrame", "SpecialSolution", "rounding_variance", "special_solution",
+           "AdjustmentResult", "CAMERA_MODELS", "Camera", "CameraSetup", "DatumSpec", "IO_NAMES", "Network",
            "ReliabilityOptions", "camera_of_model", "compare_models", "convert_camera", "read_colmap_text",
            "read_opencv_yaml", "write_colmap_text", "write_opencv_yaml",
            "SolverOptions", "State", "TargetObservations", "VarianceComponentOptions", "adjust_project",

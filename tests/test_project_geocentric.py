@@ -203,7 +203,7 @@ def test_a_coordinate_rounded_coarser_than_the_control_spans_is_refused(tmp_path
     from kembla.adjust.errors import InputError
     block = Block(rng)
     p = write_block(tmp_path, block, UTM, rng, rounding="[100.0, 100.0, 5000.0]", control_extra="sigma = 7.0")
-    with pytest.raises(InputError, match=r"heights span .* less than their rounding step 5000: .* one common "
+    with pytest.raises(InputError, match=r"heights span .* less than their rounding step 5000 m: .* one common "
                                          r"offset.*rounding_m = \[100, 100, 0\]"):
         load_project(p)
     project = load_project(write_block(tmp_path, block, UTM, rng, rounding="[100.0, 100.0, 0]",

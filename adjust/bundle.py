@@ -287,9 +287,9 @@ def solve_bundle(net: Network, initial: State, datum: DatumSpec | None = None,
     free = datum.kind == "free"
     scale_defined = len(net.distance_value) > 0
     if free and (len(net.control_point) or net.fixed_coordinates.any()
-                 or len(net.position_image) or len(net.attitude_image)):
+                 or len(net.position_image) or len(net.attitude_image) or len(net.orbit_image)):
         raise AdjustmentError("datum 'free' (inner constraints) cannot be combined with control, "
-                              "fixed coordinates or exterior orientation observations; "
+                              "fixed coordinates, exterior orientation observations or an orbit model; "
                               "use datum 'control' or remove them")
     if free and datum.inner_points is not None:
         sub = initial.xyz[np.asarray(datum.inner_points)]

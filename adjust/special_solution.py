@@ -199,6 +199,9 @@ def _refuse_unsupported(net: Network) -> None:
     if len(net.distance_value):
         raise AdjustmentError("the special solution does not take distance observations "
                               f"({len(net.distance_value)} given)")
+    if len(net.orbit_image):
+        raise AdjustmentError("the special solution does not take an orbit model (orbit_image); the bundle "
+                              "adjustment does")
     if net.residual_space != "image":
         raise AdjustmentError(f"residual_space {net.residual_space!r}: the special solution adjusts the "
                               "measured image coordinates (residual space 'image')")

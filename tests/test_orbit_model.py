@@ -135,3 +135,27 @@ def test_predicted_centre_precision_with_the_orbit_holds_in_monte_carlo():
     # 120 draws: the mean of 120 squared errors over its expectation has a relative sd of 13 %;
     # averaged over the 18 coordinates (correlated), 15 % is a 3-sigma bound of the mean
     assert abs(ratio.mean() - 1) < 0.15, ratio
+
+
+def test_a_free_network_takes_no_orbit_model(rng):
+    from kembla.adjust.bundle import solve_bundle
+    from kembla.adjust.errors import AdjustmentError
+    net, truth, t = strip()
+    orbit = replace(net, orbit_image=np.arange(len(t)), orbit_time=t, orbit_degree=3, orbit_sigma_m=0.5)
+    with pytest.raises(AdjustmentError, match="orbit model"):
+        solve_bundle(orbit, truth, DatumSpec("free"))
+
+
+@pytest.mark.parametrize("fields, words", [
+    (dict(orbit_image=[0, 1, 2], orbit_time=[0.0, 1.0]), "differ in length"),
+    (dict(orbit_image=[0, 1, 1], orbit_time=[0.0, 1.0, 2.0]), "each image at most once"),
+    (dict(orbit_image=[0, 1, 9], orbit_time=[0.0, 1.0, 2.0]), "only images of the network"),
+    (dict(orbit_image=[0, 1, 2], orbit_time=[0.0, 1.0, 1.0]), "at the same time"),
+    (dict(orbit_image=[0, 1, 2], orbit_time=[0.0, 1.0, np.nan]), "finite"),
+    (dict(orbit_image=[0, 1, 2], orbit_time=[0.0, 1.0, 2.0], orbit_sigma_m=0.0), "misfit sigma"),
+    (dict(orbit_image=[0, 1, 2], orbit_time=[0.0, 1.0, 2.0], orbit_degree=1.5), "whole number"),
+])
+def test_an_unusable_orbit_is_refused_in_one_line(fields, words):
+    net, _, _ = strip()
+    with pytest.raises(ValueError, match=words):
+        replace(net, **fields)

@@ -330,6 +330,8 @@ REFUSALS = {
     "P41 is seen in one image only": _one_ray,
     "supports the fraser camera model only, not ebner": _ebner,
     "residual_space 'corrected'": lambda net, cams: replace(net, residual_space="corrected"),
+    "does not take an orbit model": lambda net, cams: replace(
+        net, orbit_image=np.arange(2), orbit_time=np.array([0.0, 9.0]), orbit_degree=0),
     "position observation of left: the covariance": lambda net, cams: replace(
         net, position_cov=np.stack([-net.position_cov[0], net.position_cov[1]])),
 }

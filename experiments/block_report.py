@@ -50,12 +50,17 @@ def summary_lines(summary: dict) -> list[str]:
     return lines
 
 
+def page_head(title: str, heading: str) -> str:
+    """The opening of a simulated study's one-page HTML report, its tables styled."""
+    e = html.escape
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)}</title>"
+            "<style>body{font-family:sans-serif;margin:2em}td,th{padding:2px 8px;border-bottom:1px solid #ccc}"
+            f"table{{border-collapse:collapse;margin-bottom:1.5em}}</style></head><body><h1>{e(heading)}</h1>")
+
+
 def report_html(summary: dict) -> str:
     e = html.escape
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{e(summary['name'])}</title>"
-             "<style>body{font-family:sans-serif;margin:2em}td,th{padding:2px 8px;border-bottom:1px solid #ccc}"
-             "table{border-collapse:collapse;margin-bottom:1.5em}</style></head><body>",
-             f"<h1>Aerial block study: {e(summary['name'])}</h1>",
+    parts = [page_head(summary["name"], f"Aerial block study: {summary['name']}"),
              f"<p>{summary['photographs']} photographs, {summary['points']} points, {summary['image_points']} image "
              f"points; flying height {summary['flying_height_m']:.0f} m, base {summary['base_m']:.0f} m, strips "
              f"{summary['strip_spacing_m']:.0f} m apart; image noise {summary['sigma_um']} µm. Image refinement "

@@ -22,7 +22,8 @@ def _models(v):
     return v
 
 
-def _three(v):
+def three_metres(v):
+    """[X, Y, Z]: three numbers >= 0 (metres)."""
     if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
                                                         and x >= 0 for x in v)):
         raise problem("must be [X, Y, Z], three numbers >= 0", v)
@@ -106,7 +107,7 @@ class PublishedRow(Table):
     configuration: Text = Field(description="a configuration's name")
     method: choice(METHODS) = Field(description="kembla's method the published one corresponds to")
     program: Text = Field(description="the published program's name")
-    rmse_m: value_type(list, _three, "[X, Y, Z] in m") = Field(description="published RMSE X, Y, Z, m")
+    rmse_m: value_type(list, three_metres, "[X, Y, Z] in m") = Field(description="published RMSE X, Y, Z, m")
     points: choice(("check", "control")) = Field("check", description="check points, or residuals at control")
 
 

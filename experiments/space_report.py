@@ -71,10 +71,8 @@ def summary_lines(summary: dict) -> list[str]:
 
 def report_html(summary: dict) -> str:
     e = html.escape
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{e(summary['name'])}</title>"
-             "<style>body{font-family:sans-serif;margin:2em}td,th{padding:2px 8px;border-bottom:1px solid #ccc}"
-             "table{border-collapse:collapse;margin-bottom:1.5em}</style></head><body>",
-             f"<h1>Space photography study: {e(summary['name'])}</h1>",
+    from .block_report import page_head
+    parts = [page_head(summary["name"], f"Space photography study: {summary['name']}"),
              f"<p>Two photographs 1:{summary['scale_number']:,.0f} from {summary['orbit_height_m'] / 1000:.0f} km, "
              f"base {summary['base_m'] / 1000:.1f} km (B/H {summary['base_height_ratio']:.3f}); "
              f"{summary['points']} points of which {summary['control']} control; image noise {summary['sigma_um']:g} µm; "

@@ -8,18 +8,13 @@ from __future__ import annotations
 from pydantic import Field
 
 from kembla.adjust.errors import InputError
+
+from .block_schema import three_metres
 from kembla.adjust.schema import (Bool, Count, NonNegative, Positive, Table, Text, choice, number, problem, validate,
                                   value_type, whole)
 
 METHODS = ("first", "second")
 ORBITS = ("tracking", "first-method")
-
-
-def _three(v):
-    if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                        and x >= 0 for x in v)):
-        raise problem("must be [X, Y, Z], three numbers >= 0", v)
-    return [float(x) for x in v]
 
 
 def _latitude_longitude(v):
@@ -29,7 +24,7 @@ def _latitude_longitude(v):
     return [float(x) for x in v]
 
 
-Three = value_type(list, _three, "[X, Y, Z] in m")
+Three = value_type(list, three_metres, "[X, Y, Z] in m")
 LatitudeLongitude = value_type(list, _latitude_longitude, "[latitude, longitude]")
 
 

@@ -18,12 +18,28 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def source_tree(dest: Path) -> Path:
+    """The checkout's files (tracked, and untracked ones git does not ignore) copied to
+    ``dest``: a stale ``build/`` of the checkout cannot then slip files into the wheel
+    that its package data leaves out."""
+    import shutil
+    listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
+                            capture_output=True, text=True)
+    if listed.returncode != 0:
+        return ROOT
+    for name in filter(None, listed.stdout.split("\0")):
+        if (ROOT / name).is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / name, dest / name)
+    return dest
+
+
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("install")
     wheels = tmp / "wheels"
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                        "-w", str(wheels), str(ROOT)], capture_output=True, text=True, cwd=tmp)
+                        "-w", str(wheels), str(source_tree(tmp / "source"))], capture_output=True, text=True, cwd=tmp)
     assert r.returncode == 0, r.stderr
     env_dir = tmp / "venv"
     venv.EnvBuilder(with_pip=False).create(env_dir)
@@ -54,6 +70,16 @@ def test_the_installed_package_is_the_wheel_not_the_checkout(installed):
     where, shipped = r.stdout.split()
     assert not Path(where).resolve().is_relative_to(ROOT), where
     assert shipped == "True"
+
+
+def test_every_study_file_of_the_checkout_is_in_the_wheel(installed):
+    python, outside = installed
+    files = sorted(str(f.relative_to(ROOT / "studies")) for f in (ROOT / "studies").rglob("*")
+                   if f.suffix in (".toml", ".csv", ".md") and "__pycache__" not in f.parts)
+    r = run(python, outside, "-c", "import sys, kembla.shipped as s; "
+            "print([f for f in sys.argv[1:] if not s.shipped_path('studies', *f.split('/')).is_file()])", *files)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]", r.stdout
 
 
 def test_version_and_demo_from_outside_the_checkout(installed):

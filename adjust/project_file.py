@@ -436,15 +436,22 @@ def control_covariances(ctx: TomlFields, doc: ProjectFile, control: dict, sel: l
     return propagate(control["_jacobian"][sel], local) if "_jacobian" in control else local
 
 
-def control_axes_coordinates(control: dict, sel: list) -> np.ndarray:
+def control_axes_coordinates(doc: ProjectFile, control: dict, sel: list) -> np.ndarray:
     """The control rows ``sel`` in the axes their sigmas and rounding refer to: object
-    coordinates, or with [control] crs metres along the CRS's axes (east, north, up or
-    the map's) about their mean (each row's Jacobian inverted at the mean)."""
+    coordinates, or with [control] crs the CRS's own, in metres — easting, northing and
+    ellipsoidal height of a projection; east and north along the local level frame at
+    the rows' mean and the ellipsoidal height for "geodetic" (a chord's up component would
+    count the earth's curvature as relief: 0.5 km over 165 km)."""
     xyz = np.stack([control[n][sel] for n in ("X", "Y", "Z")], 1).astype(float)
-    if "_jacobian" not in control:
+    frame = control_frame(doc)
+    if frame is None:
         return xyz
+    coords, _ = frame.from_geocentric(xyz)
+    if frame.projected:
+        return coords
     J = control["_jacobian"][sel].mean(axis=0)
-    return np.linalg.solve(J, (xyz - xyz.mean(axis=0)).T).T
+    level = np.linalg.solve(J, (xyz - xyz.mean(axis=0)).T).T
+    return np.column_stack([level[:, :2], coords[:, 2]])
 
 
 def refuse_common_rounding(ctx: TomlFields, doc: ProjectFile, control: dict, sel: list, steps, per_unit) -> None:
@@ -453,7 +460,7 @@ def refuse_common_rounding(ctx: TomlFields, doc: ProjectFile, control: dict, sel
     mean (``adjust.control_rounding``), so the predicted precision would be optimistic.
     ``steps`` in object units, ``per_unit`` metres per object unit."""
     from .control_rounding import common_offset_factor
-    local = control_axes_coordinates(control, sel)
+    local = control_axes_coordinates(doc, control, sel)
     factor = common_offset_factor(local, steps)
     bad = [a for a in range(3) if factor[a] > 2.0]
     if not bad:

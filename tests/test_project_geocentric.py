@@ -202,10 +202,13 @@ def test_a_coordinate_rounded_coarser_than_the_control_spans_is_refused(tmp_path
     naming the fix; with that coordinate not rounded (0) and a sigma it is read."""
     from kembla.adjust.errors import InputError
     block = Block(rng)
-    p = write_block(tmp_path, block, UTM, rng, rounding="[100.0, 100.0, 5000.0]", control_extra="sigma = 7.0")
-    with pytest.raises(InputError, match=r"heights span .* less than their rounding step 5000 m: .* one common "
-                                         r"offset.*rounding_m = \[100, 100, 0\]"):
-        load_project(p)
+    heights = block.rounded_control(np.array([100.0, 100.0, 20.0]))[0][:, 2]     # as the file gives them
+    for crs in (UTM, "geodetic"):
+        p = write_block(tmp_path, block, crs, rng, rounding="[100.0, 100.0, 300.0]", control_extra="sigma = 7.0")
+        # the span of the ellipsoidal heights, not of a chord's up component (earth curvature)
+        with pytest.raises(InputError, match=rf"heights span {np.ptp(heights):.3g} m, less than their rounding step "
+                                             r"300 m: .* one common offset.*rounding_m = \[100, 100, 0\]"):
+            load_project(p)
     project = load_project(write_block(tmp_path, block, UTM, rng, rounding="[100.0, 100.0, 0]",
                                        control_extra="sigma = 7.0"))
     up = np.einsum("na,nab,nb->n", project.net.control_xyz / np.linalg.norm(project.net.control_xyz, axis=1)[:, None],

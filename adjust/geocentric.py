@@ -290,7 +290,7 @@ def projected_jacobian(frame: ControlFrame, coords: np.ndarray, step_m: float = 
 
     Central differences rather than ``Proj.get_factors``: they take whatever PROJ does
     for the CRS (axis order, false origins, any projection), and their error is bounded:
-    truncation step²/6 |∂³X| ≈ step²/(6 R²) ≈ 2.5e-12 and rounding ≈ 1e-9 m / (2 step)
+    truncation step²/6 |∂³X| ≈ step²/(6 R²) ≈ 1.6e-12 and rounding ≈ 1e-9 m / (2 step)
     ≈ 2.5e-11 of the scale at 20 m (tests/test_geocentric.py compares with
     get_factors' scale and meridian convergence)."""
     n = len(coords)

@@ -21,7 +21,20 @@ def _method(t: dict) -> str:
     return "first" if t["method"] == "first" else f"second ({t['orbit']} orbit)"
 
 
-def test_rows(summary: dict) -> list[dict]:
+def one_iteration_gap(t: dict, over: dict | None) -> str:
+    """How far the second method's one iteration lies from the iterated solution: the
+    first draw's largest pass-point difference, and the largest over the draws."""
+    n = t["draw0"]["notes"]
+    if "one_iteration_gap_m" not in n:
+        return ""
+    text = f"{n['one_iteration_gap_m']:.2g} m = {n['one_iteration_gap_sigma']:.2g} σ"
+    if over and "one_iteration_gap_m_largest" in over:
+        text += (f" (largest over {over['draws']} draws {over['one_iteration_gap_m_largest']:.2g} m = "
+                 f"{over['one_iteration_gap_sigma_largest']:.2g} σ)")
+    return text
+
+
+def table_rows(summary: dict) -> list[dict]:
     rows = []
     sig = summary["significance"]
     for t in summary["tests"]:
@@ -41,9 +54,7 @@ def test_rows(summary: dict) -> list[dict]:
             "f_test": ("reference" if s is None else
                        " / ".join(f"{r:.2f}{'*' if g else ''}" for r, g in zip(s["f_ratio_draw0"], s["significant_draw0"]))),
             "fired": "" if s is None else " / ".join(f"{100 * x:.0f}" for x in s["significant_fraction"]),
-            "gap": (f"{t['draw0']['notes']['one_iteration_gap_m']:.2g} m = "
-                    f"{t['draw0']['notes']['one_iteration_gap_sigma']:.2g} σ")
-            if "one_iteration_gap_m" in t["draw0"]["notes"] else "",
+            "gap": one_iteration_gap(t, over),
         })
     return rows
 
@@ -56,7 +67,7 @@ def summary_lines(summary: dict) -> list[str]:
     lines += [f"  note: {n}" for n in summary.get("notes", [])]
     lines.append("  test rounding method: control RMSE X / Y / Z m {published}; pass RMSE [predicted σ] {published}; "
                  f"F vs {sig['reference']} (* significant at 95 %)")
-    for r in test_rows(summary):
+    for r in table_rows(summary):
         pc = f" {{{r['published_control']}}}" if r["published_control"] else ""
         pp = f" {{{r['published_pass']}}}" if r["published_pass"] else ""
         lines.append(f"  {r['test']:>4} {r['rounding']:>5} {r['method']:<28} {r['control']}{pc}; "
@@ -85,7 +96,7 @@ def report_html(summary: dict) -> str:
             "published pass RMSE", "mean NEES", f"F vs {summary['significance']['reference']}",
             "F significant [% of draws]", "one iteration vs iterated")
     parts.append("<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>")
-    for r in test_rows(summary):
+    for r in table_rows(summary):
         cells = (r["test"], r["rounding"], r["method"], r["control"], r["control_avmr"], r["control_sigma"],
                  r["published_control"], r["pass"], r["pass_avmr"], r["sigma"], r["over"], r["published_pass"],
                  r["nees"], r["f_test"], r["fired"], r["gap"])

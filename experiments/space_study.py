@@ -232,6 +232,9 @@ def over_draws(runs: list, f: SpaceFile) -> dict:
             entry[key] = {"mean": a.mean(axis=0).tolist(), "p2_5": np.percentile(a, 2.5, axis=0).tolist(),
                           "p97_5": np.percentile(a, 97.5, axis=0).tolist()}
         entry["pass_mean_nees"] = float(np.mean([r["pass_mean_nees"] for r in rows]))
+        if "one_iteration_gap_m" in rows[0]["notes"]:
+            for key in ("one_iteration_gap_m", "one_iteration_gap_sigma"):
+                entry[key + "_largest"] = float(max(r["notes"][key] for r in rows))
         out[test.name] = entry
     return out
 

@@ -15,7 +15,13 @@ spread uniformly over s ≤ Δ (|d| triangular on [0, s]) have the mean correlat
 
 and their errors are mostly one common offset: heights of flat terrain rounded to
 hundreds of metres. Independent weights then understate the variance of the control's
-mean, σ²/n, by the factor 1 + (n − 1) ρ̄ (Ali & Brandenberger 1981 round heights too).
+mean, σ²/n, by the factor (1/n) Σ_ij ρ(x_i − x_j), 1 + (n − 1) ρ̄ on average (Ali &
+Brandenberger 1981 round heights too).
+
+Rounded coordinates do not show how the points lie within a step, so the factor needs
+the true coordinates (a simulation's); from the rounded ones alone kembla can only see
+that many points share one grid value (:func:`largest_shared_value`), which is where
+the independence may fail.
 """
 
 from __future__ import annotations
@@ -35,12 +41,27 @@ def mean_rounding_correlation(span, step):
     return (1.0 - r) ** 2
 
 
-def common_offset_factor(coordinates: np.ndarray, step) -> np.ndarray:
-    """Per axis, the factor 1 + (n − 1) ρ̄ by which independent rounding weights
-    understate the variance of the mean of n control coordinates (``coordinates`` (n, 3),
-    ``step`` one value or one per axis; a step of 0 gives 1)."""
-    xyz = np.asarray(coordinates, float)
+def common_offset_factor(true_coordinates: np.ndarray, step) -> np.ndarray:
+    """Per axis, the factor (1/n) Σ_ij ρ(x_i − x_j) by which independent weights of
+    step²/12 understate the variance of the mean rounding error of n points at their
+    true coordinates (``true_coordinates`` (n, 3); ``step`` one value or one per axis,
+    0: not rounded, factor 1)."""
+    xyz = np.asarray(true_coordinates, float)
     step = np.broadcast_to(np.asarray(step, float), (3,))
-    span = xyz.max(axis=0) - xyz.min(axis=0)
-    rho = np.where(step > 0, mean_rounding_correlation(span, np.where(step > 0, step, 1.0)), 0.0)
-    return 1.0 + (len(xyz) - 1) * rho
+    out = np.ones(3)
+    for a in np.flatnonzero(step > 0):
+        d = xyz[:, None, a] - xyz[None, :, a]
+        out[a] = sawtooth_correlation(d, step[a]).sum() / len(xyz)
+    return out
+
+
+def largest_shared_value(rounded: np.ndarray, step) -> np.ndarray:
+    """Per axis, how many of the rounded coordinates share the most common grid value
+    (``rounded`` (n, 3) on a grid of ``step``, whatever its origin; 0 where the step is 0)."""
+    v = np.asarray(rounded, float)
+    step = np.broadcast_to(np.asarray(step, float), (3,))
+    out = np.zeros(3, int)
+    for a in np.flatnonzero(step > 0):
+        cells = np.round((v[:, a] - v[:, a].min()) / step[a]).astype(np.int64)
+        out[a] = np.bincount(cells - cells.min()).max()
+    return out

@@ -80,6 +80,7 @@ class ControlConstraints:
     cov: np.ndarray
     fixed: np.ndarray              # (n_points, 3) bool
     check_points: dict
+    warnings: list = field(default_factory=list)
 
 
 def load_project(path) -> Project:
@@ -119,7 +120,7 @@ def load_project(path) -> Project:
                    SolverOptions(max_iterations=doc.solver.max_iterations, tolerance=doc.solver.tolerance),
                    doc.observations.space, doc.output.covariance, joint, held.check_points, doc.project.units,
                    pairs, doc.reliability.model_dump(), variance_components(doc),
-                   unobserved_control(control, seen, doc), image_paths, frame)
+                   unobserved_control(control, seen, doc) + held.warnings, image_paths, frame)
 
 
 def unobserved_control(control: dict | None, seen: Observed, doc: ProjectFile) -> list[str]:
@@ -403,6 +404,10 @@ def control_constraints(ctx: TomlFields, doc: ProjectFile, control: dict | None,
         return out
     out.point, out.xyz = idx, known_xyz[idx]
     out.cov = control_covariances(ctx, doc, control, sel)
+    if ct.rounding_m is not None:
+        from .units import METRES_PER_UNIT
+        per_unit = 1.0 if ct.crs is not None else METRES_PER_UNIT[doc.project.units]
+        out.warnings = shared_rounding_warnings(doc, control, sel, np.array(ct.rounding_m) / per_unit, per_unit)
     return out
 
 
@@ -427,7 +432,6 @@ def control_covariances(ctx: TomlFields, doc: ProjectFile, control: dict, sel: l
     if ct.rounding_m is not None:
         per_unit = 1.0 if ct.crs is not None else METRES_PER_UNIT[doc.project.units]
         steps = np.array(ct.rounding_m) / per_unit
-        refuse_common_rounding(ctx, doc, control, sel, steps, per_unit)
         rounding = rounding_variance(steps)
     variances = s[:, None] ** 2 + rounding[None, :]
     if (s < 0).any() or (variances <= 0).any():
@@ -454,26 +458,21 @@ def control_axes_coordinates(doc: ProjectFile, control: dict, sel: list) -> np.n
     return np.column_stack([level[:, :2], coords[:, 2]])
 
 
-def refuse_common_rounding(ctx: TomlFields, doc: ProjectFile, control: dict, sel: list, steps, per_unit) -> None:
-    """Rounded coordinates that span less than their grid step share one rounding
-    offset: weights of Δ²/12 each, independent, would understate the variance of their
-    mean (``adjust.control_rounding``), so the predicted precision would be optimistic.
-    ``steps`` in object units, ``per_unit`` metres per object unit."""
-    from .control_rounding import common_offset_factor
+def shared_rounding_warnings(doc: ProjectFile, control: dict, sel: list, steps, per_unit) -> list[str]:
+    """A warning per coordinate where many rounded control values share one grid value:
+    if the points lie closer together than a step, their rounding errors are largely one
+    common offset, which independent weights of step²/12 understate (``adjust.control_rounding``;
+    the rounded values cannot show it). ``steps`` in object units."""
+    from .control_rounding import largest_shared_value
     local = control_axes_coordinates(doc, control, sel)
-    factor = common_offset_factor(local, steps)
-    bad = [a for a in range(3) if factor[a] > 2.0]
-    if not bad:
-        return
-    a = bad[0]
+    shared = largest_shared_value(local, steps)
     names = ("eastings", "northings", "heights") if doc.control.crs is not None else ("X", "Y", "Z")
-    fix = ["0" if k in bad else f"{x * per_unit:g}" for k, x in enumerate(steps)]
-    how = "leave rounding_m out" if all(f == "0" for f in fix) else f"rounding_m = [{', '.join(fix)}]"
-    ctx.fail("[control] field 'rounding_m'",
-             f"the {len(local)} control {names[a]} span {np.ptp(local[:, a]) * per_unit:.3g} m, less than their "
-             f"rounding step {steps[a] * per_unit:g} m: their rounding errors are mostly one common offset, whose "
-             f"variance independent weights of step²/12 understate {factor[a]:.0f} times; give such coordinates "
-             f"no rounding ({how}) and a sigma that covers the offset")
+    n = len(local)
+    return [f"warning: {shared[a]} of the {n} control {names[a]} share one value on the {steps[a] * per_unit:g} m "
+            f"rounding grid: where they lie closer together than a step their rounding errors are largely one "
+            f"common offset, which weights of step²/12 each understate up to {shared[a]} times for their mean, "
+            f"and the predicted precision is then optimistic (docs/geocentric-frame.md)"
+            for a in range(3) if shared[a] >= 3 and 4 * shared[a] >= n]
 
 
 ANGLE_COLUMNS = {"omega_phi_kappa": (("omega_deg", "phi_deg", "kappa_deg"), rotation_from_opk),

@@ -240,9 +240,10 @@ def over_draws(runs: list, f: SpaceFile) -> dict:
 
 
 def rounding_notes(twin: SpaceTwin, f: SpaceFile) -> list[str]:
-    """A note per axis where the control spans less than a rounding step: the rounding
-    errors are then mostly one common offset, which independent weights understate
-    (``adjust.control_rounding``)."""
+    """A note per axis where the rounding errors of the control, at its true coordinates,
+    are far from independent (``adjust.control_rounding.common_offset_factor`` above 3;
+    for points spread over many steps it scatters about 1 by ±0.7 for 28 points):
+    mostly one common offset, which independent weights understate."""
     from kembla.adjust.control_rounding import common_offset_factor
     ctrl = twin.map_xyz[twin.is_control]
     steps = sorted({t.rounding_m for t in f.test if t.rounding_m > 0})
@@ -252,13 +253,13 @@ def rounding_notes(twin: SpaceTwin, f: SpaceFile) -> list[str]:
     span = ctrl.max(axis=0) - ctrl.min(axis=0)
     notes = []
     for a, name in enumerate(("eastings", "northings", "heights")):
-        hit = factors[:, a] > 2.0
+        hit = factors[:, a] > 3.0
         if hit.any():
             sel = [s for s, h in zip(steps, hit) if h]
-            notes.append(f"the control {name} span {span[a]:.0f} m, less than the rounding steps {sel[0]:g} … "
-                         f"{sel[-1]:g} m: their rounding errors are mostly one common offset, and weights of "
-                         f"Δ²/12 each understate the variance of their mean {factors[hit, a].min():.1f} … "
-                         f"{factors[hit, a].max():.1f} times (the predicted {name} are optimistic)")
+            notes.append(f"the control {name} span {span[a]:.0f} m: rounded to {sel[0]:g} … {sel[-1]:g} m their "
+                         f"rounding errors are largely one common offset, and weights of Δ²/12 each understate "
+                         f"the variance of their mean {factors[hit, a].min():.1f} … {factors[hit, a].max():.1f} "
+                         f"times (the predicted {name} are optimistic)")
     return notes
 
 

@@ -196,21 +196,25 @@ def test_rounding_without_crs_is_in_metres_of_the_object_units(tmp_path, rng):
                                                                         project.net.control_cov.shape), rtol=1e-12)
 
 
-def test_a_coordinate_rounded_coarser_than_the_control_spans_is_refused(tmp_path, rng):
-    """Heights rounded to 5 km over a block whose heights span a few hundred metres share
-    one rounding offset: independent weights would be optimistic, so the file is refused,
-    naming the fix; with that coordinate not rounded (0) and a sigma it is read."""
-    from kembla.adjust.errors import InputError
+def test_control_that_shares_its_rounded_values_is_warned_about(tmp_path, rng):
+    """Heights rounded to 300 m over a block whose heights span about 130 m all share one
+    grid value: if they lie closer than a step their rounding errors are one offset,
+    which the rounded values cannot show, so the project warns (and still adjusts); with
+    that coordinate not rounded (0) and a sigma there is no warning and the heights carry
+    their sigma alone."""
     block = Block(rng)
-    heights = block.rounded_control(np.array([100.0, 100.0, 20.0]))[0][:, 2]     # as the file gives them
     for crs in (UTM, "geodetic"):
-        p = write_block(tmp_path, block, crs, rng, rounding="[100.0, 100.0, 300.0]", control_extra="sigma = 7.0")
-        # the span of the ellipsoidal heights, not of a chord's up component (earth curvature)
-        with pytest.raises(InputError, match=rf"heights span {np.ptp(heights):.3g} m, less than their rounding step "
-                                             r"300 m: .* one common offset.*rounding_m = \[100, 100, 0\]"):
-            load_project(p)
+        project = load_project(write_block(tmp_path, block, crs, rng, rounding="[100.0, 100.0, 300.0]",
+                                           control_extra="sigma = 7.0"))
+        n = len(block.control)
+        assert [w for w in project.warnings if "rounding grid" in w] == [
+            f"warning: {n} of the {n} control heights share one value on the 300 m rounding grid: where they lie "
+            f"closer together than a step their rounding errors are largely one common offset, which weights of "
+            f"step²/12 each understate up to {n} times for their mean, and the predicted precision is then "
+            f"optimistic (docs/geocentric-frame.md)"]
     project = load_project(write_block(tmp_path, block, UTM, rng, rounding="[100.0, 100.0, 0]",
                                        control_extra="sigma = 7.0"))
-    up = np.einsum("na,nab,nb->n", project.net.control_xyz / np.linalg.norm(project.net.control_xyz, axis=1)[:, None],
-                   project.net.control_cov, project.net.control_xyz / np.linalg.norm(project.net.control_xyz, axis=1)[:, None])
+    assert not [w for w in project.warnings if "rounding grid" in w]
+    unit = project.net.control_xyz / np.linalg.norm(project.net.control_xyz, axis=1)[:, None]
+    up = np.einsum("na,nab,nb->n", unit, project.net.control_cov, unit)
     np.testing.assert_allclose(up, 49.0, rtol=5e-3)     # geocentric radial ≈ up: the height's 7 m alone

@@ -460,13 +460,30 @@ def _step(net: Network, state: State, obs: _Observations, est: _Estimate):
     return new, sol["Q"], vpv
 
 
-def special_solution(net: Network, state: State, iterations: int = 1, tolerance: float = 1e-10) -> SpecialSolution:
+def intersected_pass_points(net: Network, state: State, obs: _Observations) -> np.ndarray:
+    """The pass points intersected from the observed camera parameters: the start the
+    second method has without any other approximation (``adjust.initial_values.intersect``)."""
+    from .initial_values import intersect, normalised_rays
+    xyz, ok = intersect(net, obs.R_obs, obs.X0, state.io, np.ones(net.n_images, bool), normalised_rays(net, state.io))
+    bad = [net.point_ids[p] for p in obs.pass_points if not ok[p]]
+    if bad:
+        raise AdjustmentError(f"pass point {bad[0]} cannot be intersected from the observed camera parameters "
+                              f"({len(bad)} such points): its rays meet behind a camera or not at all")
+    return xyz[obs.pass_points]
+
+
+def special_solution(net: Network, state: State, iterations: int = 1, tolerance: float = 1e-10,
+                     start: str = "intersect") -> SpecialSolution:
     """Ali & Brandenberger's (1981) second method (module docstring): the pass points of
     ``net`` adjusted with the camera positions, attitudes, control and image coordinates
     as observations.
 
-    ``state`` gives the approximate pass points (``xyz``), the fixed interior orientation
-    (``io``) and the values of fixed coordinates; its exterior orientation is not read.
+    ``state`` gives the fixed interior orientation (``io``) and the values of fixed
+    coordinates; its exterior orientation is not read. ``start``: the pass points'
+    approximations are intersected from the observed camera parameters ("intersect",
+    the default), or taken from ``state.xyz`` ("state"). One iteration depends on them to
+    second order: from the intersection it is within 0.01-0.03 σ of the iterated solution
+    on the Skylab twin, from approximations 50 km off 0.27 σ.
     ``iterations`` = 1 is the paper's one-iteration special solution, linearised at the
     observed values; more iterate the Gauss-Helmert model until the correction of every
     pass-point coordinate is below ``tolerance`` of its standard deviation; they stop
@@ -475,9 +492,12 @@ def special_solution(net: Network, state: State, iterations: int = 1, tolerance:
     """
     if iterations < 1:
         raise ValueError(f"iterations must be at least 1, got {iterations}")
+    if start not in ("intersect", "state"):
+        raise ValueError(f"start must be 'intersect' or 'state', got {start!r}")
     obs = _gather(net, state)
+    approx = intersected_pass_points(net, state, obs) if start == "intersect" else state.xyz[obs.pass_points]
     est = _Estimate(obs.image_xy.copy(), np.zeros((net.n_images, 3)), obs.X0.copy(), obs.control_xyz.copy(),
-                    state.xyz[obs.pass_points].astype(float))
+                    np.asarray(approx, float))
     corrections, converged = [], False
     for _ in range(iterations):
         new, Q, vpv = _step(net, state, obs, est)

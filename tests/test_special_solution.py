@@ -351,3 +351,22 @@ def test_too_many_equations_are_refused(monkeypatch):
     with pytest.raises(AdjustmentError, match=f"{2 * len(net.obs_point)} condition equations"):
         special_solution(net, start)
     assert MAX_EQUATIONS >= 6000
+
+
+def test_one_iteration_starts_from_the_intersection_whatever_the_state_says():
+    """By default the pass points start from the intersection of the observed camera
+    parameters: the state's points (here zeros, or the truth 50 km off) change nothing;
+    taken from the state ("state"), points 50 km off move one iteration by a tenth of a
+    sigma or more from the converged solution."""
+    net, truth, cams, sigma_px, start, rng = _network("space", 7)
+    noisy = redraw_all(net, truth, cams, sigma_px, rng)
+    far, zeros = start.copy(), start.copy()
+    far.xyz = truth.xyz + rng.normal(0, 50_000.0, truth.xyz.shape)
+    zeros.xyz = np.zeros_like(truth.xyz)
+    a, b = special_solution(noisy, far), special_solution(noisy, zeros)
+    assert np.array_equal(a.xyz, b.xyz)
+    rigorous = special_solution(noisy, start, iterations=20)
+    assert _in_sigma(rigorous, a.xyz) < 0.05
+    assert _in_sigma(rigorous, special_solution(noisy, far, start="state").xyz) > 0.1
+    with pytest.raises(ValueError, match="start must be"):
+        special_solution(noisy, start, start="truth")

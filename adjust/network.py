@@ -131,7 +131,7 @@ class Network:
         self.distance_points = np.asarray(self.distance_points, dtype=int).reshape(-1, 2)
         self.orbit_image = np.asarray(self.orbit_image, dtype=int)
         self.orbit_time = np.asarray(self.orbit_time, dtype=float)
-        if self.orbit_arc is None or (len(self.orbit_arc) == 0 and len(self.orbit_image)):   # one arc
+        if self.orbit_arc is None or len(self.orbit_arc) == 0 or len(self.orbit_image) == 0:   # one arc
             self.orbit_arc = np.zeros(len(self.orbit_image), int)
         self.orbit_arc = np.asarray(self.orbit_arc)
         from .orbit_model import check_orbit

@@ -58,7 +58,7 @@ def check_orbit(image: np.ndarray, time: np.ndarray, arc: np.ndarray, degree: in
         raise ValueError("orbit model: orbit_image, orbit_time and orbit_arc differ in length")
     if len(image) == 0:
         return
-    if degree < 0 or int(degree) != degree:
+    if isinstance(degree, (bool, np.bool_)) or degree < 0 or int(degree) != degree:
         raise ValueError(f"orbit model: the degree must be a whole number >= 0, got {degree!r}")
     if not (np.isfinite(sigma_m) and sigma_m > 0):
         raise ValueError(f"orbit model: the misfit sigma must be positive (m), got {sigma_m!r}")
@@ -70,3 +70,7 @@ def check_orbit(image: np.ndarray, time: np.ndarray, arc: np.ndarray, degree: in
         t = np.sort(time[arc == a])
         if np.any(np.diff(t) <= 0):
             raise ValueError(f"orbit model: two exposures of arc {a} at the same time")
+    longest = max(int((arc == a).sum()) for a in np.unique(arc))
+    if longest < degree + 2:
+        raise ValueError(f"orbit model: degree {degree} needs {degree + 2} exposures on an arc to add a condition; "
+                         f"the longest arc has {longest}")

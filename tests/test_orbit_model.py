@@ -154,8 +154,19 @@ def test_a_free_network_takes_no_orbit_model(rng):
     (dict(orbit_image=[0, 1, 2], orbit_time=[0.0, 1.0, np.nan]), "finite"),
     (dict(orbit_image=[0, 1, 2], orbit_time=[0.0, 1.0, 2.0], orbit_sigma_m=0.0), "misfit sigma"),
     (dict(orbit_image=[0, 1, 2], orbit_time=[0.0, 1.0, 2.0], orbit_degree=1.5), "whole number"),
+    (dict(orbit_image=[0, 1, 2], orbit_time=[0.0, 1.0, 2.0], orbit_degree=True), "whole number"),
+    (dict(orbit_image=[0, 1, 2], orbit_time=[0.0, 1.0, 2.0], orbit_degree=2), "needs 4 exposures"),
+    (dict(orbit_image=[0, 1, 2, 3], orbit_time=[0.0, 1.0, 2.0, 3.0], orbit_arc=[0, 0, 1, 1], orbit_degree=1),
+     "the longest arc has 2"),
 ])
 def test_an_unusable_orbit_is_refused_in_one_line(fields, words):
     net, _, _ = strip()
     with pytest.raises(ValueError, match=words):
         replace(net, **fields)
+
+
+def test_an_orbit_model_is_removed_by_emptying_its_images():
+    net, truth, t = strip()
+    orbit = replace(net, orbit_image=np.arange(len(t)), orbit_time=t, orbit_degree=3, orbit_sigma_m=0.5)
+    plain = replace(orbit, orbit_image=[], orbit_time=[])
+    assert len(plain.orbit_arc) == 0 and len(plain.orbit_windows()[0]) == 0

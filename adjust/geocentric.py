@@ -193,7 +193,8 @@ class ControlFrame:
     northing in metres and ellipsoidal height in metres, whatever the CRS's own axis
     order; covariances in those metres). Refused (ValueError): unknown codes, geocentric,
     compound, vertical or engineering CRSs, axes other than degrees or metres towards
-    east and north, prime meridians other than Greenwich."""
+    east and north, geographic CRSs that give longitude first (OGC:CRS84), prime
+    meridians other than Greenwich."""
 
     def __init__(self, crs: str):
         if not isinstance(crs, str) or not crs.strip():
@@ -321,6 +322,9 @@ def _check_kind(crs: pyproj.CRS, text: str) -> None:
     if crs.is_geographic:
         if any(a.unit_name not in _DEGREE_UNITS for a in axes):
             raise ValueError(f"crs {text!r}: angles in {axes[0].unit_name}, not degrees")
+        if axes[0].direction == "east":
+            raise ValueError(f"crs {text!r} gives longitude first; the columns of a geographic CRS are read "
+                             f"latitude first: give 'geodetic' or a latitude-first CRS such as 'EPSG:4326'")
         return
     if any(a.unit_name != "metre" for a in axes):
         raise ValueError(f"crs {text!r}: coordinates in {axes[0].unit_name}, not metres")

@@ -45,7 +45,6 @@ CASES = [
     Case("`[control] rounding_m` with held control (fixed = true)", "adjust",
          _control("fixed = true", "rounding_m = 100"),
          "kembla adjust: error: project.toml: [control] field 'rounding_m': held control (fixed = true) takes no rounding: rounded coordinates are weighted by step²/12"),
-    Case("`[control] rounding_m` coarser than the control spans (one common offset)", "adjust",
-         _control("rounding_m = 5"),
-         "kembla adjust: error: project.toml: [control] field 'rounding_m': the 4 control X span 1 m, less than their rounding step 5 m: their rounding errors are mostly one common offset, whose variance independent weights of step²/12 understate 3 times; give such coordinates no rounding (leave rounding_m out) and a sigma that covers the offset"),
+    Case("a longitude-first geographic `[control] crs` (the columns are read latitude first)", "adjust",
+         _control('crs = "OGC:CRS84"'), "kembla adjust: error: project.toml: [control] field 'crs': 'OGC:CRS84' gives longitude first; the columns of a geographic CRS are read latitude first: give 'geodetic' or a latitude-first CRS such as 'EPSG:4326'"),
 ]

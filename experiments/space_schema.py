@@ -61,7 +61,8 @@ class OrbitTable(Table):
 
 class TestRow(Table):
     name: Text = Field(description="as the report prints it (the paper's test number)")
-    rounding_m: NonNegative = Field(0.0, description="control coordinates rounded to this grid, m (0: not rounded)")
+    rounding_m: number(0, 5000, lo_open=False, hi_open=False) = Field(
+        0.0, description="control coordinates rounded to this grid, m (0: not rounded; at most 5000)")
     method: choice(METHODS) = Field("first", description="first: exterior orientation unknown; second: observed "
                                     "too, the pass points the only unknowns (one-iteration special solution)")
     orbit: choice(ORBITS) = Field("tracking", description="second method: the camera parameters observed by "
@@ -110,7 +111,7 @@ def load_space_file(path) -> SpaceFile:
         if row.test not in names:
             raise InputError(f"{path}: [[published]] test '{row.test}' is not a test (known: {', '.join(names)})")
     from .space_twin import check_crs
-    check_crs(str(path), s.map_crs)
+    check_crs(str(path), s.map_crs, s.centre_deg)
     return out
 
 

@@ -86,15 +86,30 @@ class SpaceTwin:
         return exoatmospheric_refraction_constant(self.spec) if self.spec.refraction else 0.0
 
 
-def check_crs(source: str, crs: str) -> None:
-    """A map CRS that PROJ knows and that is projected (easting, northing in metres)."""
-    import pyproj
+def check_crs(source: str, crs: str, centre_deg) -> None:
+    """A map CRS that kembla's control frame accepts (``adjust.geocentric.ControlFrame``),
+    projected (easting, northing in metres), whose area of use holds the model's centre."""
+    from kembla.adjust.geocentric import ControlFrame
+    field = "[space] field 'map_crs'"
     try:
-        c = pyproj.CRS.from_user_input(crs)
-    except pyproj.exceptions.CRSError:
-        raise InputError(f"{source}: [space] field 'map_crs': PROJ does not know '{crs}'") from None
-    if not c.is_projected:
-        raise InputError(f"{source}: [space] field 'map_crs': '{crs}' is not a projected CRS (easting, northing)")
+        frame = ControlFrame(crs)
+    except ValueError as e:
+        raise InputError(f"{source}: {field}: {e}") from None
+    if not frame.projected:
+        raise InputError(f"{source}: {field}: '{crs}' is not a projected CRS (easting, northing)")
+    area = frame.crs.area_of_use
+    lat, lon = centre_deg
+    if area is not None and not (area.south <= lat <= area.north and _within_longitudes(lon, area.west, area.east)):
+        raise InputError(f"{source}: {field}: the model's centre ({lat:g}, {lon:g}) lies outside the area of use "
+                         f"of '{crs}' (latitude {area.south:g} … {area.north:g}, longitude {area.west:g} … "
+                         f"{area.east:g})")
+
+
+def _within_longitudes(lon: float, west: float, east: float) -> bool:
+    """Whether ``lon`` lies in the range from ``west`` eastwards to ``east`` (which may
+    cross the antimeridian)."""
+    span = (east - west) % 360.0 or 360.0
+    return (lon - west) % 360.0 <= span + 1e-9
 
 
 def _transformers(spec: SpaceSpec):

@@ -142,3 +142,48 @@ def rounding_plot(summary: dict, path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _markdown(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def markdown_tables(summary: dict) -> str:
+    """docs/space.md's tables from a study's summary: Table 2 with the prediction and
+    the draws, the largest errors, and the significance of each test against the
+    reference (``python -m kembla.experiments.space_report out/skylab/summary.json``)."""
+    rows, draws = table_rows(summary), (summary.get("over_draws") or {})
+    n = next(iter(draws.values()))["draws"] if draws else 1
+    pub = {r["test"]: r for r in summary.get("published", [])}
+    dash = lambda s: s or "—"   # noqa: E731
+    table2 = _markdown(
+        ["test", "control rounded to", "method", "control RMSE, kembla", "published", "control σ predicted",
+         "pass RMSE, kembla", "published", "pass σ predicted", f"pass RMSE over {n} draws: mean (2.5 … 97.5 %)",
+         "mean NEES"],
+        [[r["test"], f"{r['rounding']} m", r["method"], r["control"], dash(r["published_control"]),
+          r["control_sigma"], r["pass"], dash(r["published_pass"]), r["sigma"], dash(r["over"]), r["nees"]]
+         for r in rows])
+    avmr = _markdown(
+        ["test", "control AVMR, kembla", "published", "pass AVMR, kembla", "published"],
+        [[r["test"], r["control_avmr"], _m(pub[r["test"]]["control_avmr_m"]) if r["test"] in pub else "—",
+          r["pass_avmr"], _m(pub[r["test"]]["pass_avmr_m"]) if r["test"] in pub else "—"] for r in rows])
+    sig = summary["significance"]["tests"]
+    firsts = [t for t in summary["tests"] if t["method"] == "first" and t["name"] in sig]
+    significance = _markdown(
+        ["test", "rounding", "F ratio X / Y / Z, first draw", "F significant, % of draws",
+         "change of the mean pass RMSE X / Y / Z over the draws", "paired t: p X / Y / Z"],
+        [[t["name"], f"{t['rounding_m']:g} m",
+          " / ".join(f"{r:.2f}{'*' if g else ''}" for r, g in zip(sig[t["name"]]["f_ratio_draw0"],
+                                                                  sig[t["name"]]["significant_draw0"])),
+          " / ".join(f"{100 * x:.0f}" for x in sig[t["name"]]["significant_fraction"]),
+          " / ".join(f"{d:+.1f}" for d in sig[t["name"]]["paired_t"]["mean_difference_m"]) + " m",
+          " / ".join(f"{p:.2g}" for p in sig[t["name"]]["paired_t"]["p"])] for t in firsts])
+    return "\n\n".join([table2, avmr, significance]) + "\n"
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+    with open(sys.argv[1]) as fh:
+        print(markdown_tables(json.load(fh)), end="")

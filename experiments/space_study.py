@@ -19,6 +19,7 @@ differences between tests are tested for significance (:mod:`.space_significance
 from __future__ import annotations
 
 import time
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -132,15 +133,19 @@ def observed_start(net: Network) -> State:
     return State.from_network(net, R, X0, xyz)
 
 
+ROUNDING_FLOOR_SIGMA = 1e-4   # an iteration stopped by the floating-point floor below this has converged
+
+
 def second_method(net: Network) -> Estimate:
     """Camera parameters, control and photo coordinates observed, the pass points the only
     unknowns: the one-iteration special solution, and the iterated one for comparison."""
     from kembla.adjust.special_solution import special_solution
     start = observed_start(net)
     one = special_solution(net, start, iterations=1)
-    converged = special_solution(net, start, iterations=50)
-    if not converged.converged:
-        raise AdjustmentError("the iterated second method did not converge")
+    converged = special_solution(net, start, iterations=50, tolerance=1e-6)
+    if not converged.converged and converged.corrections[-1] > ROUNDING_FLOOR_SIGMA:
+        raise AdjustmentError(f"the iterated second method did not converge: its last correction is "
+                              f"{converged.corrections[-1]:.2g} sigma")
     xyz, cov = start.xyz.copy(), np.zeros((net.n_points, 3, 3))
     xyz[one.pass_points], cov[one.pass_points] = one.xyz, one.point_cofactors
     xyz[net.control_point] = one.control_xyz
@@ -200,22 +205,24 @@ def orbit_observations(test, twin: SpaceTwin, f: SpaceFile, first: dict, rng):
 
 
 def run_draw(twin: SpaceTwin, f: SpaceFile, draw: int) -> dict:
-    """Every test on one photographing: one image noise and one map, a rounding grid per test."""
+    """Every test on one photographing: one image noise and one map, a rounding grid per
+    rounding step (tests with the same step share it)."""
     seed = twin.spec.seed
     measured = refined(twin, observe(twin, np.random.default_rng([seed, 1, draw])))
     map_xyz = map_coordinates(twin, np.random.default_rng([seed, 2, draw]))
     grids = {}
     first, out = {}, {}
-    for k, test in enumerate(f.test):
+    for test in f.test:   # draws keyed by rounding step and test name, not by position in the file
         if test.rounding_m not in grids:
-            grids[test.rounding_m] = rounded_control(map_xyz, test.rounding_m,
-                                                     np.random.default_rng([seed, 3, draw, k]))
+            grids[test.rounding_m] = rounded_control(map_xyz, test.rounding_m, np.random.default_rng(
+                [seed, 3, draw, int(round(test.rounding_m * 1000))]))
         cxyz, ccov = control_in_frame(twin, grids[test.rounding_m], test.rounding_m)
         if test.method == "first":
             est = first_method(twin_network(twin, measured, cxyz, ccov))
             first.setdefault(test.rounding_m, est)
         else:
-            exterior = orbit_observations(test, twin, f, first, np.random.default_rng([seed, 4, draw, k]))
+            exterior = orbit_observations(test, twin, f, first, np.random.default_rng(
+                [seed, 4, draw, zlib.crc32(test.name.encode())]))
             est = second_method(twin_network(twin, measured, cxyz, ccov, exterior))
         out[test.name] = figures_of_test(twin, est)
     return out

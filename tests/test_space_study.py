@@ -135,7 +135,11 @@ def test_the_study_runs_from_the_command_line_and_reports_every_test(tmp_path):
 @pytest.mark.parametrize("edit, words", [
     ("[space]\npoints = 30\ncontrol = 30\n[[test]]\nname = \"1\"\n", "leaves no pass point"),
     ("[space]\nmap_crs = \"EPSG:4326\"\n[[test]]\nname = \"1\"\n", "not a projected CRS"),
-    ("[space]\nmap_crs = \"EPSG:999999\"\n[[test]]\nname = \"1\"\n", "does not know"),
+    ("[space]\nmap_crs = \"EPSG:999999\"\n[[test]]\nname = \"1\"\n", "PROJ knows"),
+    ("[space]\nmap_crs = \"EPSG:2227\"\n[[test]]\nname = \"1\"\n", "not metres"),
+    ("[space]\nmap_crs = \"EPSG:32661\"\n[[test]]\nname = \"1\"\n", "not east and north"),
+    ("[space]\nmap_crs = \"EPSG:32633\"\n[[test]]\nname = \"1\"\n", "outside the area of use"),
+    ("[[test]]\nname = \"1\"\nrounding_m = 6000\n", "rounding_m"),
     ("[[test]]\nname = \"12\"\nmethod = \"second\"\norbit = \"first-method\"\n", "there is none"),
     ("[[test]]\nname = \"1\"\norbit = \"first-method\"\n", "observes no orbit"),
     ("[space]\nrounding = 3\n[[test]]\nname = \"1\"\n", "rounding"),
@@ -146,3 +150,32 @@ def test_a_bad_study_file_gets_one_line_and_exit_code_2(tmp_path, edit, words):
     p = kembla("study", tmp_path / "s.toml", "--out", tmp_path / "out")
     assert p.returncode == 2, p.stdout + p.stderr
     assert words in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+@pytest.mark.slow
+def test_a_tests_figures_do_not_depend_on_its_place_in_the_file(tmp_path):
+    """The rounding grids are drawn per step and the tracked orbit per test name: the
+    same tests in another order give the same figures, and docs/space.md's tables list
+    every test."""
+    from kembla.experiments.space_report import markdown_tables
+    head, rest = STUDY.split("[[test]]", 1)
+    blocks = ["[[test]]" + b for b in rest.split("[[published]]")[0].split("[[test]]")]
+    published = "[[published]]" + rest.split("[[published]]", 1)[1]
+    summaries = []
+    for order in ((0, 1, 2, 3), (1, 0, 3, 2)):
+        folder = tmp_path / "".join(map(str, order))
+        folder.mkdir()
+        (folder / "s.toml").write_text(head + "".join(blocks[k] for k in order) + published)
+        p = kembla("study", folder / "s.toml", "--out", folder / "out")
+        assert p.returncode == 0, p.stderr
+        summaries.append(json.loads((folder / "out" / "summary.json").read_text()))
+    first, second = ({t["name"]: t["draw0"] for t in s["tests"]} for s in summaries)
+    for name in first:
+        for key in ("control_rmse_m", "pass_rmse_m", "pass_sigma_m"):
+            assert np.allclose(first[name][key], second[name][key], rtol=1e-9), (name, key)
+    assert summaries[0]["over_draws"]["12t"]["pass_rmse_m"] == summaries[1]["over_draws"]["12t"]["pass_rmse_m"]
+    tables = markdown_tables(summaries[0])
+    for name in first:
+        rows = sum(line.startswith(f"| {name} |") for line in tables.splitlines())
+        assert rows == 2 + (name == "6"), name   # Table 2, AVMR, and the significance of a first-method test
+    assert "| 6 | 500 m |" in tables and "69 / 44 / 130" in tables

@@ -146,7 +146,7 @@ def test_ideal_coordinates_are_the_cameras_and_their_jacobian_is_right():
 @pytest.mark.parametrize("name", NETWORKS)
 def test_noiseless_observations_give_the_truth_in_one_iteration(name):
     net, truth, cams, _, start, _ = _network(name, 4)
-    sol = special_solution(net, start)
+    sol = special_solution(net, start, start="state")
     scale = NETWORKS[name][3]  # the camera distance
     err = np.abs(sol.xyz - truth.xyz[sol.pass_points]).max()
     print(f"{name}: noiseless, one iteration from approximations {NETWORKS[name][2]:g} off: "
@@ -211,8 +211,8 @@ def test_linear_case_one_iteration_is_the_iterated_solution_to_second_order():
         noisy = replace(exact, obs_uv=exact.obs_uv + scale * sigma_px * noise)
         start = truth.copy()
         start.xyz = truth.xyz + scale * 300.0 * approx
-        one = special_solution(noisy, start)
-        rigorous = special_solution(noisy, start, iterations=20)
+        one = special_solution(noisy, start, start="state")
+        rigorous = special_solution(noisy, start, iterations=20, start="state")
         assert rigorous.converged and rigorous.corrections[-1] < 1e-10
         gaps.append(_in_sigma(rigorous, one.xyz))
         assert abs(rigorous.corrections[1] / gaps[-1] - 1) < 0.05  # the second correction is that gap
@@ -244,25 +244,28 @@ def test_nonlinear_case_one_iteration_difference_is_reported_and_iteration_reach
 
 def test_one_iteration_covariance_matches_a_monte_carlo():
     """200 draws of every observation (images, positions, attitudes, control) and of the
-    approximations: the mean squared error of the one-iteration pass points against the
-    truth over their predicted variance (Q, the a priori σ0 = 1, not σ0² Q)."""
+    approximations (from the state, and intersected: the default): the mean squared error
+    of the one-iteration pass points against the truth over their predicted variance (Q,
+    the a priori σ0 = 1, not σ0² Q)."""
     net, truth, cams, sigma_px, _, rng = _network("space", 8)
-    errors, Q = [], None
+    errors, Q = {"state": [], "intersect": []}, None
     for _ in range(200):
         noisy = redraw_all(net, truth, cams, sigma_px, rng)
         start = truth.copy()
         start.xyz = truth.xyz + rng.normal(0, 300.0, truth.xyz.shape)
-        sol = special_solution(noisy, start)
-        errors.append((sol.xyz - truth.xyz[sol.pass_points]).ravel())
-        Q = sol.Q if Q is None else Q
-    errors = np.array(errors)
-    ratio = (errors ** 2).mean(axis=0) / np.diag(Q)
-    per_axis = ratio.reshape(-1, 3).mean(axis=0)
-    z = np.linalg.solve(np.linalg.cholesky(Q), errors.T)
-    print(f"Monte Carlo, 200 draws: MSE / predicted {ratio.mean():.3f} (X {per_axis[0]:.3f}, Y {per_axis[1]:.3f}, "
-          f"Z {per_axis[2]:.3f}); whitened by the full Q {np.mean(z ** 2):.3f}")
-    assert abs(ratio.mean() - 1) < 0.15 and np.all(np.abs(per_axis - 1) < 0.15)
-    assert abs(np.mean(z ** 2) - 1) < 0.05  # 200 x 96 whitened errors: a standard error of 1 %
+        for how in errors:
+            sol = special_solution(noisy, start, start=how)
+            errors[how].append((sol.xyz - truth.xyz[sol.pass_points]).ravel())
+            Q = sol.Q if Q is None else Q
+    for how, e in errors.items():
+        e = np.array(e)
+        ratio = (e ** 2).mean(axis=0) / np.diag(Q)
+        per_axis = ratio.reshape(-1, 3).mean(axis=0)
+        z = np.linalg.solve(np.linalg.cholesky(Q), e.T)
+        print(f"Monte Carlo, 200 draws, start {how}: MSE / predicted {ratio.mean():.3f} (X {per_axis[0]:.3f}, "
+              f"Y {per_axis[1]:.3f}, Z {per_axis[2]:.3f}); whitened by the full Q {np.mean(z ** 2):.3f}")
+        assert abs(ratio.mean() - 1) < 0.15 and np.all(np.abs(per_axis - 1) < 0.15)
+        assert abs(np.mean(z ** 2) - 1) < 0.05  # 200 x 96 whitened errors: a standard error of 1 %
 
 
 def test_fixed_coordinates_are_exact_observations_at_the_held_values():

@@ -130,6 +130,9 @@ def _design(args) -> int:
     console.result(f"  sigma_c = {s['sigma_c_mm']:.4g} mm (XY {s['sigma_xy_mm']:.4g}, Z {s['sigma_z_mm']:.4g}), "
         f"q = {s['q']:.2f}, 1 : {s['proportional_precision']:,.0f}; limiting error propagation "
         f"sigma_c = {s['limiting']['sigma_c_mm']:.4g} mm")
+    from kembla.experiments.design_sensitivity import sensitivity_lines
+    for line in sensitivity_lines(s.get("sensitivity")):
+        console.result(line)
     out = Path(args.out)
     if args.optimise:
         from kembla.adjust.design.optimise import optimise

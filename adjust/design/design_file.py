@@ -23,6 +23,7 @@ from . import objects, stations as st_gen
 from .catalogue import CATALOGUE, CatalogueCamera, digital_camera
 from .design_schema import CameraTable, DesignFile, RingTable
 from .intersect import SIGHT_LINE_CHUNK, points_inside
+from .sensitivity_design import design_deformations
 from .targets import (Targets, cube_array, grid_target_count, grid_targets, plan_grid_count, random_targets,
                       spread_subset, terrain_grid_targets)
 
@@ -58,6 +59,8 @@ class Design:
     adjust_model: str | None = None  # the adjustment's camera model (None: each camera's own)
     one_camera: tuple = ()           # true cameras adjusted as one (the first's start values)
     image_groups: bool = False       # with one_camera: one IO block per true camera
+    deformations: list = field(default_factory=list)  # deformation models (adjust.deformation_models)
+    sensitivity: object = None       # SensitivityOptions of [sensitivity] (adjust.design.sensitivity_design)
 
     def adjustment_camera(self, cid: str, truth: bool = False):
         """Camera ``cid`` as the adjustment starts from it: in the adjustment's model,
@@ -98,11 +101,18 @@ def load_design(path) -> Design:
     candidates = [s for k, r in enumerate(doc.optimise.candidate_ring)
                   for s in ring_stations(r, centre, next(iter(cameras)), f"C{k + 1}.")]
     vis, an = doc.visibility, doc.analysis
+    deformations, sensitivity = design_deformations(ctx, doc, targets, bool(bars), bool(len(control)))
     return Design(path, doc.design.name or path.stem, doc.design.units, doc.design.seed, cameras,
                   tuple(an.self_calibration), mesh, obstructions, targets, stations, control, control_sigma, bars,
                   datum, vis.margin_px, vis.max_incidence_deg, vis.min_diameter_px, vis.all_visible, an.noise, fixed,
-                  inner, subsets, candidates, {"measure": doc.optimise.measure, "target": doc.optimise.target},
-                  an.diameter, markers(doc), an.model, tuple(an.one_camera), an.image_groups)
+                  inner, subsets, candidates, criterion(doc), an.diameter, markers(doc), an.model,
+                  tuple(an.one_camera), an.image_groups, deformations, sensitivity)
+
+
+def criterion(doc: DesignFile) -> dict:
+    """``[optimise]``: the measure, its target and the deformation model it reads."""
+    o = doc.optimise
+    return {"measure": o.measure, "target": o.target, "deformation": o.deformation}
 
 
 def design_camera(t: CameraTable) -> CatalogueCamera:

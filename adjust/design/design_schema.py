@@ -16,6 +16,7 @@ from pydantic import Field, field_validator, model_validator
 
 from ..camera import IO_NAMES
 from ..camera_models import MODELS
+from ..deformation_models import KINDS as DEFORMATION_KINDS
 from ..project_schema import Parameters, check_model_keys, distinct_names
 from ..schema import (Bool, Count, Direction, Elsewhere, Id, IdList, Number, NonNegative, NumberList, PixelCount,
                       Positive, PositiveInt, Table, Text, Vector3, choice, field_problem, held_coordinates, names_from,
@@ -342,10 +343,66 @@ class AnalysisTable(Table):
     noise: Bool = Field(True, description="simulate observations with noise")
 
 
+DEFORMATIONS = {  # deformation kind -> (required parameters, optional parameters)
+    "rigid": (("points",), ("translation", "rotation_deg", "centre")),
+    "beam": (("start", "end", "direction"), ("points", "radius")),
+    "bulge": (("centre", "radius", "direction"), ()),
+}
+assert tuple(DEFORMATIONS) == DEFORMATION_KINDS
+
+
+class DeformationTable(Table):
+    """One deformation model g (adjust.deformation_models; Marshall 1989 eq. 6.32)."""
+
+    name: Text = Field(description="the model's name")
+    kind: choice(DEFORMATIONS) = Field(description="rigid (a group's motion), beam (a half sine between "
+                                                    "supports) or bulge (a Gaussian about a centre)")
+    points: IdList = Field(None, description="rigid: the group's targets; beam: the beam's targets (or radius)")
+    translation: Vector3 = Field(None, description="rigid: [X, Y, Z], object units")
+    rotation_deg: Vector3 = Field(None, description="rigid: small rotation about X, Y, Z, degrees")
+    centre: Vector3 = Field(None, description="rigid: of the rotation (default: the group's centroid); bulge: "
+                                              "its centre")
+    start: Vector3 = Field(None, description="beam: one support")
+    end: Vector3 = Field(None, description="beam: the other support")
+    direction: Direction = Field(None, description="beam: deflection at mid-span; bulge: at the centre (object "
+                                                   "units: its length is the shape's size)")
+    radius: Positive = Field(None, description="beam: targets within this distance of the axis (or points); "
+                                               "bulge: its radius (cut to 0 beyond 3 radii)")
+
+    @model_validator(mode="after")
+    def _kind_parameters(self):
+        shape_parameters(self, DEFORMATIONS, "kind", common=("name",))
+        given = self.given()
+        if self.kind == "rigid":
+            if not given & {"translation", "rotation_deg"}:
+                raise field_problem((), "kind 'rigid' needs field 'translation' or 'rotation_deg'")
+            if not any(self.translation or []) and not any(self.rotation_deg or []):
+                raise field_problem(("translation",) if "translation" in given else ("rotation_deg",),
+                                    "the shape is zero: give a translation or rotation that is not")
+        if self.kind == "beam":
+            if len(given & {"points", "radius"}) != 1:
+                raise field_problem((), "kind 'beam' needs field 'points' or 'radius' (one of them)")
+            if _same_point(self.start, self.end):
+                raise field_problem(("end",), "equals 'start': a beam needs a span")
+        return self
+
+
+class SensitivityTable(Table):
+    alpha: number(0, 1) = Field(0.05, description="significance level of the congruency test")
+    beta: number(0, 1) = Field(0.20, description="its type II error (power 1 - beta)")
+    variance: choice(("pooled", "a_priori")) = Field(
+        "pooled", description="pooled: the F test with f = 2 x the design's redundancy; a_priori: the chi-square "
+                              "test with sigma0 known")
+    scale: Bool = Field(None, description="the S-transform's datum includes scale (default: true only without "
+                                          "scale bars and control)")
+
+
 class OptimiseTable(Table):
-    measure: choice(("sigma_c_mm", "worst_point_mm", "lambda_max")) = Field(
+    measure: choice(("sigma_c_mm", "worst_point_mm", "lambda_max", "deformation_mm")) = Field(
         "sigma_c_mm", description="the criterion")
     target: Positive = Field(None, description="default: the hand-made network's value")
+    deformation: Text = Field(None, description="deformation_mm: the model whose largest minimum detectable "
+                                                "deformation counts (default: the worst over all)")
     candidate_ring: list[RingTable] = Field([], description="candidate stations")
 
 
@@ -367,6 +424,8 @@ class DesignFile(Table):
     station: list[StationTable] = []
     visibility: VisibilityTable = VisibilityTable()
     analysis: AnalysisTable = AnalysisTable()
+    deformation: list[DeformationTable] = []
+    sensitivity: SensitivityTable = SensitivityTable()
     optimise: OptimiseTable = OptimiseTable()
     render: Elsewhere = Field(None, description="docs/render.md")
     measure: Elsewhere = Field(None, description="docs/study.md")
@@ -388,6 +447,27 @@ class DesignFile(Table):
                     of = "" if m.name == "fraser" else f" of the {m.name} model"
                     raise field_problem(("analysis", "self_calibration"),
                                         f"unknown parameter '{n}'{of} (known: {', '.join(m.parameters)})")
+        return self
+
+    @model_validator(mode="after")
+    def _deformations_named(self):
+        """Distinct model names; ``[sensitivity]`` and the optimiser's deformation
+        measure need models, and ``[optimise] deformation`` names one of them."""
+        names = [d.name for d in self.deformation]
+        again = next((k for k, n in enumerate(names) if n in names[:k]), None)
+        if again is not None:
+            raise field_problem(("deformation", again, "name"), f"deformation '{names[again]}' is given twice")
+        if "sensitivity" in self.model_fields_set and not names:
+            raise field_problem(("sensitivity",), "no [[deformation]] to test: give one or drop [sensitivity]")
+        opt = self.optimise
+        if opt.measure == "deformation_mm" and not names:
+            raise field_problem(("optimise", "measure"), "'deformation_mm' needs a [[deformation]]")
+        if opt.deformation is not None:
+            if opt.measure != "deformation_mm":
+                raise field_problem(("optimise", "deformation"), "is for measure = 'deformation_mm'")
+            if opt.deformation not in names:
+                raise field_problem(("optimise", "deformation"),
+                                    f"unknown deformation '{opt.deformation}' (known: {', '.join(names)})")
         return self
 
     @model_validator(mode="after")

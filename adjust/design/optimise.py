@@ -4,8 +4,10 @@ choose the fewest stations from a set of candidates that meet a precision criter
 Greedy forward selection on the predicted covariance — start from the best pair, add
 the station that lowers the criterion most, until the target is met — followed by a
 backward pass that drops any station the network can do without. The criterion is the
-mean standard error sigma_c, the worst point's largest standard deviation, or
-lambda_max of the point covariance, all from the same pre-analysis as ``kembla design``.
+mean standard error sigma_c, the worst point's largest standard deviation,
+lambda_max of the point covariance, or the largest minimum detectable deformation of
+a deformation model (Marshall 1989 §6.4), all from the same pre-analysis as
+``kembla design``.
 """
 
 from __future__ import annotations
@@ -18,12 +20,24 @@ from ..errors import AdjustmentError, InputError
 from .preanalysis import analyse
 
 
-def criterion_value(summary: dict, measure: str) -> float:
+def criterion_value(summary: dict, measure: str, deformation: str | None = None) -> float:
+    """The criterion ``measure`` of a pre-analysis summary (``deformation``: the model
+    that ``deformation_mm`` reads, None for the worst over all models)."""
     if measure == "sigma_c_mm":
         return summary["sigma_c_mm"]
     if measure == "worst_point_mm":
         return max(max(p["sigma_x_mm"], p["sigma_y_mm"], p["sigma_z_mm"]) for p in summary["points"])
+    if measure == "deformation_mm":
+        return deformation_value(summary, deformation)
     return summary["lambda_max_mm2"]
+
+
+def deformation_value(summary: dict, name: str | None = None) -> float:
+    """The largest |d_min| (mm) of the minimum detectable deformation d_min = a_min g
+    (Marshall 1989 eq. 6.33) of the model ``name``, or the largest over all models;
+    infinite where a model is not detectable (no adjusted target moves, or a datum motion)."""
+    models = [m for m in summary["sensitivity"]["models"] if name is None or m["name"] == name]
+    return max(np.inf if m["d_min_max_mm"] is None else m["d_min_max_mm"] for m in models)
 
 
 def _evaluate(design, stations, measure):
@@ -32,14 +46,14 @@ def _evaluate(design, stations, measure):
     except (AdjustmentError, InputError):
         return np.inf, None
     # every target the hand-made design adjusts must still be determined
-    return criterion_value(s, measure), s
+    return criterion_value(s, measure, design.criterion.get("deformation")), s
 
 
 def optimise(design, say=lambda *a: None) -> dict:
     cands = design.candidates or design.stations
     measure = design.criterion["measure"]
     base = analyse(design).summary
-    base_value = criterion_value(base, measure)
+    base_value = criterion_value(base, measure, design.criterion.get("deformation"))
     target = design.criterion.get("target")
     target = base_value if target is None else float(target)
     need = base["n_targets_adjusted"]

@@ -30,6 +30,7 @@ from ..simulate import project_state
 from ..units import mm_per_unit
 from ..unknowns import build_unknown_index, unknown_name
 from .design_network import TargetObservations, design_network
+from .sensitivity_design import sensitivity_summary
 from .targets import spread_subset
 from .visibility import REASONS, Visibility, visibility
 
@@ -261,4 +262,6 @@ def analyse(design, stations=None, rng: np.random.Generator | None = None, datum
             f"{', '.join(held_interior)}: held at the true value there, so its measures are those of a "
             f"network whose {'parameters are' if len(held_interior) > 1 else 'parameter is'} known")
     summary["distances"] = dist
+    if design.deformations:  # Marshall §6.4: the minimum detectable deformation of each model
+        summary["sensitivity"] = sensitivity_summary(design, net, truth.xyz, cf, sol.redundancy)
     return Analysis(net, truth, vis, keep, sol, cf, summary, result)

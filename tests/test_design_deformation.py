@@ -1,0 +1,282 @@
+"""Sensitivity in network design (Marshall 1989 §6.4): the deformation models against
+their closed forms, the design's minimum detectable deformation against an independent
+brute-force calculation from its covariance, the design file's refusals and the
+optimiser's deformation measure."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy import optimize, stats
+
+from kembla.adjust.deformation_models import BeamBending, BulgeField, RigidMotion, deformation_model
+from kembla.adjust.design.design_file import load_design
+from kembla.adjust.design.preanalysis import analyse
+from kembla.experiments.cli import main
+
+CUBE = """
+[design]
+name = "t"
+seed = 3
+[camera]
+catalogue = "jena_umk_10_1318"
+[object]
+shape = "box"
+extents = [0.2, 0.2, 0.2]
+[targets]
+layout = "cube_array"
+size = 5.0
+diameter = 0.05
+[visibility]
+all_visible = true
+margin_px = 5000
+[analysis]
+datum = "free"
+[[ring]]
+n = 6
+convergence_deg = 90
+distance = 8.0
+axis = [0, 0, 1]
+start_deg = 45
+"""
+
+LID = """
+[[deformation]]
+name = "lid"
+kind = "rigid"
+points = ["1", "2", "3", "4"]
+translation = [0.0, 0.0, 0.001]
+"""
+
+BULGE = """
+[[deformation]]
+name = "bulge"
+kind = "bulge"
+centre = [2.5, 0.0, 0.0]
+radius = 2.0
+direction = [0.001, 0.0, 0.0]
+"""
+
+
+def design_file(tmp_path, extra="", name="d.toml"):
+    p = tmp_path / name
+    p.write_text(CUBE + extra)
+    return p
+
+
+# --- the models against closed forms ------------------------------------------------------
+
+def test_a_rigid_motion_moves_its_group_by_the_translation_and_the_small_rotation():
+    ids = ["a", "b", "c", "d"]
+    xyz = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [5.0, 5.0, 5.0]])
+    t = RigidMotion("m", ("a", "b", "c"), np.array([0.1, 0.0, -0.2]), np.zeros(3))
+    assert np.allclose(t.at_points(ids, xyz), [[0.1, 0, -0.2]] * 3 + [[0, 0, 0]])
+    theta = 0.01  # degrees about Z through the origin: (x, y) moves by θ (−y, x)
+    r = RigidMotion("m", ("a", "b", "c"), np.zeros(3), np.array([0.0, 0.0, theta]), np.zeros(3))
+    th = np.radians(theta)
+    assert np.allclose(r.at_points(ids, xyz), [[0, th, 0], [0, -th, 0], [-2 * th, 0, 0], [0, 0, 0]])
+    # about the group's centroid (0, 2/3, 0) by default
+    c = RigidMotion("m", ("a", "b", "c"), np.zeros(3), np.array([0.0, 0.0, theta]))
+    assert np.allclose(c.at_points(ids, xyz)[2], [-th * (2 - 2 / 3), 0, 0])
+
+
+def test_a_beam_deflects_by_its_direction_at_mid_span_and_not_at_the_supports():
+    b = BeamBending("b", np.array([0.0, 0.0, 0.0]), np.array([4.0, 0.0, 0.0]), np.array([0.0, 0.0, -0.01]),
+                    radius=0.5)
+    xyz = np.array([[2.0, 0.0, 0.0], [0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [1.0, 0.3, 0.0], [5.0, 0.0, 0.0],
+                    [2.0, 0.6, 0.0], [-1.0, 0.0, 0.0]])
+    g = b.field(xyz)
+    assert np.allclose(g[0], [0, 0, -0.01]) and np.allclose(g[1:3], 0, atol=1e-15)
+    assert np.allclose(g[3], [0, 0, -0.01 * np.sin(np.pi / 4)])   # a quarter along, off the axis
+    assert np.allclose(g[4:], 0)                                  # beyond the span, outside the radius
+    named = BeamBending("b", b.start, b.end, b.direction, points=("m",))
+    assert np.allclose(named.at_points(["m", "x"], xyz[[0, 0]]), [[0, 0, -0.01], [0, 0, 0]])
+
+
+def test_a_bulge_is_its_direction_at_the_centre_and_exp_minus_half_at_the_radius():
+    d = np.array([0.0, 0.002, 0.0])
+    b = BulgeField("u", np.array([1.0, 1.0, 1.0]), 0.5, d)
+    xyz = np.array([[1.0, 1.0, 1.0], [1.5, 1.0, 1.0], [1.0, 1.0, 1.0 + 1.49], [1.0, 1.0, 1.0 + 1.51]])
+    g = b.field(xyz)
+    assert np.allclose(g[0], d) and np.allclose(g[1], np.exp(-0.5) * d)
+    assert np.allclose(g[2], np.exp(-0.5 * 1.49 ** 2 / 0.25) * d) and np.allclose(g[3], 0)
+
+
+def test_a_model_is_built_from_its_table_row():
+    m = deformation_model({"name": "lid", "kind": "rigid", "points": ["1", 2], "translation": [0, 0, 1]})
+    assert isinstance(m, RigidMotion) and m.points == ("1", "2") and not m.smooth
+    assert deformation_model({"name": "b", "kind": "bulge", "centre": [0, 0, 0], "radius": 1.0,
+                              "direction": [0, 0, 1]}).smooth
+
+
+# --- the minimum detectable deformation against a brute-force calculation ---------------------
+
+def similarity_basis(xyz, scale):
+    """(3n, 6 or 7): translations, small rotations and scale of all points, row-major
+    by point: the datum motions (built here independently of the code under test)."""
+    n = len(xyz)
+    c = xyz - xyz.mean(axis=0)
+    cols = [np.tile(e, n) for e in np.eye(3)]
+    cols += [np.cross(e, c).reshape(-1) for e in np.eye(3)]
+    if scale:
+        cols.append(c.reshape(-1))
+    return np.stack(cols, axis=1)
+
+
+def noncentrality(alpha, beta, h, f):
+    """λ0 of a test of h dof at level α with power 1 − β (χ², or F with f dof)."""
+    if np.isinf(f):
+        crit = stats.chi2.ppf(1 - alpha, h)
+        return optimize.brentq(lambda lam: stats.ncx2.sf(crit, h, lam) - (1 - beta), 1e-9, 1e4)
+    crit = stats.f.ppf(1 - alpha, h, f)
+    return optimize.brentq(lambda lam: stats.ncf.sf(crit, h, f, lam) - (1 - beta), 1e-9, 1e4)
+
+
+def brute_force_a_min(a, g, scale, f, alpha=0.05, beta=0.20):
+    """a_min = σ0 √(λ0 / gᵀ Q_dd⁺ g) (Marshall 1989 eq. 6.33) with Q_dd = 2 Q projected
+    onto the datum of all points, its pseudo-inverse from its eigendecomposition."""
+    n = a.net.n_points
+    Q_dd = 2.0 * a.cofactors.joint(np.arange(n))
+    G = similarity_basis(a.truth.xyz, scale)
+    P = np.eye(3 * n) - G @ np.linalg.solve(G.T @ G, G.T)
+    Qs = P @ Q_dd @ P.T
+    w, V = np.linalg.eigh(0.5 * (Qs + Qs.T))
+    keep = w > 1e-10 * w.max()
+    pinv = (V[:, keep] / w[keep]) @ V[:, keep].T
+    h = int(keep.sum())
+    gv = g.reshape(-1)
+    return np.sqrt(noncentrality(alpha, beta, h, f) / (gv @ pinv @ gv)), h
+
+
+@pytest.fixture(scope="module")
+def cube_analysis(tmp_path_factory):
+    p = design_file(tmp_path_factory.mktemp("cube"), LID + BULGE)
+    d = load_design(p)
+    return d, analyse(d)
+
+
+@pytest.mark.parametrize("variance", ["pooled", "a_priori"])
+def test_a_min_matches_a_brute_force_calculation_from_the_covariance(tmp_path, variance):
+    d = load_design(design_file(tmp_path, LID + BULGE + f'[sensitivity]\nvariance = "{variance}"\n'))
+    a = analyse(d)
+    sens = a.summary["sensitivity"]
+    assert sens["scale"] is True  # neither scale bars nor control
+    f = 2.0 * a.solution.redundancy if variance == "pooled" else np.inf
+    ids = [str(i) for i in a.net.point_ids]
+    for model, row in zip(d.deformations, sens["models"]):
+        g = model.at_points(ids, a.truth.xyz)
+        a_min, h = brute_force_a_min(a, g, True, f)
+        assert row["h"] == h == 3 * a.net.n_points - 7
+        assert row["a_min"] == pytest.approx(a_min, rel=1e-6)
+        assert row["d_min_max_mm"] == pytest.approx(a_min * np.linalg.norm(g, axis=1).max() * 1000, rel=1e-6)
+
+
+def test_doubling_the_shape_halves_a_min_and_keeps_d_min(tmp_path):
+    one = analyse(load_design(design_file(tmp_path, LID, "one.toml"))).summary["sensitivity"]["models"][0]
+    two = analyse(load_design(design_file(tmp_path, LID.replace("0.001]", "0.002]"), "two.toml")))
+    two = two.summary["sensitivity"]["models"][0]
+    assert two["a_min"] == pytest.approx(one["a_min"] / 2, rel=1e-9)
+    assert two["d_min_max_mm"] == pytest.approx(one["d_min_max_mm"], rel=1e-9)
+
+
+def test_a_rigid_motion_of_every_adjusted_point_is_not_detectable(cube_analysis):
+    from kembla.adjust.design.sensitivity_design import model_sensitivity
+    d, a = cube_analysis
+    ids = [str(i) for i in a.net.point_ids]
+    n = len(ids)
+    Q = a.cofactors.joint(np.arange(n))
+    w, V = np.linalg.eigh(Q.reshape(n, 3, n, 3)[np.arange(n), :, np.arange(n), :])
+    everything = RigidMotion("all", tuple(ids), np.array([0.0, 0.0, 0.001]), np.array([0.0, 0.01, 0.0]))
+    row = model_sensitivity(everything, ids, a.truth.xyz, 2 * Q, d.sensitivity, np.inf, w[:, -1], V[:, :, -1],
+                            1000.0, d.targets)
+    assert not row["detectable"] and row["a_min"] is None and row["d_min_max_mm"] is None
+
+
+def test_each_moved_point_is_compared_with_its_worst_direction(cube_analysis):
+    d, a = cube_analysis
+    n = a.net.n_points
+    Q = a.cofactors.joint(np.arange(n)).reshape(n, 3, n, 3)
+    index = {str(i): k for k, i in enumerate(a.net.point_ids)}
+    lid = a.summary["sensitivity"]["models"][0]
+    assert [p["id"] for p in lid["points"]] == ["1", "2", "3", "4"]
+    for p in lid["points"]:
+        w, V = np.linalg.eigh(Q[index[p["id"]], :, index[p["id"]], :])
+        assert p["sigma_worst_mm"] == pytest.approx(np.sqrt(w[-1]) * 1000, rel=1e-6)
+        angle = np.degrees(np.arccos(min(abs(V[2, -1]), 1.0)))  # the lid moves along Z
+        assert p["angle_deg"] == pytest.approx(angle, abs=1e-6)
+        assert p["near_worst"] == (angle < 30.0)
+
+
+def test_the_design_command_prints_and_writes_the_sensitivity(tmp_path, capsys):
+    p = design_file(tmp_path, LID + BULGE)
+    assert main(["design", str(p), "--out", str(tmp_path / "out"), "--no-pictures"]) == 0
+    out = capsys.readouterr().out
+    assert "sensitivity: F test" in out and "lid" in out and "bulge" in out
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())["sensitivity"]
+    assert [m["name"] for m in s["models"]] == ["lid", "bulge"] and s["test"] == "F"
+    assert all(m["detectable"] and m["d_min_max_mm"] > 0 for m in s["models"])
+
+
+# --- the design file's refusals -------------------------------------------------------
+
+REFUSALS = [
+    (LID.replace('translation = [0.0, 0.0, 0.001]\n', ''),
+     "[[deformation]] #1: kind 'rigid' needs field 'translation' or 'rotation_deg'"),
+    (LID.replace('"4"]', '"99"]'), "[[deformation]] #1 field 'points': unknown target '99'"),
+    (LID.replace("0.001]", "0.0]"), "[[deformation]] #1 field 'translation': the shape is zero"),
+    (BULGE.replace("[2.5, 0.0, 0.0]", "[50.0, 0.0, 0.0]"), "[[deformation]] #1: deformation 'bulge' moves no target"),
+    (BULGE + "start = [0.0, 0.0, 0.0]\n", "[[deformation]] #1 field 'start': not used by kind 'bulge'"),
+    (BULGE.replace("radius = 2.0\n", ""), "[[deformation]] #1: kind 'bulge' needs field 'radius'"),
+    (LID + LID, "[[deformation]] #2 field 'name': deformation 'lid' is given twice"),
+    (LID.replace('["1", "2", "3", "4"]', "[" + ", ".join(f'"{i}"' for i in range(1, 22)) + "]"),
+     "[[deformation]] #1 field 'points': a rigid motion of every target is a motion of the datum"),
+    ("[sensitivity]\nalpha = 0.1\n", "[sensitivity]: no [[deformation]] to test"),
+    (LID + "[sensitivity]\nalpha = 1.5\n", "[sensitivity] field 'alpha': must lie between 0"),
+    (LID + '[optimise]\nmeasure = "deformation_mm"\ndeformation = "roof"\n',
+     "[optimise] field 'deformation': unknown deformation 'roof' (known: lid)"),
+    ('[optimise]\nmeasure = "deformation_mm"\n', "[optimise] field 'measure': 'deformation_mm' needs a [[deformation]]"),
+]
+
+
+@pytest.mark.parametrize("extra, message", REFUSALS, ids=[m.split(": ", 1)[-1][:40] for _, m in REFUSALS])
+def test_a_bad_deformation_is_one_line_and_exit_status_2(tmp_path, capsys, extra, message):
+    p = design_file(tmp_path, extra)
+    rc = main(["design", str(p), "--out", str(tmp_path / "out"), "--no-pictures"])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert message in lines[0], lines[0]
+
+
+# --- the optimiser's deformation measure ------------------------------------------------
+
+OPTIMISE = """
+[optimise]
+measure = "deformation_mm"
+deformation = "lid"
+[[optimise.candidate_ring]]
+n = 6
+convergence_deg = 60
+distance = 8.0
+axis = [0, 0, 1]
+[[optimise.candidate_ring]]
+n = 6
+convergence_deg = 120
+distance = 8.0
+axis = [0, 0, 1]
+start_deg = 30
+"""
+
+
+@pytest.mark.slow
+def test_the_optimiser_meets_a_minimum_detectable_deformation(tmp_path):
+    from kembla.adjust.design.optimise import criterion_value, optimise
+    d = load_design(design_file(tmp_path, LID + BULGE + OPTIMISE))
+    out = optimise(d)
+    assert out["measure"] == "deformation_mm" and out["met"]
+    by_label = {s.label: s for s in d.candidates}
+    s = analyse(d, [by_label[label] for label in out["stations"]]).summary  # evaluated again
+    lid = next(m for m in s["sensitivity"]["models"] if m["name"] == "lid")
+    assert out["value"] == pytest.approx(lid["d_min_max_mm"], rel=1e-9) <= out["target"]
+    worst = max(m["d_min_max_mm"] for m in s["sensitivity"]["models"])
+    assert criterion_value(s, "deformation_mm") == pytest.approx(worst)

@@ -79,13 +79,18 @@ class RenderPlan:
     vis: object
     truths: list
     size: int
+    where: object = None   # the study file (or what names the design) in error messages
 
     @classmethod
     def from_study(cls, study_path) -> "RenderPlan":
         from kembla.adjust.design.design_file import load_design
         study_path = Path(study_path)
-        design = load_design(study_path)
-        settings = load_settings(study_path)
+        return cls.from_design(load_design(study_path), load_settings(study_path), study_path)
+
+    @classmethod
+    def from_design(cls, design, settings: RenderSettings, where) -> "RenderPlan":
+        """The plan of an in-memory design (e.g. ``adjust.design.deformed.deformed_design``)
+        with its ``[render]`` settings; ``where`` names it in error messages."""
         t = design.targets
         stations = design.stations
         cams = [design.cameras[s.camera].camera for s in stations]
@@ -96,14 +101,14 @@ class RenderPlan:
         if not vis.visible.any():
             counts = ", ".join(f"{k} {int((vis.reason == i).sum())}" for i, k in enumerate(REASONS)
                                if (vis.reason == i).any())
-            raise InputError(f"{study_path}: no target is visible in any image ({counts}): check the stations, the "
+            raise InputError(f"{where}: no target is visible in any image ({counts}): check the stations, the "
                              f"camera and [visibility]")
         truths = [target_truth(cams[j], R[j], X0[j], t.xyz, t.normal, 0.5 * t.diameter) for j in range(len(stations))]
         big = max((float(np.nanmax(np.where(vis.visible[j], tr[2][:, 0], np.nan))) for j, tr in enumerate(truths)
                    if vis.visible[j].any()), default=4.0)
         size = int(8 * np.ceil((2 * (big + settings.window_margin_px + 3 * settings.psf_sigma_px) + 2) / 8))
-        check_render_size(study_path, design, settings, cams, vis, size)
-        return cls(design, settings, cams, R, X0, vis, truths, size)
+        check_render_size(where, design, settings, cams, vis, size)
+        return cls(design, settings, cams, R, X0, vis, truths, size, where)
 
     @property
     def crop(self) -> bool:
@@ -263,7 +268,37 @@ def photograph_task(shared: tuple, j: int, radiance) -> dict:
 
 
 def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: None, task_map=None) -> dict:
-    """Render the study's images and truth into ``out`` (module docstring).
+    """Render the study's images and truth into ``out`` (module docstring): the design
+    and ``[render]`` settings of the study file, through :func:`render_plan`."""
+    study_path = Path(study_path)
+    return render_plan(RenderPlan.from_study(study_path), out, noiseless, progress, task_map)
+
+
+def render_design(design, settings: RenderSettings, out, field=None, max_edge: float | None = None,
+                  noiseless: bool = False, progress=lambda *a: None, task_map=None, where=None) -> dict:
+    """Render an in-memory design (a study driver's entry point): its images and truth
+    into ``out``, as ``kembla render`` writes them (module docstring).
+
+    ``field``: a displacement field, (m, 3) object coordinates -> (m, 3) displacements
+    in object units; the design is then rendered deformed
+    (``adjust.design.deformed.deformed_design``: the mesh subdivided to ``max_edge``
+    and displaced, the targets displaced and turned), and ``truth/targets.csv`` refers
+    to the displaced centres. For the two epochs of a monitoring survey render epoch 1
+    with ``field=zero_field`` (the same mesh, unmoved) and epoch 2 with the field, each
+    into its own ``out``, with the same ``settings``: their images then differ by the
+    deformation and nothing else. Cached renders are keyed by the displaced mesh and
+    targets, so neither epoch is served from the other's cache. ``where`` names the
+    design in error messages (default: its file). Other arguments as
+    :func:`render_study`."""
+    if field is not None:
+        from kembla.adjust.design.deformed import deformed_design
+        design = deformed_design(design, field, max_edge)
+    where = where if where is not None else getattr(design, "path", "design")
+    return render_plan(RenderPlan.from_design(design, settings, where), out, noiseless, progress, task_map)
+
+
+def render_plan(plan: RenderPlan, out, noiseless: bool = False, progress=lambda *a: None, task_map=None) -> dict:
+    """Render a plan's images and truth into ``out``.
 
     ``task_map``: where the images are made, a function of (task, shared, items) that
     yields ``(j, task(shared, j, item))`` as each is done, in any order
@@ -274,8 +309,7 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
     so an interrupted run keeps the finished ones), the truth tables in the order of
     the stations at the end: the same files either way."""
     from .renderer import Renderer
-    study_path = Path(study_path)
-    plan = RenderPlan.from_study(study_path)
+    study_path = plan.where
     design, settings = plan.design, plan.settings
     out = Path(out)
     t = design.targets
@@ -289,7 +323,10 @@ def render_study(study_path, out, noiseless: bool = False, progress=lambda *a: N
     renderer = Renderer(design, settings, out / "cache" / "scene")
     scene_key = _digest(CACHE_VERSION, renderer.variant, design.object_mesh.vertices, design.object_mesh.faces,
                         [m.vertices.tolist() for m in design.obstructions], t.xyz, t.normal, t.diameter,
-                        {k: v for k, v in settings.__dict__.items() if k not in ("sensor", "exr")})
+                        {k: v for k, v in settings.__dict__.items() if k not in ("sensor", "exr")},
+                        [[m["id"], *np.asarray(m["centre"]).tolist(), *np.asarray(m["normal"]).tolist(),
+                          *np.asarray(m["up"]).tolist(), m["size"]] for m in design.markers],
+                        renderer.origin)
     caches = [out / "cache" / (_digest(scene_key, cams[j].io_vector(),
                                        [cams[j].width_px, cams[j].height_px, *cams[j].pixel_pitch_mm], R[j], X0[j],
                                        settings.seed, j, size if settings.crop else 0) + ".npy")

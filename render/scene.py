@@ -31,9 +31,13 @@ MARKER_HEIGHT = 2e-5   # coded markers over the surface (scene units): below Mit
 
 
 def scene_origin(design) -> np.ndarray:
-    """The world point at the scene frame's origin: the middle of the targets' bounds."""
-    xyz = design.targets.xyz
-    return 0.5 * (xyz.min(axis=0) + xyz.max(axis=0))
+    """The world point at the scene frame's origin: the middle of the targets' bounds,
+    or the design's own ``scene_frame_origin`` where it has one (a deformed design,
+    ``adjust.design.deformed.frame_origin``, keeps the frame of the design it came
+    from, so that float32 rounds the unmoved parts of both epochs alike and renders
+    them to the same pixels)."""
+    from kembla.adjust.design.deformed import frame_origin
+    return frame_origin(design)
 
 
 def _mesh_file(mesh, folder: Path, name: str, origin) -> str:

@@ -322,3 +322,23 @@ def test_the_global_test_rejects_congruent_epochs_at_its_size():
     se = np.sqrt(alpha * (1 - alpha) / draws)
     for variance, count in rejected.items():
         assert abs(count / draws - alpha) < 3 * se, (variance, count)
+
+
+@pytest.mark.slow
+def test_localisation_finds_the_moved_points_and_covers_their_displacements_in_a_monte_carlo():
+    """60 networks, each with 3 points moved by 10 σ: the set found is exactly the
+    moved one unless the final global test rejects a congruent set (probability α), and
+    the 95 % ellipsoids hold the true displacements 95 % of the time."""
+    draws, alpha = 60, 0.05
+    exact, inside, total = 0, 0, 0
+    for seed in range(1000, 1000 + draws):
+        sim, e1, net2, moved, displacement = _moved_network(seed)
+        result = localise(e1, adjust(sim, net2, "image"), scale=True, alpha=alpha)
+        exact += sorted(result.moved) == sorted(moved)
+        for pid in set(moved) & set(result.points):
+            m = result.points[pid]
+            error = m.displacement - displacement[sim.net.point_ids.index(pid)]
+            inside += error @ np.linalg.solve(m.covariance, error) < stats.chi2.ppf(0.95, 3)
+            total += 1
+    assert exact / draws > 1 - alpha - 3 * np.sqrt(alpha * (1 - alpha) / draws)
+    assert total >= 3 * draws - 3 and abs(inside / total - 0.95) < 3 * np.sqrt(0.95 * 0.05 / total)

@@ -42,7 +42,7 @@ def _model_notes(m: dict, limit_deg: float) -> list[str]:
                    f"than two images)")
     near = [p for p in m["points"] if p["near_worst"]]
     if near:
-        named = ", ".join(f"{p['id']} ({p['angle_deg']:.0f}°)" for p in near[:LISTED])
+        named = ", ".join(f"{p['id']} ({p['angle_deg']:.1f}°)" for p in near[:LISTED])
         more = f" and {len(near) - LISTED} more" if len(near) > LISTED else ""
         out.append(f"    {m['name']}: moves within {limit_deg:.0f}° of the worst direction at {named}{more} "
                    f"(Marshall: critical movements should be orthogonal to it)")

@@ -171,6 +171,19 @@ def test_a_min_matches_a_brute_force_calculation_from_the_covariance(tmp_path, v
         assert row["d_min_max_mm"] == pytest.approx(a_min * np.linalg.norm(g, axis=1).max() * 1000, rel=1e-6)
 
 
+def test_with_control_the_s_transform_datum_has_no_scale(tmp_path):
+    p = design_file(tmp_path, LID + '[control]\npoints = ["5", "9", "13", "17"]\nsigma = 0.001\n')
+    p.write_text(p.read_text().replace('datum = "free"', 'datum = "control"'))
+    d = load_design(p)
+    a = analyse(d)
+    row = a.summary["sensitivity"]["models"][0]
+    assert a.summary["sensitivity"]["scale"] is False
+    g = d.deformations[0].at_points([str(i) for i in a.net.point_ids], a.truth.xyz)
+    a_min, h = brute_force_a_min(a, g, False, 2.0 * a.solution.redundancy)
+    assert row["h"] == h == 3 * a.net.n_points - 6
+    assert row["a_min"] == pytest.approx(a_min, rel=1e-6)
+
+
 def test_doubling_the_shape_halves_a_min_and_keeps_d_min(tmp_path):
     one = analyse(load_design(design_file(tmp_path, LID, "one.toml"))).summary["sensitivity"]["models"][0]
     two = analyse(load_design(design_file(tmp_path, LID.replace("0.001]", "0.002]"), "two.toml")))
@@ -277,6 +290,7 @@ def test_the_optimiser_meets_a_minimum_detectable_deformation(tmp_path):
     by_label = {s.label: s for s in d.candidates}
     s = analyse(d, [by_label[label] for label in out["stations"]]).summary  # evaluated again
     lid = next(m for m in s["sensitivity"]["models"] if m["name"] == "lid")
-    assert out["value"] == pytest.approx(lid["d_min_max_mm"], rel=1e-9) <= out["target"]
+    assert out["value"] == pytest.approx(lid["d_min_max_mm"], rel=1e-9)
+    assert lid["d_min_max_mm"] <= out["target"] and len(out["stations"]) < len(d.candidates)
     worst = max(m["d_min_max_mm"] for m in s["sensitivity"]["models"])
     assert criterion_value(s, "deformation_mm") == pytest.approx(worst)

@@ -96,11 +96,17 @@ def model_sensitivity(model, ids, xyz, Q_dd, opt, f, worst_eig, worst_dir, mm, t
         return {**out, "detectable": False, "a_min": None, "lambda0": None, "h": None,
                 "d_min_max_mm": None, "d_min_max_point": None, "points": [],
                 "note": "no adjusted target moves: the network cannot see this deformation"}
-    md = minimum_detectable_deformation(g, Q_dd, xyz, alpha=opt.alpha, beta=opt.beta, sigma0=1.0,
-                                        scale=opt.scale, f=f)
-    a_min = float(md.a_min)
-    detectable = bool(np.isfinite(a_min))
-    d_mm = np.asarray(md.d_min, float) * mm
+    reason = None
+    try:
+        md = minimum_detectable_deformation(g, Q_dd, xyz, alpha=opt.alpha, beta=opt.beta, sigma0=1.0,
+                                            scale=opt.scale, f=f)
+    except ValueError as exc:  # a datum motion, or one the cofactors know nothing of
+        if not str(exc).startswith("g: "):
+            raise
+        md, reason = None, str(exc)[3:]
+    detectable = md is not None
+    a_min = md.a_min if detectable else None
+    d_mm = np.asarray(md.d_min, float) * mm if detectable else np.full_like(g, np.nan)
     size = np.linalg.norm(d_mm, axis=1)
     angle = angle_to_principal(g, worst_dir)
     k = np.flatnonzero(on)
@@ -110,12 +116,11 @@ def model_sensitivity(model, ids, xyz, Q_dd, opt, f, worst_eig, worst_dir, mm, t
                "sigma_worst_mm": float(np.sqrt(max(worst_eig[i], 0.0)) * mm),
                "worst_direction": np.asarray(worst_dir[i], float).tolist(),
                "angle_deg": float(angle[i]), "near_worst": bool(angle[i] < NEAR_WORST_DEG)} for i in k]
-    out.update({"detectable": detectable, "a_min": a_min if detectable else None,
-                "lambda0": float(md.lambda0), "h": int(md.h),
+    out.update({"detectable": detectable, "a_min": a_min,
+                "lambda0": float(md.lambda0) if detectable else None, "h": int(md.h) if detectable else None,
                 "d_min_max_mm": float(size[worst]) if detectable else None,
                 "d_min_max_point": ids[worst] if detectable else None,
                 "n_near_worst": int(sum(p["near_worst"] for p in points)), "points": points})
     if not detectable:
-        out["note"] = ("the deformation lies in the datum (a rigid or similarity motion of the adjusted "
-                       "points): no network detects it")
+        out["note"] = f"not detectable: {reason}"
     return out

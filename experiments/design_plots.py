@@ -10,7 +10,9 @@ Marshall 1989 figs. 7.3 and 7.5).
   object's edges in perspective;
 * ``ellipsoids.png``: the standard error ellipses of the adjusted targets in plan (XY)
   and elevation (XZ), exaggerated by one common factor so that the largest semi-axis is
-  about 5 % of the object's extent.
+  about 5 % of the object's extent;
+* ``sensitivity.png`` (with deformation models): the minimum detectable deformations
+  as arrows (``experiments.sensitivity_plots``).
 
 Figures are built on :class:`matplotlib.figure.Figure` with the Agg canvas (no pyplot,
 no global state); every PNG is written to a temporary name in ``out`` and moved into
@@ -356,8 +358,9 @@ def draw_ellipses(design, result) -> Figure:
 
 
 def draw_all(design, result, out) -> list[Path]:
-    """Write plan.png, station_<label>.png (first 12 stations) and ellipsoids.png into
-    ``out`` (created if missing); return their paths in that order."""
+    """Write plan.png, station_<label>.png (first 12 stations), ellipsoids.png and, with
+    deformation models, sensitivity.png into ``out`` (created if missing); return their
+    paths in that order."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     n_img = result.visibility.reason.shape[0]
@@ -369,4 +372,7 @@ def draw_all(design, result, out) -> list[Path]:
         name = _file_label(st.label, j, used)
         files.append(_save(draw_station(design, result, j), out / f"station_{name}.png"))
     files.append(_save(draw_ellipses(design, result), out / "ellipsoids.png"))
+    if result.summary.get("sensitivity"):
+        from .sensitivity_plots import draw_sensitivity
+        files.append(_save(draw_sensitivity(design, result), out / "sensitivity.png"))
     return files

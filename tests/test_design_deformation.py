@@ -230,6 +230,25 @@ def test_the_design_command_prints_and_writes_the_sensitivity(tmp_path, capsys):
     assert all(m["detectable"] and m["d_min_max_mm"] > 0 for m in s["models"])
 
 
+def test_the_sensitivity_picture_draws_each_d_min_on_its_point(cube_analysis, tmp_path):
+    from kembla.experiments.design_plots import draw_all
+    from kembla.experiments.sensitivity_plots import draw_sensitivity
+    d, a = cube_analysis
+    assert (tmp_path / "sensitivity.png") in draw_all(d, a, tmp_path)
+    fig = draw_sensitivity(d, a)
+    index = {str(i): k for k, i in enumerate(a.net.point_ids)}
+    factors = []
+    for m in a.summary["sensitivity"]["models"]:
+        q = next(c for c in fig.axes[1].collections if c.get_gid() == f"d_min_XZ_{m['name']}")
+        k = [index[p["id"]] for p in m["points"]]
+        dz = np.array([p["d_min_mm"] for p in m["points"]])[:, [0, 2]]
+        assert np.allclose(q.get_offsets(), a.truth.xyz[k][:, [0, 2]])
+        arrows = np.stack([q.U, q.V], axis=1)
+        factors.append(np.linalg.norm(arrows) / np.linalg.norm(dz))
+        assert np.allclose(arrows, dz * factors[-1])
+    assert np.allclose(factors, factors[0])   # one exaggeration for every model
+
+
 # --- the design file's refusals -------------------------------------------------------
 
 REFUSALS = [
@@ -294,3 +313,15 @@ def test_the_optimiser_meets_a_minimum_detectable_deformation(tmp_path):
     assert lid["d_min_max_mm"] <= out["target"] and len(out["stations"]) < len(d.candidates)
     worst = max(m["d_min_max_mm"] for m in s["sensitivity"]["models"])
     assert criterion_value(s, "deformation_mm") == pytest.approx(worst)
+
+
+def test_the_shipped_coal_loader_example_finds_the_depth_its_worst_direction():
+    """Five normal stations looking along +Y: depth (Y) is every point's worst direction,
+    so the axles' movement along Y lies near it and needs a larger d_min than along X."""
+    from pathlib import Path
+    d = load_design(Path(__file__).resolve().parents[1] / "studies" / "coal-loader-sensitivity.toml")
+    models = {m["name"]: m for m in analyse(d).summary["sensitivity"]["models"]}
+    along_y, along_x = models["axles-Y"], models["axles-X"]
+    assert all(abs(p["worst_direction"][1]) > 0.8 for p in along_y["points"])
+    assert along_y["n_near_worst"] > 0 and along_x["n_near_worst"] == 0
+    assert along_y["d_min_max_mm"] > 1.5 * along_x["d_min_max_mm"]

@@ -205,6 +205,16 @@ def test_a_rigid_motion_of_every_adjusted_point_is_not_detectable(cube_analysis)
     assert not row["detectable"] and row["a_min"] is None and row["d_min_max_mm"] is None
 
 
+def test_a_network_too_large_for_the_dense_cofactors_is_one_line(cube_analysis, monkeypatch):
+    from kembla.adjust import size_limits
+    from kembla.adjust.design.sensitivity_design import sensitivity_summary
+    from kembla.adjust.errors import InputError
+    d, a = cube_analysis
+    monkeypatch.setattr(size_limits, "memory_limit_bytes", lambda: 1000.0)
+    with pytest.raises(InputError, match=r"the sensitivity of 21 points \(\[\[deformation\]\]: dense 63 x 63"):
+        sensitivity_summary(d, a.net, a.truth.xyz, a.cofactors, a.solution.redundancy)
+
+
 def test_each_moved_point_is_compared_with_its_worst_direction(cube_analysis):
     d, a = cube_analysis
     n = a.net.n_points

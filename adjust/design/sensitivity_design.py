@@ -15,10 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import size_limits
 from ..deformation_models import deformation_model, moved
 from ..units import mm_per_unit
 
 NEAR_WORST_DEG = 30.0   # a movement this close to a point's worst direction is flagged
+DENSE_COPIES = 6        # (3n, 3n) matrices alive at once: Q, Q_dd, its S-transform, eigenvectors, pseudo-inverse
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,8 @@ def sensitivity_summary(design, net, xyz: np.ndarray, cofactors, redundancy: int
     opt = design.sensitivity
     mm = mm_per_unit(design.units)
     n = net.n_points
+    size_limits.check_size(DENSE_COPIES * (3.0 * n) ** 2 * 8, f"the sensitivity of {n} points ([[deformation]]: "
+                           f"dense {3 * n} x {3 * n} cofactors)", str(design.path))
     Q = cofactors.joint(np.arange(n))
     Q_dd = 2.0 * Q
     f = 2.0 * redundancy if opt.variance == "pooled" else np.inf

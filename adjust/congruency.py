@@ -395,12 +395,27 @@ def _removal(a: Epoch, current: np.ndarray, set_test: _SetTest) -> tuple[int, fl
     return (int(idx[k]), float(t[k])) if np.isfinite(t[k]) else (-1, 0.0)
 
 
+def point_test_rejects(step_T_point: float, m: int, sigma0_squared: float, f: float, alpha: float) -> bool:
+    """Whether the largest single-point reduction of a set of ``m`` points, T_point =
+    (Ω − Ω_{C\\j}) / (3 σ0²), exceeds F(3, f) (χ²(3)/3 a priori) at α/m: the
+    Bonferroni bound keeps the chance of flagging a point of a congruent set at most α."""
+    T, critical, _ = statistic_and_critical(3.0 * sigma0_squared * step_T_point, 3, sigma0_squared, f, alpha / m)
+    return T > critical
+
+
 def localise(e1: Epoch, e2: Epoch, alpha: float = 0.05, scale: bool = False, variance: str = "pooled",
-             datum_points=None) -> Localisation:
+             datum_points=None, point_test: bool = True) -> Localisation:
     """Iterative localisation of the points that moved between the epochs (module
     docstring): the candidates are ``datum_points`` (ids; None: every common point),
     the datum always the current congruent set; ``alpha``, ``scale``, ``variance`` as
-    in :func:`congruency_test`. Displacements are epoch 2 minus epoch 1."""
+    in :func:`congruency_test`. Displacements are epoch 2 minus epoch 1.
+
+    ``point_test``: after the global test accepts, removal goes on while the best
+    candidate's own reduction fails the single-point test (:func:`point_test_rejects`).
+    The global test of a large set spreads one point's movement over h = 3n − 6 degrees
+    of freedom: with 200 points one point moved by 10 σ left T below its critical
+    value. Under no movement the two tests together flag a point in at most 2α of the
+    surveys."""
     check_options(alpha, variance)
     ids, a, b = common_points(e1, e2)
     candidates = ids_mask(ids, datum_points, "datum_points")
@@ -410,9 +425,10 @@ def localise(e1: Epoch, e2: Epoch, alpha: float = 0.05, scale: bool = False, var
     while True:
         idx = np.flatnonzero(current)
         st = _global_test(a.select(idx), b.select(idx), np.ones(len(idx), bool), scale, alpha, variance)
-        if not st.test.rejected:
-            break
         j, t = _removal(a, current, st) if len(idx) > 3 else (-1, 0.0)
+        if not st.test.rejected and not (point_test and j >= 0 and point_test_rejects(
+                t / (3 * st.test.sigma0_squared), len(idx), st.test.sigma0_squared, st.test.f, alpha)):
+            break
         if j < 0:
             stopped = "too few points"
             break

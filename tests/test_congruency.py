@@ -342,3 +342,40 @@ def test_localisation_finds_the_moved_points_and_covers_their_displacements_in_a
             total += 1
     assert exact / draws > 1 - alpha - 3 * np.sqrt(alpha * (1 - alpha) / draws)
     assert total >= 3 * draws - 3 and abs(inside / total - 0.95) < 3 * np.sqrt(0.95 * 0.05 / total)
+
+
+def _large_network_one_point_moved(n_points=200, size_sigma=6.0, seed=11):
+    """200 points, one moved by ``size_sigma`` standard deviations of its difference:
+    the global test's h = 3n − 7 dilutes it."""
+    sim = small_network(seed=5, n_points=n_points)
+    rng = np.random.default_rng(seed)
+    e1 = adjust(sim, observe(sim, rng))
+    j = 17
+    direction = np.array([0.0, 0.0, 1.0])
+    sigma = np.sqrt(direction @ (2 * e1.Q[3 * j:3 * j + 3, 3 * j:3 * j + 3]) @ direction)
+    displacement = np.zeros_like(sim.truth.xyz)
+    displacement[j] = size_sigma * sigma * direction
+    return e1, adjust(sim, observe(sim, rng, displacement), "image"), sim.net.point_ids[j]
+
+
+@pytest.mark.slow
+def test_the_single_point_test_finds_a_point_the_global_test_of_a_large_set_hides():
+    e1, e2, moved = _large_network_one_point_moved()
+    hidden = localise(e1, e2, scale=True, point_test=False)
+    assert hidden.moved == [] and not hidden.final.rejected      # the global test alone misses it
+    found = localise(e1, e2, scale=True)
+    assert found.moved == [moved] and found.points[moved].significant and not found.final.rejected
+
+
+@pytest.mark.slow
+def test_localisation_of_congruent_epochs_flags_a_point_in_at_most_twice_alpha_of_the_surveys():
+    """200 pairs of epochs, nothing moved: the global test flags at rate α, the
+    single-point test (Bonferroni α/n) adds at most α more."""
+    draws, alpha = 200, 0.05
+    sim = small_network()
+    rng = np.random.default_rng(77)
+    flagged = sum(bool(localise(e1, adjust(sim, observe(sim, rng), "image"), scale=True, alpha=alpha).moved)
+                  for e1 in first_epochs(78, draws))
+    se = np.sqrt(2 * alpha * (1 - 2 * alpha) / draws)
+    print(f"congruent epochs: a point flagged in {flagged} of {draws} surveys (alpha {alpha})")
+    assert alpha - 3 * np.sqrt(alpha * (1 - alpha) / draws) < flagged / draws < 2 * alpha + 3 * se

@@ -2,8 +2,9 @@
 
 Subcommands: ``adjust`` (bundle adjustment of a project file), ``design`` (network
 design and pre-analysis), ``render``, ``measure``, ``study`` (the whole verification
-loop), ``demo`` (the study ``studies/cube-ring.toml``) and ``camera convert`` (one
-camera model fitted to another, ``experiments.camera_command``).
+loop), ``demo`` (the study ``studies/cube-ring.toml``), ``deformation`` (two epochs
+compared, ``experiments.deformation_command``) and ``camera convert`` (one camera model
+fitted to another, ``experiments.camera_command``).
 
 Bad input gives one line on stderr naming file, field and problem, and exit status 2;
 nothing is written unless the whole computation succeeded.
@@ -211,6 +212,8 @@ def _argument_problem(args) -> str | None:
         return "--draws must be >= 0"
     if getattr(args, "draws", None) == 1:
         return "--draws: a Monte Carlo needs at least 2 draws (0 for none), got 1"
+    if getattr(args, "alpha", None) is not None and not 0.0 < args.alpha < 1.0:
+        return f"--alpha must lie in (0, 1), got {args.alpha:g}"
     if getattr(args, "workers", None) is not None and args.workers < 1:
         return f"--workers must be at least 1, got {args.workers}"
     if getattr(args, "compare_models", None):
@@ -324,13 +327,15 @@ def main(argv=None) -> int:
                                                                 "measured on it too")
         p.add_argument("--quiet", action="store_true", help="no progress on stderr (results, warnings and failures are still printed)")
         p.set_defaults(func=_study)
+    from .deformation_command import add_parser as add_deformation_parser
+    add_deformation_parser(sub)
     sub.add_parser("camera", help="camera models: 'kembla camera convert SOURCE --to MODEL' fits one model to "
                                   "another (kembla camera convert --help)", add_help=False)
     for name, p in sub.choices.items():
         if name == "camera":
             continue
         _add_memory_limit(p)
-        if name in ("adjust", "design", "study", "demo"):
+        if name in ("adjust", "design", "study", "demo", "deformation"):
             _add_threads(p)
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["camera"]:

@@ -33,6 +33,15 @@ Space photography (docs/space.md, docs/geocentric-frame.md):
   only unknowns, one iteration or iterated), giving a :class:`SpecialSolution`; a
   smooth orbit is a :class:`Network`'s ``orbit_*`` fields (``adjust.orbit_model``).
 
+Deformation monitoring (docs/deformation.md):
+
+- :class:`Epoch` and :func:`epoch_from_result` (an adjustment's points with their
+  cofactors), :func:`congruency_test` (the global congruency test, datum independent),
+  :func:`localise` (the points that moved, with their displacements and tests),
+  :func:`s_transform` (Baarda's S-transformation onto chosen datum points),
+  :func:`minimum_detectable_deformation` (Marshall eq. 6.33) and :func:`noncentrality`;
+  deformation models :class:`RigidMotion`, :class:`BeamBending`, :class:`BulgeField`.
+
 Design and study:
 
 - :func:`load_design`, :func:`analyse_design` (the pre-analysis of ``kembla design``),
@@ -57,7 +66,9 @@ from kembla.adjust.camera_models import MODELS as CAMERA_MODELS
 from kembla.adjust.colmap_text import read_colmap_text, write_colmap_text
 from kembla.adjust.model_selection import compare_models
 from kembla.adjust.opencv_yaml import read_opencv_yaml, write_opencv_yaml
+from kembla.adjust.congruency import Epoch, congruency_test, epoch_from_result, localise
 from kembla.adjust.datum import DatumSpec
+from kembla.adjust.deformation_models import BeamBending, BulgeField, RigidMotion
 from kembla.adjust.design.design_file import load_design
 from kembla.adjust.design.design_network import TargetObservations, design_network
 from kembla.adjust.design.preanalysis import analyse as analyse_design
@@ -68,6 +79,8 @@ from kembla.adjust.results_files import build_results, write_results
 from kembla.adjust.run import (AdjustmentResult, ReliabilityOptions, VarianceComponentOptions, adjust_project,
                                approximate_values, run_adjustment)
 from kembla.adjust.geocentric import ControlFrame, rounding_variance
+from kembla.adjust.s_transform import s_transform
+from kembla.adjust.sensitivity import minimum_detectable_deformation, noncentrality
 from kembla.adjust.simulate import look_at
 from kembla.adjust.special_solution import SpecialSolution, special_solution
 from kembla.shipped import shipped_path
@@ -83,7 +96,9 @@ def run_study(study_path, out, *, draws: int | None = None, report: bool = True,
 
 
 __all__ = ["BlockSolution", "Control", "PointSet", "network_models", "pat_m7", "pat_m43", "refine_image_points",
-           "strip_adjustment", "ControlFrame", "SpecialSolution", "rounding_variance", "special_solution",
+           "strip_adjustment", "BeamBending", "BulgeField", "Epoch", "RigidMotion", "congruency_test",
+           "epoch_from_result", "localise", "minimum_detectable_deformation", "noncentrality", "s_transform",
+           "ControlFrame", "SpecialSolution", "rounding_variance", "special_solution",
            "AdjustmentResult", "CAMERA_MODELS", "Camera", "CameraSetup", "DatumSpec", "IO_NAMES", "Network",
            "ReliabilityOptions", "camera_of_model", "compare_models", "convert_camera", "read_colmap_text",
            "read_opencv_yaml", "write_colmap_text", "write_opencv_yaml",

@@ -430,6 +430,7 @@ class DesignFile(Table):
     render: Elsewhere = Field(None, description="docs/render.md")
     measure: Elsewhere = Field(None, description="docs/study.md")
     study: Elsewhere = Field(None, description="docs/study.md")
+    monitoring: Elsewhere = Field(None, description="docs/deformation.md")
 
     @field_validator("camera", mode="before")
     @classmethod

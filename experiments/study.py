@@ -65,6 +65,11 @@ def run_study(study_path, out, draws: int | None = None, scheduler: str | None =
         if wants_cluster(scheduler, workers):
             say("  note: a space study runs in this process; --scheduler and --workers are not used")
         return run_space_study(study_path, out, say=say, result=result, draws=draws)
+    if "monitoring" in doc:   # a two-epoch monitoring study: rendered, compared (docs/deformation.md)
+        from .monitoring_study import run_monitoring_study
+        if wants_cluster(scheduler, workers) or draws:
+            say("  note: a monitoring study runs in this process; --draws, --scheduler and --workers are not used")
+        return run_monitoring_study(study_path, out, say=say, result=result, progress=progress)
     opts = study_options(study_path, doc)
     study_measure_options(study_path, doc)  # a bad [measure] field fails before anything is rendered
     draws = opts["draws"] if draws is None else draws

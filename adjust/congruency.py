@@ -57,6 +57,7 @@ from .s_transform import datum_basis, s_matrix_parts, s_transform, transform_cof
 
 VARIANCE_MODES = ("pooled", "a_priori")
 RANK_TOLERANCE = 1e-10  # eigenvalues below this fraction of the largest count as zero
+MIN_ALPHA = 1e-10       # smaller sizes ask for critical values beyond the distributions' numerical tails
 
 
 @dataclass
@@ -164,8 +165,8 @@ def check_options(alpha: float, variance: str) -> None:
     """Refuse (ValueError) an ``alpha`` outside (0, 1) or an unknown ``variance``."""
     if variance not in VARIANCE_MODES:
         raise ValueError(f"variance must be one of {', '.join(VARIANCE_MODES)}, got {variance!r}")
-    if not 0.0 < float(alpha) < 1.0:
-        raise ValueError(f"alpha must lie in (0, 1), got {alpha!r}")
+    if not MIN_ALPHA <= float(alpha) <= 0.5:
+        raise ValueError(f"alpha must lie in [{MIN_ALPHA:g}, 0.5], got {alpha!r}")
 
 
 def variance_factor(e1: Epoch, e2: Epoch, variance: str) -> tuple[float, float]:
@@ -184,8 +185,8 @@ def statistic_and_critical(quadratic: float, h: int, sigma0_squared: float, f: f
     """(T, critical value, p) of T = quadratic / (h σ0²): F(h, f), or χ²(h)/h for f = inf."""
     T = quadratic / (h * sigma0_squared)
     if np.isinf(f):
-        return T, stats.chi2.ppf(1.0 - alpha, h) / h, float(stats.chi2.sf(quadratic / sigma0_squared, h))
-    return T, float(stats.f.ppf(1.0 - alpha, h, f)), float(stats.f.sf(T, h, f))
+        return T, stats.chi2.isf(alpha, h) / h, float(stats.chi2.sf(quadratic / sigma0_squared, h))
+    return T, float(stats.f.isf(alpha, h, f)), float(stats.f.sf(T, h, f))
 
 
 def pseudo_inverse(Q: np.ndarray) -> tuple[np.ndarray, int]:
@@ -216,6 +217,31 @@ def _own_datum(Q: np.ndarray, xyz: np.ndarray, mask: np.ndarray, scale: bool, wh
             raise ValueError(f"{which}: its coordinates have no variance in scale (a free network without an "
                              f"observed distance): the scale is a datum choice; use scale=True")
     return out
+
+
+def scale_observed(e: Epoch) -> bool:
+    """Whether an epoch's coordinates determine their scale (an observed distance or
+    control), whatever datum it was adjusted in: its cofactors S-transformed onto inner
+    constraints without scale keep one rank more than with it. With scale a datum
+    choice (a free network or minimal constraints without a distance) both ranks are
+    3n − 7; comparing the variance of the scale motion alone would see only the free
+    network. A datum outside the points (a held image with a held baseline) gives the
+    points a variance in scale that is the datum's, not an observation's: it reads as
+    observed here, and only the network's observations (a distance, control) can tell."""
+    mask = np.ones(len(e.point_ids), bool)
+    ranks = [pseudo_inverse(transform_cofactors(*s_matrix_parts(e.xyz, mask, with_scale), e.Q))[1]
+             for with_scale in (False, True)]
+    return ranks[0] > ranks[1]
+
+
+def check_scale(a: Epoch, b: Epoch, scale: bool) -> None:
+    """Refuse (ValueError) to test the scale of epochs whose scale is a datum choice."""
+    if scale:
+        return
+    for which, e in (("epoch 1", a), ("epoch 2", b)):
+        if not scale_observed(e):
+            raise ValueError(f"{which}: its scale is a datum choice (no distance observed, no control): a scale "
+                             f"difference cannot be tested; use scale=True")
 
 
 def aligned_difference(e1: Epoch, e2: Epoch, mask: np.ndarray, scale: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -285,6 +311,7 @@ def congruency_test(e1: Epoch, e2: Epoch, datum_points=None, scale: bool = False
     f1 + f2)) or "a_priori" (T ~ χ²(h)/h)."""
     check_options(alpha, variance)
     ids, a, b = common_points(e1, e2)
+    check_scale(a, b, scale)
     return _global_test(a, b, ids_mask(ids, datum_points, "datum_points"), scale, alpha, variance).test
 
 
@@ -349,7 +376,8 @@ class Localisation:
     points left out of the candidates (``datum_points``), ``points`` id ->
     :class:`PointMovement` of every point outside the stable set, ``final`` the global
     test of the stable set, ``steps`` and why it ``stopped`` ("congruent", or "too few
-    points" when the set fell to three without being accepted)."""
+    points" when the set fell to three without being accepted), and the removed points
+    ``readmitted`` to the stable set at the end (:func:`localise`)."""
 
     moved: list[str]
     stable: list[str]
@@ -358,12 +386,15 @@ class Localisation:
     final: CongruencyTest
     steps: list = field(default_factory=list)
     stopped: str = "congruent"
+    readmitted: list = field(default_factory=list)
 
 
 def _point_movements(a: Epoch, b: Epoch, stable: np.ndarray, final: CongruencyTest, scale: bool,
-                     alpha: float) -> dict:
+                     alpha: float, objects: np.ndarray | None = None) -> dict:
     """:class:`PointMovement` of every point outside ``stable``, in the datum of the
-    stable points (conditional on them)."""
+    stable points (conditional on them). The ``objects`` (bool, the points that were not
+    candidates for the datum) are tested at α/m, m of them (Bonferroni: together a
+    false flag in at most α of the surveys), the others at α."""
     others = np.flatnonzero(~stable)
     if not len(others):
         return {}
@@ -377,9 +408,11 @@ def _point_movements(a: Epoch, b: Epoch, stable: np.ndarray, final: CongruencyTe
     Qbar = Q_mm - np.einsum("jas,sjb->jab", A.reshape(m, 3, -1), Q[np.ix_(rs, rm)].reshape(-1, m, 3))
     s2, f = final.sigma0_squared, final.f
     q = np.einsum("ja,jab,jb->j", dbar, np.linalg.inv(Qbar), dbar)
+    objects = np.zeros(len(stable), bool) if objects is None else objects
+    alpha_object = alpha / max(int(objects.sum()), 1)
     out = {}
     for k, j in enumerate(others):  # one record per point, the arithmetic above is vectorised
-        T, critical, p = statistic_and_critical(float(q[k]), 3, s2, f, alpha)
+        T, critical, p = statistic_and_critical(float(q[k]), 3, s2, f, alpha_object if objects[j] else alpha)
         out[a.point_ids[j]] = PointMovement(a.point_ids[j], -dbar[k], s2 * Qbar[k], float(T), float(critical), p,
                                             bool(T > critical))
     return out
@@ -403,6 +436,38 @@ def point_test_rejects(step_T_point: float, m: int, sigma0_squared: float, f: fl
     return T > critical
 
 
+def _congruent(a: Epoch, b: Epoch, current: np.ndarray, scale: bool, alpha: float, variance: str,
+               point_test: bool) -> tuple[bool, _SetTest, int, float]:
+    """(whether the set ``current`` is congruent: its global test accepts and, with
+    ``point_test``, its best candidate passes the single-point test; the set's test; that
+    candidate and its reduction of Ω, -1 and 0 where none can go)."""
+    idx = np.flatnonzero(current)
+    st = _global_test(a.select(idx), b.select(idx), np.ones(len(idx), bool), scale, alpha, variance)
+    j, t = _removal(a, current, st) if len(idx) > 3 else (-1, 0.0)
+    congruent = not st.test.rejected and not (point_test and j >= 0 and point_test_rejects(
+        t / (3 * st.test.sigma0_squared), len(idx), st.test.sigma0_squared, st.test.f, alpha))
+    return congruent, st, j, t
+
+
+def _readmitted(a: Epoch, b: Epoch, current: np.ndarray, removed: np.ndarray, st: _SetTest, scale: bool,
+                alpha: float, variance: str, point_test: bool) -> list[int]:
+    """Points ``removed`` from the candidates taken back into the congruent set
+    ``current`` (changed in place): each whose own test against the final set accepts, in order of that test, if the set
+    stays congruent with it. A point removed early, when the datum still held points
+    that moved, can be congruent with the final set."""
+    movements = _point_movements(a, b, current, st.test, scale, alpha)
+    where = {p: i for i, p in enumerate(a.point_ids)}
+    back = []
+    for m in sorted((m for m in movements.values() if not m.significant and removed[where[m.point_id]]),
+                    key=lambda m: m.T):
+        trial = current.copy()
+        trial[where[m.point_id]] = True
+        if _congruent(a, b, trial, scale, alpha, variance, point_test)[0]:
+            current[where[m.point_id]] = True
+            back.append(where[m.point_id])
+    return back
+
+
 def localise(e1: Epoch, e2: Epoch, alpha: float = 0.05, scale: bool = False, variance: str = "pooled",
              datum_points=None, point_test: bool = True) -> Localisation:
     """Iterative localisation of the points that moved between the epochs (module
@@ -413,21 +478,20 @@ def localise(e1: Epoch, e2: Epoch, alpha: float = 0.05, scale: bool = False, var
     ``point_test``: after the global test accepts, removal goes on while the best
     candidate's own reduction fails the single-point test (:func:`point_test_rejects`).
     The global test of a large set spreads one point's movement over h = 3n − 6 degrees
-    of freedom: with 200 points one point moved by 10 σ left T below its critical
+    of freedom: with 200 points one point moved by 6 σ left T below its critical
     value. Under no movement the two tests together flag a point in at most 2α of the
-    surveys."""
+    surveys. When the set is congruent, removed points whose own test against it accepts
+    are taken back where the set stays congruent (``readmitted``)."""
     check_options(alpha, variance)
     ids, a, b = common_points(e1, e2)
+    check_scale(a, b, scale)
     candidates = ids_mask(ids, datum_points, "datum_points")
     if candidates.sum() < 3:
         raise ValueError(f"datum_points: {int(candidates.sum())} candidate point(s); at least 3 are needed")
     current, steps, stopped = candidates.copy(), [], "congruent"
     while True:
-        idx = np.flatnonzero(current)
-        st = _global_test(a.select(idx), b.select(idx), np.ones(len(idx), bool), scale, alpha, variance)
-        j, t = _removal(a, current, st) if len(idx) > 3 else (-1, 0.0)
-        if not st.test.rejected and not (point_test and j >= 0 and point_test_rejects(
-                t / (3 * st.test.sigma0_squared), len(idx), st.test.sigma0_squared, st.test.f, alpha)):
+        congruent, st, j, t = _congruent(a, b, current, scale, alpha, variance, point_test)
+        if congruent:
             break
         if j < 0:
             stopped = "too few points"
@@ -435,7 +499,12 @@ def localise(e1: Epoch, e2: Epoch, alpha: float = 0.05, scale: bool = False, var
         steps.append(LocalisationStep(ids[j], st.test.omega, st.test.omega - t, st.test.T,
                                       t / (3 * st.test.sigma0_squared)))
         current[j] = False
-    moved = [s.removed for s in steps]
-    points = _point_movements(a, b, current, st.test, scale, alpha)
+    back = (_readmitted(a, b, current, candidates & ~current, st, scale, alpha, variance, point_test)
+            if stopped == "congruent" else [])
+    if back:
+        st = _congruent(a, b, current, scale, alpha, variance, point_test)[1]
+    moved = [s.removed for s in steps if not current[ids.index(s.removed)]]
+    points = _point_movements(a, b, current, st.test, scale, alpha, ~candidates)
     return Localisation(moved, [p for p, c in zip(ids, current) if c],
-                        [p for p, c in zip(ids, candidates) if not c], points, st.test, steps, stopped)
+                        [p for p, c in zip(ids, candidates) if not c], points, st.test, steps, stopped,
+                        [ids[j] for j in back])

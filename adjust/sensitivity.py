@@ -31,9 +31,11 @@ from .s_transform import datum_mask, s_transform
 
 def _power(lam: float, alpha: float, h: int, f: float) -> float:
     """Power of the test of size α at non-centrality λ: χ²(h) for f = inf, else F(h, f)."""
+    if lam <= 0.0:   # the size itself (scipy's ncf.sf is wrong at λ = 0)
+        return float(alpha)
     if np.isinf(f):
-        return float(stats.ncx2.sf(stats.chi2.ppf(1.0 - alpha, h), h, lam))
-    return float(stats.ncf.sf(stats.f.ppf(1.0 - alpha, h, f), h, f, lam))
+        return float(stats.ncx2.sf(stats.chi2.isf(alpha, h), h, lam))
+    return float(stats.ncf.sf(stats.f.isf(alpha, h, f), h, f, lam))
 
 
 def noncentrality(alpha: float, beta: float, h: int, f: float = np.inf) -> float:
@@ -49,6 +51,9 @@ def noncentrality(alpha: float, beta: float, h: int, f: float = np.inf) -> float
     upper = 10.0 + 2.0 * h
     while _power(upper, alpha, h, f) < target:
         upper *= 2.0
+        if upper > 1e12:
+            raise ValueError(f"noncentrality: no λ below 1e12 gives power {target:g} at alpha {alpha:g} "
+                             f"(h {h}, f {f:g})")
     return float(optimize.brentq(lambda lam: _power(lam, alpha, h, f) - target, 0.0, upper, xtol=1e-12, rtol=1e-12))
 
 

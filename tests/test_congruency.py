@@ -8,6 +8,7 @@ import pytest
 from scipy import stats
 
 from kembla.adjust.congruency import (Epoch, common_points, congruency_test, epoch_from_result, localise,
+                                      scale_observed,
                                       partition_reductions)
 from kembla.adjust.datum import helmert_fit
 from kembla.adjust.run import run_adjustment
@@ -301,7 +302,22 @@ def test_a_free_network_without_a_distance_needs_scale_in_the_datum():
     sim = small_network()
     rng = np.random.default_rng(9)
     e1, e2 = adjust(sim, observe(sim, rng)), adjust(sim, observe(sim, rng))
-    _refusal(lambda: congruency_test(e1, e2), ["epoch 1", "no variance in scale", "scale=True"])
+    _refusal(lambda: congruency_test(e1, e2), ["epoch 1", "scale is a datum choice", "scale=True"])
+
+
+@pytest.mark.parametrize("datum", ["free", "minimal"])
+def test_whether_scale_is_observed_does_not_depend_on_a_datum_on_the_points(datum):
+    """Minimal constraints fix the scale at the approximations: a datum choice, like the
+    free network's, which the variance of the scale motion alone does not show. (A held
+    image fixes it by a held baseline, outside the points: their cofactors cannot show
+    it, and the command line decides from the observations instead.)"""
+    sim = small_network()
+    rng = np.random.default_rng(19)
+    bare = adjust(sim, observe(sim, rng), datum)
+    measured = adjust(sim, with_scale_bar(observe(sim, rng), sim.truth, rng), datum)
+    assert not scale_observed(bare) and scale_observed(measured)
+    _refusal(lambda: congruency_test(bare, measured), ["epoch 1", "scale is a datum choice"])
+    assert not congruency_test(bare, measured, scale=True, alpha=0.001).rejected
     sol = run_adjustment(observe(sim, rng), initial=sim.initial, reliability=None)
     _refusal(lambda: epoch_from_result(sol, ["1", "zz"]), ["point_ids", "zz"])
 

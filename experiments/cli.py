@@ -212,8 +212,8 @@ def _argument_problem(args) -> str | None:
         return "--draws must be >= 0"
     if getattr(args, "draws", None) == 1:
         return "--draws: a Monte Carlo needs at least 2 draws (0 for none), got 1"
-    if getattr(args, "alpha", None) is not None and not 0.0 < args.alpha < 1.0:
-        return f"--alpha must lie in (0, 1), got {args.alpha:g}"
+    if getattr(args, "alpha", None) is not None and not 1e-10 <= args.alpha <= 0.5:
+        return f"--alpha must lie in [1e-10, 0.5], got {args.alpha:g}"
     if getattr(args, "workers", None) is not None and args.workers < 1:
         return f"--workers must be at least 1, got {args.workers}"
     if getattr(args, "compare_models", None):

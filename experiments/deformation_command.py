@@ -20,10 +20,11 @@ SCALE_CHOICES = ("auto", "datum", "observed")
 
 
 def scale_observed(result) -> bool:
-    """Whether an adjustment's scale comes from observations: an observed distance, or
-    control of at least two points (weighted or held), rather than from the datum."""
+    """Whether an adjustment's scale comes from observations, an observed distance or
+    weighted control of at least two points, rather than from its datum (a free
+    network, minimal constraints, a held image and baseline)."""
     net = result.solution.net
-    return len(net.distance_points) > 0 or len(net.control_point) >= 2 or int(net.fixed_coordinates.any(axis=1).sum()) >= 3
+    return len(net.distance_points) > 0 or len(net.control_point) >= 2
 
 
 def adjusted_epoch(project, label: str, console: Console):
@@ -42,6 +43,55 @@ def adjusted_epoch(project, label: str, console: Console):
     console.info(f"  {label}: {Path(path).name}, {sol.net.n_images} images, {sol.net.n_points} points, "
                  f"sigma0 {sol.sigma0:.3f}, redundancy {sol.redundancy} ({time.perf_counter() - t0:.1f} s)")
     return epoch_from_result(result), result
+
+
+def check_held(result, path) -> None:
+    """Refuse an epoch that holds more coordinates than a datum needs: held points have
+    no variance, so their movements cannot be tested and they bias the others."""
+    from kembla.adjust.errors import InputError
+    net = result.solution.net
+    held = int(net.fixed_coordinates.sum())
+    if held > 7:
+        n = int(net.fixed_coordinates.any(axis=1).sum())
+        raise InputError(f"{path}: [control] holds {held} coordinates of {n} points: held points carry no variance, "
+                         f"so their movements cannot be tested; adjust monitoring epochs as free networks or with "
+                         f"minimal constraints ([datum] type = \"free\" or \"minimal\")")
+
+
+def shared_control_warning(r1, r2, common: set) -> list[str]:
+    """A warning when both epochs are adjusted to weighted control on common points: the
+    comparison takes the epochs as independent, which the same control values are not."""
+    ids = [[n.point_ids[i] for i in n.control_point if n.point_ids[i] in common]
+           for n in (r1.solution.net, r2.solution.net)]
+    both = sorted(set(ids[0]) & set(ids[1]))
+    if not both:
+        return []
+    return [f"warning: both epochs are adjusted to weighted control on {len(both)} common points ({', '.join(both[:5])}"
+            f"{' ...' if len(both) > 5 else ''}): the comparison takes the epochs as independent, which the same "
+            f"control values are not, and a control point that moved is pulled back towards its control value; "
+            f"adjust monitoring epochs as free networks (docs/deformation.md)"]
+
+
+def point_sets_line(e1, e2) -> str:
+    """How many points the epochs share, and which only one of them has."""
+    one, two = set(e1.point_ids), set(e2.point_ids)
+    only = [sorted(one - two), sorted(two - one)]
+    text = f"  {len(one & two)} common points"
+    for k, ids in enumerate(only):
+        if ids:
+            text += f"; {len(ids)} only in epoch {k + 1} ({', '.join(ids[:8])}{' ...' if len(ids) > 8 else ''})"
+    return text
+
+
+COMMAND_WORDS = (("datum_points", "--points"), ("use scale=True", "use --scale datum"))
+
+
+def command_message(exc: Exception) -> str:
+    """A library refusal in the command line's words."""
+    text = str(exc)
+    for api, cli in COMMAND_WORDS:
+        text = text.replace(api, cli)
+    return text
 
 
 def resolve_scale(choice: str, results) -> bool:
@@ -75,6 +125,11 @@ def deformation_main(args) -> int:
         raise InputError(f"{args.epoch2}: [project] units {p2.units!r} differ from epoch 1's {p1.units!r}")
     console.info("kembla deformation: two epochs")
     (e1, r1), (e2, r2) = adjusted_epoch(p1, "epoch 1", console), adjusted_epoch(p2, "epoch 2", console)
+    check_held(r1, args.epoch1)
+    check_held(r2, args.epoch2)
+    console.info(point_sets_line(e1, e2))
+    for line in shared_control_warning(r1, r2, set(e1.point_ids) & set(e2.point_ids)):
+        console.warn(f"  {line}")
     units = p1.units
     scale = resolve_scale(args.scale, (r1, r2))
     points = None if args.points is None else [p.strip() for p in args.points.split(",") if p.strip()]
@@ -82,11 +137,12 @@ def deformation_main(args) -> int:
         loc, initial, stable = compare_epochs(e1, e2, alpha=args.alpha, variance=args.variance, scale=scale,
                                               datum_points=points, point_test=not args.no_point_test)
     except ValueError as exc:
-        raise InputError(str(exc)) from None
+        raise InputError(command_message(exc)) from None
     options = {"alpha": args.alpha, "variance": args.variance, "scale_is_datum": scale,
                "point_test": not args.no_point_test, "epochs": [str(args.epoch1), str(args.epoch2)]}
+    only = {f"only_epoch{k + 1}": sorted(set(a.point_ids) - set(b.point_ids)) for k, (a, b) in enumerate(((e1, e2), (e2, e1)))}
     mm = 1000.0 * METRES_PER_UNIT[units]
-    summary = analysis_summary(loc, initial, stable, options=options, units=units, mm=mm)
+    summary = {**analysis_summary(loc, initial, stable, options=options, units=units, mm=mm), **only}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     xyz = np.array([e1.xyz[e1.point_ids.index(p)] for p in stable.point_ids])

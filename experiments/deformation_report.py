@@ -52,6 +52,7 @@ def analysis_summary(loc, initial_test, stable_test, *, options: dict, units: st
     return {"options": options, "units": units, "initial_test": _test_entry(initial_test),
             "final_test": _test_entry(loc.final), "stopped": loc.stopped, "moved": list(loc.moved),
             "stable": list(loc.stable), "object_points": list(loc.object_points),
+            "readmitted": list(getattr(loc, "readmitted", [])),
             "steps": [{"removed": s.removed, "omega_before": s.omega_before, "omega_after": s.omega_after,
                        "T": s.T, "T_point": s.T_point} for s in loc.steps],
             "points": point_rows(loc, stable_test, mm)}
@@ -76,10 +77,18 @@ def summary_lines(summary: dict) -> list[str]:
     lines = [f"  global congruency test of {i['points']} points: T = {i['T']:.3f}, critical {i['critical']:.3f} "
              f"({dist}, α = {summary['options']['alpha']:g}): "
              + ("deformation" if i["rejected"] else "congruent")]
-    moved = [r for r in summary["points"] if r["status"] == "moved"]
-    for r in moved:
-        lines.append(f"  moved {r['point']}: d = {' / '.join(f'{v:+.3f}' for v in r['d_mm'])} mm "
-                     f"(± {' / '.join(f'{v:.3f}' for v in r['sigma_mm'])}), T = {r['T']:.1f} > {r['critical']:.2f}")
+    tested = [r for r in summary["points"] if r["status"] == "moved" or (r["status"] == "object" and r["significant"])]
+    for r in tested:
+        verdict = "significant" if r["significant"] else "not significant against the stable points"
+        lines.append(f"  {r['status']} {r['point']}: d = {' / '.join(f'{v:+.3f}' for v in r['d_mm'])} mm "
+                     f"(± {' / '.join(f'{v:.3f}' for v in r['sigma_mm'])}), T = {r['T']:.1f} "
+                     f"(critical {r['critical']:.2f}, {verdict})")
+    objects = [r for r in summary["points"] if r["status"] == "object"]
+    if objects:
+        lines.append(f"  {len(objects)} object points tested against the stable points (Bonferroni α/{len(objects)}): "
+                     f"{sum(r['significant'] for r in objects)} moved")
+    if summary.get("readmitted"):
+        lines.append(f"  taken back into the stable set: {', '.join(summary['readmitted'])}")
     stable = [r for r in summary["points"] if r["status"] == "stable"]
     if stable:
         big = max(stable, key=lambda r: r["length_mm"])
@@ -127,7 +136,7 @@ def deformation_plot(summary: dict, xyz: np.ndarray, path, true_d_mm: np.ndarray
         ax.set_xlabel("XYZ"[a] + f" [{summary['units']}]")
         ax.set_ylabel("XYZ"[b] + f" [{summary['units']}]")
     fig.suptitle(f"displacements, epoch 2 − epoch 1, drawn ×{scale * 1000 / _units_per_m(summary):.3g} "
-                 f"(red: moved, grey: stable; ellipses {100 * CONFIDENCE:.0f} %)" +
+                 f"(red: moved, grey: stable, blue: object points; ellipses {100 * CONFIDENCE:.0f} %)" +
                  ("; dashed: true" if true_d_mm is not None else ""), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

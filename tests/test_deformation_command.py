@@ -79,7 +79,9 @@ def test_the_same_epochs_twice_are_congruent(epochs):
 
 @pytest.mark.parametrize("args, words", [
     (("missing.toml", "{p2}"), "missing.toml"),
-    (("{p1}", "{p2}", "--alpha", "1.5"), "--alpha must lie in (0, 1)"),
+    (("{p1}", "{p2}", "--alpha", "0.6"), "--alpha must lie in [1e-10, 0.5]"),
+    (("{p1}", "{p2}", "--alpha", "1e-20"), "--alpha must lie in [1e-10, 0.5]"),
+    (("{p1}", "{p2}", "--points", "1,2,3,4", "--scale", "observed"), "use --scale datum"),
     (("{p1}", "{p2}", "--points", "1,2"), "at least 3"),
     (("{p1}", "{p2}", "--points", "1,2,nowhere"), "nowhere"),
 ])
@@ -91,3 +93,59 @@ def test_bad_input_is_refused_in_one_line(epochs, args, words):
     errors = [line for line in p.stderr.splitlines() if "error:" in line]
     assert len(errors) == 1 and words in errors[0] and p.stderr.strip().endswith(errors[0]), p.stderr
     assert not (folder / "bad").exists()
+
+
+def _variant(folder, source, datum_lines, control=None):
+    """A copy of a project file with another [datum] (and a control file of ``control``:
+    id -> (xyz, sigma or None for held))."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in ("obs.csv", "points.csv"):
+        (folder / name).write_text((source.parent / name).read_text())
+    text = source.read_text().replace('[datum]\ntype = "free"\n', datum_lines)
+    if control:
+        held = all(s is None for _, s in control.values())
+        rows = ["id, X, Y, Z" + ("" if held else ", sigma")] + [
+            f"{p}, {x:.6f}, {y:.6f}, {z:.6f}" + ("" if held else f", {s}") for p, ((x, y, z), s) in control.items()]
+        (folder / "control.csv").write_text("\n".join(rows) + "\n")
+        text += f'\n[control]\nfile = "control.csv"\nfixed = {"true" if held else "false"}\n'
+    (folder / "p.toml").write_text(text)
+    return folder / "p.toml"
+
+
+def test_epochs_with_minimal_constraints_have_their_scale_in_the_datum(epochs):
+    """Minimal constraints hold seven coordinates at the approximations: the scale is a
+    datum choice, and testing it would call every point moved."""
+    sim, displacement, p1, p2, folder = epochs
+    minimal = [_variant(folder / f"min{k}", p, '[datum]\ntype = "minimal"\n') for k, p in ((1, p1), (2, p2))]
+    p = kembla("deformation", *minimal, "--out", folder / "minimal", "--alpha", "0.01")
+    assert p.returncode == 0, p.stderr
+    s = json.loads((folder / "minimal" / "summary.json").read_text())
+    assert s["options"]["scale_is_datum"]
+    assert sorted(s["moved"]) == sorted(sim.net.point_ids[j] for j in MOVED)
+
+
+def test_held_points_are_refused_and_shared_control_is_warned_about(epochs):
+    sim, _, p1, p2, folder = epochs
+    truth = {sim.net.point_ids[j]: (sim.truth.xyz[j], None) for j in (0, 5, 9, 14)}
+    held = [_variant(folder / f"held{k}", p, "", truth) for k, p in ((1, p1), (2, p2))]
+    p = kembla("deformation", *held, "--out", folder / "held")
+    errors = [line for line in p.stderr.splitlines() if "error:" in line]
+    assert p.returncode == 2 and len(errors) == 1 and "holds 12 coordinates of 4 points" in errors[0], p.stderr
+    weighted = {pid: (xyz, 0.0005) for pid, (xyz, _) in truth.items()}
+    tied = [_variant(folder / f"tied{k}", p, "", weighted) for k, p in ((1, p1), (2, p2))]
+    p = kembla("deformation", *tied, "--out", folder / "tied")
+    assert p.returncode == 0, p.stderr
+    assert "warning: both epochs are adjusted to weighted control on 4 common points" in p.stderr
+
+
+def test_object_points_are_tested_against_the_candidates_and_printed(epochs):
+    sim, _, p1, p2, folder = epochs
+    moved = {sim.net.point_ids[j] for j in MOVED}
+    candidates = [p for p in sim.net.point_ids if p not in moved][:10]
+    p = kembla("deformation", p1, p2, "--out", folder / "objects", "--points", ",".join(candidates))
+    assert p.returncode == 0, p.stderr
+    s = json.loads((folder / "objects" / "summary.json").read_text())
+    assert sorted(s["stable"]) == sorted(candidates) and s["moved"] == [] and s["readmitted"] == []
+    flagged = {r["point"] for r in s["points"] if r["status"] == "object" and r["significant"]}
+    assert flagged == moved
+    assert all(f"object {pid}:" in p.stdout for pid in moved)

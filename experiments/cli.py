@@ -191,7 +191,8 @@ def _study(args) -> int:
 
 
 # caches a rerun into the same --out reuses: the noiseless renders and the Monte Carlo draws
-CACHES = {"render": ("cache",), "study": ("render/cache", "draws"), "demo": ("render/cache", "draws")}
+CACHES = {"render": ("cache",), "study": ("render/cache", "draws", "epoch1/render/cache", "epoch2/render/cache"),
+          "demo": ("render/cache", "draws")}
 
 
 def _run_staged(args) -> int:

@@ -215,19 +215,83 @@ def test_a_network_too_large_for_the_dense_cofactors_is_one_line(cube_analysis, 
         sensitivity_summary(d, a.net, a.truth.xyz, a.cofactors, a.solution.redundancy)
 
 
-def test_each_moved_point_is_compared_with_its_worst_direction(cube_analysis):
-    d, a = cube_analysis
+def projected_blocks(Q, xyz, scale):
+    """(n, 3, 3) blocks of P Q Pᵀ, P the orthogonal projection off the datum motions of all
+    points (the S-transformation onto all of them, formed here as a dense matrix)."""
+    n = len(xyz)
+    G = similarity_basis(xyz, scale)
+    P = np.eye(3 * n) - G @ np.linalg.solve(G.T @ G, G.T)
+    return (P @ Q @ P.T).reshape(n, 3, n, 3)[np.arange(n), :, np.arange(n), :]
+
+
+MINIMAL = '[analysis]\ndatum = "minimal"\nfixed = [["5", "XYZ"], ["9", "XYZ"], ["13", "Z"]]\n'
+
+
+@pytest.mark.parametrize("datum", ["free", "minimal"])
+def test_each_moved_point_is_compared_with_its_worst_direction_in_the_datum_of_a_min(tmp_path, datum):
+    """The worst direction and its σ come from one epoch's cofactors projected off the
+    similarity motions of all points (as a_min's), not from the design's own datum."""
+    p = design_file(tmp_path, LID)
+    if datum == "minimal":
+        p.write_text(p.read_text().replace('[analysis]\ndatum = "free"\n', MINIMAL))
+    d = load_design(p)
+    a = analyse(d)
+    assert a.summary["datum"] == datum and a.summary["sensitivity"]["scale"] is True
     n = a.net.n_points
-    Q = a.cofactors.joint(np.arange(n)).reshape(n, 3, n, 3)
+    blocks = projected_blocks(a.cofactors.joint(np.arange(n)), a.truth.xyz, True)
     index = {str(i): k for k, i in enumerate(a.net.point_ids)}
     lid = a.summary["sensitivity"]["models"][0]
     assert [p["id"] for p in lid["points"]] == ["1", "2", "3", "4"]
     for p in lid["points"]:
-        w, V = np.linalg.eigh(Q[index[p["id"]], :, index[p["id"]], :])
+        w, V = np.linalg.eigh(blocks[index[p["id"]]])
         assert p["sigma_worst_mm"] == pytest.approx(np.sqrt(w[-1]) * 1000, rel=1e-6)
+        assert abs(np.dot(p["worst_direction"], V[:, -1])) == pytest.approx(1.0, abs=1e-9)
         angle = np.degrees(np.arccos(min(abs(V[2, -1]), 1.0)))  # the lid moves along Z
         assert p["angle_deg"] == pytest.approx(angle, abs=1e-6)
         assert p["near_worst"] == (angle < 30.0)
+
+
+COAL_LOADER_DATUMS = {  # (text, its replacement) in the study file
+    "free": [],
+    "minimal": [('datum = "free"', 'datum = "minimal"\nfixed = [["21", "XYZ"], ["23", "XYZ"], ["24", "Z"]]')],
+    "control": [('datum = "free"', 'datum = "control"'),
+                ("[analysis]", '[control]\npoints = ["21", "22", "23", "24"]\nsigma = 0.005\n\n[analysis]')],
+}
+
+
+def coal_loader_in_datum(tmp_path, datum):
+    """studies/coal-loader-sensitivity.toml with its datum free, minimal (21, 23, 24z held)
+    or on weighted control 21-24 (σ 5 mm), the S-transform's datum with scale in all three."""
+    from pathlib import Path
+    study = Path(__file__).resolve().parents[1] / "studies" / "coal-loader-sensitivity.toml"
+    text = study.read_text().replace('file = "marshall/', f'file = "{(study.parent / "marshall").as_posix()}/')
+    for was, now in COAL_LOADER_DATUMS[datum]:
+        assert was in text
+        text = text.replace(was, now)
+    text = text.replace('variance = "pooled"', 'variance = "pooled"\nscale = true')
+    p = tmp_path / f"coal-loader-{datum}.toml"
+    p.write_text(text)
+    return load_design(p)
+
+
+def test_the_worst_directions_and_their_flags_do_not_depend_on_the_datum(tmp_path):
+    """The coal loader's axles: the same flags, directions and σ along them whether the
+    design's datum is free, minimal or weighted control (which adds a little information)."""
+    rows = {}
+    for datum in COAL_LOADER_DATUMS:
+        s = analyse(coal_loader_in_datum(tmp_path, datum)).summary
+        assert s["datum"] == datum and s["sensitivity"]["scale"] is True
+        rows[datum] = {m["name"]: m for m in s["sensitivity"]["models"]}
+    free = rows["free"]
+    for datum in ("minimal", "control"):
+        for name, m in rows[datum].items():
+            assert [p["near_worst"] for p in m["points"]] == [p["near_worst"] for p in free[name]["points"]]
+            for p, q in zip(m["points"], free[name]["points"]):
+                assert abs(np.dot(p["worst_direction"], q["worst_direction"])) > np.cos(np.radians(1.0))
+                assert p["angle_deg"] == pytest.approx(q["angle_deg"], abs=0.5)
+                assert p["sigma_worst_mm"] == pytest.approx(q["sigma_worst_mm"], rel=0.02)
+            assert m["a_min"] == pytest.approx(free[name]["a_min"], rel=0.01)
+    assert free["axles-Y"]["n_near_worst"] == 2 and free["axles-X"]["n_near_worst"] == 0
 
 
 def test_the_design_command_prints_and_writes_the_sensitivity(tmp_path, capsys):
@@ -335,3 +399,4 @@ def test_the_shipped_coal_loader_example_finds_the_depth_its_worst_direction():
     assert all(abs(p["worst_direction"][1]) > 0.8 for p in along_y["points"])
     assert along_y["n_near_worst"] > 0 and along_x["n_near_worst"] == 0
     assert along_y["d_min_max_mm"] > 1.5 * along_x["d_min_max_mm"]
+

@@ -6,7 +6,9 @@ minimum scale a_min = σ0 √(λ0 / gᵀ Q_dd⁺ g) (eq. 6.33) and d_min = a_min
 ``adjust.sensitivity`` (S-transformed onto the datum of all adjusted points, λ0 the
 non-centrality of the global congruency test at the chosen α and β). Each moved point's
 movement is compared with its worst direction, the principal component of its cofactor
-block: Marshall asks critical movements to be orthogonal to it.
+block: Marshall asks critical movements to be orthogonal to it. The blocks are those of
+Q_X S-transformed onto the same datum as a_min's, so the worst directions, like a_min,
+do not depend on the design's datum.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 
 from .. import size_limits
 from ..deformation_models import deformation_model, moved
+from ..s_transform import s_matrix_parts
 from ..units import mm_per_unit
 
 NEAR_WORST_DEG = 30.0   # a movement this close to a point's worst direction is flagged
@@ -63,9 +66,29 @@ def design_deformations(ctx, doc, targets, has_scale_bars: bool, has_control: bo
     return models, SensitivityOptions(s.alpha, s.beta, s.variance, bool(scale))
 
 
+def datum_blocks(Q: np.ndarray, xyz: np.ndarray, scale: bool) -> np.ndarray:
+    """(n, 3, 3) diagonal blocks of S Q Sᵀ, Q (3n, 3n) S-transformed onto the datum of all
+    the points ``xyz`` (n, 3), with scale when ``scale`` (Baarda; ``adjust.s_transform``):
+    block j = Q_jj − G_j (HQ)_j − ((HQ)_j)ᵀ G_jᵀ + G_j (H Q Hᵀ) G_jᵀ with S = I − G H, from
+    products with the k columns of G only, never the dense S Q Sᵀ."""
+    n = len(xyz)
+    G, H = s_matrix_parts(xyz, np.ones(n, bool), scale)
+    HQ = H @ Q
+    k = G.shape[1]
+    Gj = G.reshape(n, 3, k)
+    HQj = HQ.reshape(k, n, 3).transpose(1, 0, 2)             # (n, k, 3)
+    ar = np.arange(n)
+    Qjj = Q.reshape(n, 3, n, 3)[ar, :, ar, :]
+    C = np.einsum("jak,jkb->jab", Gj, HQj)
+    out = Qjj - C - C.transpose(0, 2, 1) + np.einsum("jak,kl,jbl->jab", Gj, HQ @ H.T, Gj)
+    return 0.5 * (out + out.transpose(0, 2, 1))
+
+
 def sensitivity_summary(design, net, xyz: np.ndarray, cofactors, redundancy: int) -> dict:
     """The design's sensitivity: per model a_min, d_min, λ0 and h, and per moved point its
-    worst direction and the angle of its movement to it (summary.json's ``sensitivity``)."""
+    worst direction and the angle of its movement to it (summary.json's ``sensitivity``).
+    The worst directions come from one epoch's cofactors in a_min's datum: the blocks of
+    S Q_dd Sᵀ / 2 = S Q_X Sᵀ (:func:`datum_blocks`)."""
     from ..sensitivity import principal_directions
 
     opt = design.sensitivity
@@ -76,7 +99,7 @@ def sensitivity_summary(design, net, xyz: np.ndarray, cofactors, redundancy: int
     Q = cofactors.joint(np.arange(n))
     Q_dd = 2.0 * Q
     f = 2.0 * redundancy if opt.variance == "pooled" else np.inf
-    worst_eig, worst_dir = principal_directions(Q)
+    worst_eig, worst_dir = principal_directions(datum_blocks(Q, xyz, opt.scale))
     ids = [str(i) for i in net.point_ids]
     models = [model_sensitivity(m, ids, xyz, Q_dd, opt, f, worst_eig, worst_dir, mm, design.targets)
               for m in design.deformations]

@@ -215,6 +215,17 @@ def test_a_network_too_large_for_the_dense_cofactors_is_one_line(cube_analysis, 
         sensitivity_summary(d, a.net, a.truth.xyz, a.cofactors, a.solution.redundancy)
 
 
+def test_risks_out_of_reach_of_a_small_redundancy_are_one_line(cube_analysis):
+    """α = 1e-10 and β = 1e-6 are allowed, but no λ0 reaches that power with f = 2."""
+    from dataclasses import replace
+    from kembla.adjust.design.sensitivity_design import SensitivityOptions, sensitivity_summary
+    from kembla.adjust.errors import InputError
+    d, a = cube_analysis
+    d = replace(d, sensitivity=SensitivityOptions(alpha=1e-10, beta=1e-6))
+    with pytest.raises(InputError, match=r"\[sensitivity\]: alpha 1e-10 and beta 1e-06 need a larger redundancy"):
+        sensitivity_summary(d, a.net, a.truth.xyz, a.cofactors, 1)
+
+
 def projected_blocks(Q, xyz, scale):
     """(n, 3, 3) blocks of P Q Pᵀ, P the orthogonal projection off the datum motions of all
     points (the S-transformation onto all of them, formed here as a dense matrix)."""
@@ -338,6 +349,11 @@ REFUSALS = [
      "[[deformation]] #1 field 'points': a rigid motion of every target is a motion of the datum"),
     ("[sensitivity]\nalpha = 0.1\n", "[sensitivity]: no [[deformation]] to test"),
     (LID + "[sensitivity]\nalpha = 1.5\n", "[sensitivity] field 'alpha': must lie between 0"),
+    (LID + "[sensitivity]\nalpha = 0.9\nbeta = 0.2\n", "[sensitivity] field 'alpha': 0.9 is outside [1e-10, 0.5]"),
+    (LID + "[sensitivity]\nalpha = 1e-17\n", "[sensitivity] field 'alpha': 1e-17 is outside [1e-10, 0.5]"),
+    (LID + "[sensitivity]\nalpha = 0.05\nbeta = 0.95\n",
+     "[sensitivity] field 'beta': 0.95 is outside [1e-06, 1 - alpha = 0.95): the power 1 - beta must exceed"),
+    (LID + "[sensitivity]\nbeta = 1e-7\n", "[sensitivity] field 'beta': 1e-07 is outside [1e-06, 1 - alpha"),
     (LID + '[optimise]\nmeasure = "deformation_mm"\ndeformation = "roof"\n',
      "[optimise] field 'deformation': unknown deformation 'roof' (known: lid)"),
     ('[optimise]\nmeasure = "deformation_mm"\n', "[optimise] field 'measure': 'deformation_mm' needs a [[deformation]]"),

@@ -19,9 +19,12 @@ import numpy as np
 
 from .. import size_limits
 from ..deformation_models import deformation_model, moved
+from ..errors import InputError
 from ..s_transform import s_matrix_parts
 from ..units import mm_per_unit
 
+ALPHA_RANGE = (1e-10, 0.5)   # [sensitivity] alpha: the test's size
+BETA_MIN = 1e-6             # [sensitivity] beta: from this up to 1 - alpha (power above the size)
 NEAR_WORST_DEG = 30.0   # a movement this close to a point's worst direction is flagged
 DENSE_COPIES = 6        # (3n, 3n) matrices alive at once: Q, Q_dd, its S-transform, eigenvectors, pseudo-inverse
 
@@ -62,8 +65,21 @@ def design_deformations(ctx, doc, targets, has_scale_bars: bool, has_control: bo
             ctx.fail(where, f"deformation '{row.name}' moves no target (its shape is zero at every one)")
         models.append(model)
     s = doc.sensitivity
+    check_risks(ctx, s.alpha, s.beta)
     scale = (not has_scale_bars and not has_control) if s.scale is None else s.scale
     return models, SensitivityOptions(s.alpha, s.beta, s.variance, bool(scale))
+
+
+def check_risks(ctx, alpha: float, beta: float) -> None:
+    """Refuse, in one line, risks the test cannot have: α outside [1e-10, 0.5], or β
+    outside [1e-6, 1 − α) (the power 1 − β of a test of size α must exceed α)."""
+    low, high = ALPHA_RANGE
+    if not low <= alpha <= high:
+        ctx.fail("[sensitivity] field 'alpha'", f"{alpha:g} is outside [{low:g}, {high:g}] "
+                                                f"(the size of the congruency test)")
+    if not BETA_MIN <= beta < 1.0 - alpha:
+        ctx.fail("[sensitivity] field 'beta'", f"{beta:g} is outside [{BETA_MIN:g}, 1 - alpha = {1.0 - alpha:g}): "
+                                               f"the power 1 - beta must exceed the size alpha")
 
 
 def datum_blocks(Q: np.ndarray, xyz: np.ndarray, scale: bool) -> np.ndarray:
@@ -101,8 +117,14 @@ def sensitivity_summary(design, net, xyz: np.ndarray, cofactors, redundancy: int
     f = 2.0 * redundancy if opt.variance == "pooled" else np.inf
     worst_eig, worst_dir = principal_directions(datum_blocks(Q, xyz, opt.scale))
     ids = [str(i) for i in net.point_ids]
-    models = [model_sensitivity(m, ids, xyz, Q_dd, opt, f, worst_eig, worst_dir, mm, design.targets)
-              for m in design.deformations]
+    try:
+        models = [model_sensitivity(m, ids, xyz, Q_dd, opt, f, worst_eig, worst_dir, mm, design.targets)
+                  for m in design.deformations]
+    except ValueError as exc:  # λ0 out of reach: extreme risks with a small redundancy f
+        if not str(exc).startswith("noncentrality"):
+            raise
+        raise InputError(f"{design.path}: [sensitivity]: alpha {opt.alpha:g} and beta {opt.beta:g} "
+                         f"need a larger redundancy ({exc})") from None
     return {"alpha": opt.alpha, "beta": opt.beta, "variance": opt.variance,
             "test": "F" if np.isfinite(f) else "chi2", "f": float(f) if np.isfinite(f) else None,
             "scale": opt.scale, "near_worst_deg": NEAR_WORST_DEG, "models": models}

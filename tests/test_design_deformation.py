@@ -416,3 +416,83 @@ def test_the_shipped_coal_loader_example_finds_the_depth_its_worst_direction():
     assert along_y["n_near_worst"] > 0 and along_x["n_near_worst"] == 0
     assert along_y["d_min_max_mm"] > 1.5 * along_x["d_min_max_mm"]
 
+
+EDGE = """
+[design]
+name = "edge"
+seed = 3
+[camera]
+catalogue = "jena_umk_10_1318"
+[object]
+shape = "box"
+extents = [0.2, 0.2, 0.2]
+centre = [0.0, 0.0, -3.0]
+[targets]
+layout = "file"
+file = "targets.csv"
+diameter = 0.05
+[visibility]
+margin_px = 10
+max_incidence_deg = 70
+[analysis]
+datum = "free"
+[[ring]]
+n = 6
+convergence_deg = 60
+distance = 10.0
+axis = [0, 0, 1]
+[[deformation]]
+name = "edge"
+kind = "bulge"
+centre = [2.5, 0.0, 0.3]
+radius = 0.6
+direction = [0.001, 0.0, 0.0]
+[optimise]
+measure = "deformation_mm"
+target = 1.3
+[[optimise.candidate_ring]]
+n = 6
+convergence_deg = 120
+distance = 10.0
+axis = [0, 0, 1]
+[[optimise.candidate_ring]]
+n = 6
+convergence_deg = 100
+distance = 10.0
+axis = [0, 0, 1]
+start_deg = 30
+"""
+
+
+def edge_design(tmp_path):
+    """A 5 x 5 grid of upward-facing targets and target 't' on the +X edge facing +X,
+    a bulge centred on t: the hand-made ring of steep stations sees t in one image only
+    (incidence limit 70°), so t is not adjusted; low candidate stations on the +X side see it."""
+    grid = [f"{k + 1},{x},{y},0.0,0,0,1" for k, (x, y) in
+            enumerate((x, y) for x in np.linspace(-2, 2, 5) for y in np.linspace(-2, 2, 5))]
+    (tmp_path / "targets.csv").write_text("\n".join(["id,X,Y,Z,nx,ny,nz"] + grid + ["t,2.5,0.0,0.3,1,0,0"]) + "\n")
+    p = tmp_path / "edge.toml"
+    p.write_text(EDGE)
+    return load_design(p)
+
+
+def test_d_min_max_is_over_the_adjusted_targets_and_the_optimiser_counts_an_unseen_move_as_infinite(tmp_path):
+    from kembla.adjust.design.optimise import criterion_value
+    s = analyse(edge_design(tmp_path)).summary
+    edge = s["sensitivity"]["models"][0]
+    assert edge["not_adjusted"] == ["t"] and edge["detectable"]
+    assert edge["d_min_max_point"] != "t" and np.isfinite(edge["d_min_max_mm"])
+    assert criterion_value(s, "deformation_mm") == np.inf
+
+
+@pytest.mark.slow
+def test_the_optimiser_does_not_gain_by_not_seeing_a_moved_target(tmp_path):
+    """Without t the largest |d_min| is that of t's neighbours (the bulge at 0.62 of its
+    peak), smaller than with t: the chosen network must still adjust t and meet the target."""
+    from kembla.adjust.design.optimise import optimise
+    d = edge_design(tmp_path)
+    out = optimise(d)
+    by_label = {s.label: s for s in d.candidates}
+    edge = analyse(d, [by_label[label] for label in out["stations"]]).summary["sensitivity"]["models"][0]
+    assert out["met"] and edge["not_adjusted"] == []
+    assert out["value"] == pytest.approx(edge["d_min_max_mm"], rel=1e-9) and edge["d_min_max_mm"] <= 1.3

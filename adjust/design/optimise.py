@@ -35,9 +35,11 @@ def criterion_value(summary: dict, measure: str, deformation: str | None = None)
 def deformation_value(summary: dict, name: str | None = None) -> float:
     """The largest |d_min| (mm) of the minimum detectable deformation d_min = a_min g
     (Marshall 1989 eq. 6.33) of the model ``name``, or the largest over all models;
-    infinite where a model is not detectable (no adjusted target moves, or a datum motion)."""
+    infinite where a model is not detectable (no adjusted target moves, or a datum motion)
+    and where a target it moves is not adjusted: d_min_max_mm is over the adjusted
+    targets only, so a network would otherwise score better by not seeing the movement."""
     models = [m for m in summary["sensitivity"]["models"] if name is None or m["name"] == name]
-    return max(np.inf if m["d_min_max_mm"] is None else m["d_min_max_mm"] for m in models)
+    return max(np.inf if m["d_min_max_mm"] is None or m["not_adjusted"] else m["d_min_max_mm"] for m in models)
 
 
 def _evaluate(design, stations, measure):
@@ -68,7 +70,7 @@ def optimise(design, say=lambda *a: None) -> dict:
         return (max(missing, 0), v), s
 
     def meets(key):
-        return key[0] == 0 and key[1] <= target
+        return key[0] == 0 and bool(np.isfinite(key[1])) and key[1] <= target
 
     best, best_key, evals = None, (need + 1, np.inf), 0
     for pair in itertools.combinations(range(len(cands)), 2):

@@ -129,7 +129,7 @@ DESIGN_CASES = [  # (old, new, the line the user sees)
     ('[visibility]', '[control]\npoints = ["1", "2", "99999"]\nsigma = 0.001\n\n[visibility]',
      "kembla design: error: s.toml: [control] field 'points': unknown target '99999'"),
     ('[visibility]', '[optimise]\nmeasure = "sigma"\n\n[visibility]',
-     "kembla design: error: s.toml: [optimise] field 'measure': must be 'sigma_c_mm', 'worst_point_mm' or 'lambda_max', got 'sigma'"),
+     "kembla design: error: s.toml: [optimise] field 'measure': must be 'sigma_c_mm', 'worst_point_mm', 'lambda_max' or 'deformation_mm', got 'sigma'"),
     ('[visibility]', '[[marker]]\nid = 1\ncentre = [0, -0.5, 0.5]\nnormal = [0, 0, 2]\nsize = 0.2\n\n[visibility]',
      "kembla design: error: s.toml: [[marker]] #1 field 'normal': must not be parallel to 'up'"),
 ]

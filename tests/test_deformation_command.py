@@ -14,6 +14,8 @@ from scipy import stats
 from epochs import SIGMA_PX, adjust, observe, small_network
 from networks import write_project_files
 
+pytestmark = pytest.mark.slow   # each runs the command line: seconds apiece
+
 FREE = ("c", "xp", "yp", "K1", "K2", "P1", "P2")
 MOVED = (3, 11, 20)
 

@@ -496,3 +496,29 @@ def test_the_optimiser_does_not_gain_by_not_seeing_a_moved_target(tmp_path):
     edge = analyse(d, [by_label[label] for label in out["stations"]]).summary["sensitivity"]["models"][0]
     assert out["met"] and edge["not_adjusted"] == []
     assert out["value"] == pytest.approx(edge["d_min_max_mm"], rel=1e-9) and edge["d_min_max_mm"] <= 1.3
+
+
+@pytest.mark.slow
+def test_at_a_min_the_global_test_sees_the_axles_but_localisation_rarely_recovers_the_group(tmp_path):
+    """d_min is that of the global congruency test: epochs drawn from the design's
+    cofactors (noise N(0, Q_X), vᵀPv ~ χ²(f)) with the axles moved by a_min g are
+    rejected in 1 − β of the surveys, but localisation finds exactly the four axles in few."""
+    from kembla.adjust.congruency import Epoch, congruency_test, localise
+    d = coal_loader_in_datum(tmp_path, "free")
+    a = analyse(d)
+    n, ids, xyz, f1 = a.net.n_points, [str(i) for i in a.net.point_ids], a.truth.xyz, a.solution.redundancy
+    Q = a.cofactors.joint(np.arange(n))
+    w, V = np.linalg.eigh(Q)
+    root = V * np.sqrt(np.clip(w, 0.0, None))
+    model = next(m for m in d.deformations if m.name == "axles-Y")
+    g = model.at_points(ids, xyz)
+    a_min = next(m for m in a.summary["sensitivity"]["models"] if m["name"] == "axles-Y")["a_min"]
+    rng = np.random.default_rng(7)
+    surveys, rejected, exact = 300, 0, 0
+    for _ in range(surveys):  # a loop over simulated surveys
+        e1, e2 = (Epoch(ids, xyz + (root @ rng.standard_normal(3 * n)).reshape(n, 3) + k * a_min * g, Q,
+                        float(rng.chisquare(f1)), f1) for k in (0, 1))
+        rejected += congruency_test(e1, e2, scale=True, alpha=0.05, variance="pooled").rejected
+        exact += set(localise(e1, e2, alpha=0.05, scale=True, variance="pooled").moved) == set(model.points)
+    assert abs(rejected / surveys - 0.80) < 3 * np.sqrt(0.16 / surveys)
+    assert exact / surveys < 0.15

@@ -79,6 +79,10 @@ def monitoring_options(path, doc: dict, design, render_seed: int) -> MonitoringO
         raise InputError(f"{path}: [monitoring] field 'patch_reach': must be above 0.5 target diameters (a plate "
                          f"must hold its target's disc), got {t.patch_reach!r}")
     s = design.sensitivity
+    for key, given, design_value in (("alpha", t.alpha, s.alpha), ("variance", t.variance, s.variance)):
+        if given is not None and given != design_value:   # d_min is computed at [sensitivity]'s: one value
+            raise InputError(f"{path}: [monitoring] field '{key}': {given!r} differs from [sensitivity] {key} "
+                             f"{design_value!r}, at which d_min is computed; give it once, in [sensitivity]")
     seeds = tuple(t.seeds) if t.seeds is not None else (int(render_seed), int(render_seed) + 1)
     return MonitoringOptions(t.model, t.k, s.alpha if t.alpha is None else t.alpha,
                              s.variance if t.variance is None else t.variance, seeds, t.patch_reach)

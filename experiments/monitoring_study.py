@@ -74,7 +74,7 @@ def epoch2_deformation(design, entry: dict, opts: MonitoringOptions) -> Deformat
     model = next(m for m in design.deformations if m.name == opts.model)
     t = design.targets
     a = opts.k * float(entry["a_min"])
-    if model.smooth:
+    if model.smooth and getattr(model, "points", None) is None:   # a field of space (a beam of named points is not)
         def field(xyz, model=model, a=a):
             return a * model.field(xyz)
         max_edge = 0.5 * t.diameter
@@ -142,9 +142,14 @@ def compare_epochs(runs: list, opts: MonitoringOptions, scale: bool):
     as datum) of the two epochs' adjusted points (``experiments.deformation_command``)."""
     from kembla.adjust.congruency import epoch_from_result
     from .deformation_command import compare_epochs as compare
-    e1, e2 = (epoch_from_result(r.result.adjustment.result) for r in runs)
+    from .deformation_command import check_held, shared_control_warning
+    results = [r.result.adjustment.result for r in runs]
+    for r in results:
+        check_held(r, runs[0].design.path)
+    e1, e2 = (epoch_from_result(r) for r in results)
+    warnings = shared_control_warning(*results, set(e1.point_ids) & set(e2.point_ids))
     try:
-        return compare(e1, e2, alpha=opts.alpha, variance=opts.variance, scale=scale, point_test=True), e1
+        return compare(e1, e2, alpha=opts.alpha, variance=opts.variance, scale=scale, point_test=True), e1, warnings
     except ValueError as exc:   # too few common points, a scale the epochs cannot compare
         raise InputError(f"{runs[0].design.path}: the epochs cannot be compared: {exc}") from None
 
@@ -181,7 +186,7 @@ def run_monitoring_study(study_path, out, say=lambda *a: None, result=None, prog
     from kembla.render.photographs import load_settings
     from .deformation_report import analysis_summary
     from .monitoring_report import write_monitoring_report
-    from .monitoring_truth import localisation_against_truth
+    from .monitoring_truth import expected_found, localisation_against_truth, truth_in_datum
     result = result or say
     t0 = time.perf_counter()
     study_path, out = Path(study_path), Path(out)
@@ -206,15 +211,19 @@ def run_monitoring_study(study_path, out, say=lambda *a: None, result=None, prog
         runs.append(run_epoch(study_path, d, settings, seed, out / f"epoch{k + 1}", say, progress))
     say("  comparing the epochs")
     t2 = time.perf_counter()
-    (loc, initial, stable), e1 = compare_epochs(runs, opts, design.sensitivity.scale)
+    (loc, initial, stable), e1, warnings = compare_epochs(runs, opts, design.sensitivity.scale)
+    for line in warnings:
+        say(f"  {line}")
     comparison = analysis_summary(loc, initial, stable, units=design.units, mm=mm,
                                   options={"alpha": opts.alpha, "variance": opts.variance,
                                            "scale_is_datum": design.sensitivity.scale, "point_test": True})
     truth = {str(p): u for p, u in zip(design.targets.ids, deformation.at_targets)}
+    expected = predicted(analysis, design, deformation, opts)
+    in_datum = truth_in_datum(truth, stable, e1, design.sensitivity.scale)
     s = {"name": design.name, "kind": "monitoring", "model": model_figures(deformation, opts, design),
          "epochs": [epoch_figures(r, design_sigma_px(design)) for r in runs], "comparison": comparison,
-         "truth": localisation_against_truth(loc, truth, mm),
-         "predicted": predicted(analysis, design, deformation, opts)}
+         "truth": localisation_against_truth(loc, in_datum, mm, expected_found(expected), truth),
+         "predicted": expected, "warnings": warnings}
     report_lines(s, result)
     xyz = np.array([e1.xyz[e1.point_ids.index(p)] for p in stable.point_ids])
     true_mm = np.array([truth[p] for p in stable.point_ids]) * mm
@@ -239,6 +248,7 @@ def report_lines(s: dict, result) -> None:
     t = s["truth"]
     result(f"  moved targets found: {len(t['found'])} of {len(t['moved'])}"
            + (f" (missed {', '.join(t['missed'])})" if t["missed"] else "")
+           + (f" (not adjusted in both epochs: {', '.join(t['not_adjusted'])})" if t["not_adjusted"] else "")
            + f"; stable targets flagged: {len(t['false_flags'])}"
            + (f" ({', '.join(t['false_flags'])})" if t["false_flags"] else ""))
     for r in t["points"]:

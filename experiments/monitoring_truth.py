@@ -9,9 +9,10 @@ estimated displacement d̂ (epoch 2 − epoch 1, relative to the stable points:
 
     (d̂ − u)ᵀ C⁻¹ (d̂ − u) ≤ χ²₃(0.95),
 
-C the displacement's covariance σ̂0² Q̄_jj. The stable points do not move, so the true
-displacement in their datum is u itself (an S-transformation onto points where u = 0
-leaves u unchanged).
+C the displacement's covariance σ̂0² Q̄_jj, u in the localisation's datum
+(:func:`truth_in_datum`: u itself when no point of the stable set moved). The moved
+targets judged are those the design expects to be found (single-point power at least
+``EXPECTED_POWER``); a smooth model's small tails are reported apart.
 
 Predicted (:func:`expected_outcome`), from the design's Q_dd = 2 Q_X (Marshall 1989
 eq. 6.31): the global test's non-centrality λ = uᵀ Q_dd⁺ u (k² λ0 at k × d_min), and per
@@ -37,6 +38,7 @@ from kembla.adjust.congruency import coordinate_rows, pseudo_inverse
 from kembla.adjust.s_transform import s_transform
 
 CONFIDENCE = 0.95   # the displacement ellipsoids
+EXPECTED_POWER = 0.5   # a moved target the design finds at least this often is one the localisation must find
 
 
 def moved_ids(ids, displacement: np.ndarray) -> list[str]:
@@ -67,19 +69,55 @@ def _movement_rows(loc, ids: list, truth: dict, mm: float) -> list[dict]:
              "significant": m.significant} for k, (p, m) in enumerate(zip(ids, pm))]
 
 
-def localisation_against_truth(loc, truth: dict, mm: float) -> dict:
+def truth_in_datum(truth: dict, stable_test, e1, scale: bool) -> dict:
+    """The true displacements (id -> (3,), object frame) as the localisation estimates
+    them: S-transformed onto its stable points and, for the others, conditional on them
+    (d̄_j = u_j − Q_jS Q_SS⁺ u_S, ``adjust.congruency.PointMovement``), Q_dd in that
+    datum from ``stable_test`` (the congruency test with the stable points as datum).
+    Where the stable set holds no moved point this is u itself; where it holds points
+    that moved a little (a smooth model's tails) it is what an unbiased estimate has."""
+    ids = list(stable_test.point_ids)
+    where = {p: i for i, p in enumerate(e1.point_ids)}
+    xyz = e1.xyz[[where[p] for p in ids]]
+    u = np.array([truth.get(p, np.zeros(3)) for p in ids], float)
+    datum = np.isin(ids, list(stable_test.datum_ids))
+    u_s = s_transform(u.reshape(-1), None, xyz, datum, scale)[0].reshape(-1, 3)
+    Q = stable_test.Q_dd
+    rs, rm = coordinate_rows(np.flatnonzero(datum)), coordinate_rows(np.flatnonzero(~datum))
+    out = dict(truth)
+    out.update({p: u_s[k] for k, p in enumerate(ids)})
+    if len(rm):
+        cond = u_s.reshape(-1)[rm] - Q[np.ix_(rm, rs)] @ pseudo_inverse(Q[np.ix_(rs, rs)])[0] @ u_s.reshape(-1)[rs]
+        out.update({p: c for p, c in zip([q for q, d in zip(ids, datum) if not d], cond.reshape(-1, 3))})
+    return out
+
+
+def expected_found(expected: dict) -> set:
+    """The moved targets the design expects the localisation to find (:func:`expected_outcome`)."""
+    return {p["id"] for p in expected.get("points", []) if p["expected"]}
+
+
+def localisation_against_truth(loc, truth: dict, mm: float, expected: set | None = None,
+                               truth_object: dict | None = None) -> dict:
     """The localisation ``loc`` (``adjust.congruency.Localisation``) against the true
-    displacements ``truth`` (id -> (3,) object units; ids absent did not move); figures
-    in mm (``mm`` per object unit)."""
+    displacements ``truth`` (id -> (3,) object units, in the localisation's datum:
+    :func:`truth_in_datum`; ids absent did not move); ``truth_object`` the same in the
+    object frame (default ``truth``), which says which targets moved. ``expected``: the
+    moved targets the design expects to be found (default: all); the others (a smooth
+    model's tails) count neither as missed nor, when found, as false flags. An expected
+    target that is not adjusted in both epochs is missed. Figures in mm (``mm`` per
+    object unit)."""
+    truth_object = truth if truth_object is None else truth_object
     common = set(loc.stable) | set(loc.moved) | set(loc.object_points)
-    true_moved = [p for p, u in truth.items() if np.any(np.asarray(u) != 0.0)]
-    seen = [p for p in true_moved if p in common]
+    true_moved = [p for p, u in truth_object.items() if np.any(np.asarray(u) != 0.0)]
+    judged = [p for p in true_moved if expected is None or p in expected]
     flagged = set(loc.moved)
-    found = [p for p in seen if p in flagged]
+    found = [p for p in judged if p in flagged and p in common]
     rows = _movement_rows(loc, found, truth, mm)
     false = [p for p in loc.moved if p not in set(true_moved)]
-    out = {"moved": seen, "not_adjusted": [p for p in true_moved if p not in common], "found": found,
-           "missed": [p for p in seen if p not in flagged], "false_flags": false,
+    out = {"moved": judged, "slightly_moved": [p for p in true_moved if p not in set(judged)],
+           "not_adjusted": [p for p in judged if p not in common], "found": found,
+           "missed": [p for p in judged if p not in flagged], "false_flags": false,
            "points": rows, "false_flag_points": _movement_rows(loc, false, truth, mm),
            "chi2_95": float(stats.chi2.ppf(CONFIDENCE, 3))}
     out["all_found"] = not out["missed"]
@@ -136,8 +174,10 @@ def expected_outcome(ids, xyz: np.ndarray, Q_dd: np.ndarray, u: np.ndarray, alph
     lam_j = conditional_noncentralities(u, Q_dd, xyz, stable, scale)
     level = alpha / (int(stable.sum()) + 1)
     powers = [_power(float(x), 3, f, level) for x in lam_j]
-    out["points"] = [{"id": str(p), "lambda": float(x), "power": pw}
+    out["points"] = [{"id": str(p), "lambda": float(x), "power": pw, "expected": bool(pw >= EXPECTED_POWER)}
                      for p, x, pw in zip(np.asarray(ids, object)[~stable], lam_j, powers)]
-    out["all_found"] = float(np.prod(powers))
+    judged = [pw for pw in powers if pw >= EXPECTED_POWER]
+    out["all_found"] = float(np.prod(judged))
+    out["within_95_all"] = CONFIDENCE ** len(judged)
     out["holds"] = out["all_found"] * (1.0 - out["false_flag_at_most"]) * out["within_95_all"]
     return out

@@ -112,6 +112,7 @@ def test_a_model_that_is_no_deformation_row_is_refused_naming_the_nearest(tmp_pa
     ("seeds = [1, 2]", "seeds = [3, 3]", "field 'seeds': must be two different seeds"),
     ("k = 2.0", "k = -1.0", "field 'k': must not be negative, got -1.0"),
     ("k = 2.0", "k = 2.0\npatch_reach = 0.4", "field 'patch_reach': must be above 0.5 target diameters"),
+    ("k = 2.0", "k = 2.0\nalpha = 0.01", "field 'alpha': 0.01 differs from [sensitivity] alpha 0.001"),
 ])
 def test_bad_monitoring_values_are_refused_in_one_line(tmp_path, capsys, old, new, words):
     line = fails(capsys, "study", study_copy(tmp_path, old, new), "--out", tmp_path / "out")
@@ -188,8 +189,8 @@ def test_the_localisation_is_judged_against_the_truth():
               "s": _movement("s", [0.0, 0.0, 0.5e-3], cov)}                   # a stable point flagged
     loc = Localisation(["a", "s"], ["b", "c", "d", "e"], [], points, final=None)
     t = localisation_against_truth(loc, truth, 1000.0)
-    assert t["moved"] == ["a", "b"] and t["not_adjusted"] == ["gone"]
-    assert t["found"] == ["a"] and t["missed"] == ["b"] and t["false_flags"] == ["s"]
+    assert t["moved"] == ["a", "b", "gone"] and t["not_adjusted"] == ["gone"]   # a target lost is missed
+    assert t["found"] == ["a"] and t["missed"] == ["b", "gone"] and t["false_flags"] == ["s"]
     assert t["points"][0]["quadratic"] == pytest.approx(1.0) and t["points"][0]["within_95"]
     np.testing.assert_allclose(t["points"][0]["error_mm"], [0.1, 0.0, 0.0], atol=1e-12)
     assert t["false_flag_points"][0]["quadratic"] == pytest.approx((0.5 / 0.3) ** 2)
@@ -203,3 +204,76 @@ def test_a_displacement_outside_its_ellipsoid_is_caught():
     t = localisation_against_truth(loc, truth, 1000.0)   # 3 σ off: 9 > χ²₃(0.95) = 7.81
     assert t["all_found"] and t["no_false_flag"] and not t["all_within_95"] and not t["holds"]
     assert t["points"][0]["quadratic"] == pytest.approx(9.0)
+
+
+def test_targets_the_design_does_not_expect_to_find_are_neither_missed_nor_false_flags():
+    """A smooth model's tails: moved, but too little for the single-point test."""
+    cov = np.eye(3) * 1e-8
+    truth = {"a": np.array([1e-3, 0.0, 0.0]), "tail": np.array([1e-5, 0.0, 0.0]), "tail2": np.array([2e-5, 0, 0])}
+    points = {"a": _movement("a", [1.0e-3, 0.0, 0.0], cov), "tail2": _movement("tail2", [0.2e-3, 0.0, 0.0], cov)}
+    loc = Localisation(["a", "tail2"], ["tail", "c", "d", "e"], [], points, final=None)
+    t = localisation_against_truth(loc, truth, 1000.0, expected={"a"})
+    assert t["moved"] == ["a"] and t["slightly_moved"] == ["tail", "tail2"]
+    assert t["missed"] == [] and t["false_flags"] == [] and t["found"] == ["a"] and t["holds"]
+
+
+def test_the_truth_is_judged_in_the_localisations_datum():
+    """A stable set that holds a point that moved a little: the true displacement of a
+    moved point as the estimate sees it is conditional on the stable points; with none of
+    them moved it is u itself."""
+    from kembla.adjust.congruency import CongruencyTest, Epoch
+    from kembla.experiments.monitoring_truth import truth_in_datum
+    rng = np.random.default_rng(5)
+    n = 8
+    xyz = rng.uniform(-1, 1, (n, 3))
+    A = rng.normal(size=(3 * n, 3 * n))
+    Q = 1e-8 * (A @ A.T / (3 * n) + np.eye(3 * n))
+    ids = [str(i) for i in range(n)]
+    e1 = Epoch(ids, xyz, Q, 1.0, 10)
+    from kembla.adjust.s_transform import s_transform
+    stable_ids = ids[1:]
+    mask = np.isin(ids, stable_ids)
+    _, Qs = s_transform(np.zeros(3 * n), Q, xyz, mask, True)
+    test = CongruencyTest(ids, stable_ids, 0.0, 3 * n - 7, np.inf, 0.0, 1.0, 1.0, False, np.zeros((n, 3)), Qs,
+                          1.0, "a_priori", 0.05)
+    u = {"0": np.array([1e-3, 0.0, 0.0])}
+    np.testing.assert_allclose(truth_in_datum(u, test, e1, True)["0"], u["0"], atol=1e-15)
+    u["3"] = np.array([0.0, 2e-4, 0.0])            # a stable point moved a little
+    got = truth_in_datum(u, test, e1, True)["0"]
+    full = np.zeros(3 * n)
+    full[0] = 1e-3
+    full[10] = 2e-4
+    us = s_transform(full, None, xyz, mask, True)[0]
+    rs, rm = np.arange(3, 3 * n), np.arange(3)
+    want = us[rm] - Qs[np.ix_(rm, rs)] @ np.linalg.pinv(Qs[np.ix_(rs, rs)]) @ us[rs]
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    assert np.abs(got - u["0"]).max() > 1e-6       # no longer u itself
+
+
+def test_a_beam_of_named_targets_moves_those_targets_only():
+    """The beam's field bends every target under its span; a beam given by named targets
+    is the design's g only on them, so epoch 2 moves patches of those targets."""
+    from kembla.adjust.design.design_file import load_design
+    from kembla.experiments.monitoring_schema import MonitoringOptions
+    from kembla.experiments.monitoring_study import epoch2_deformation
+    text = STUDY.read_text().replace('model = "plate"', 'model = "beam"') + """
+[[deformation]]
+name = "beam"
+kind = "beam"
+start = [0.45, 0.3, 1.0]
+end = [-0.45, 0.3, 1.0]
+direction = [0.0, 0.0, -0.001]
+points = ["19", "20", "21"]
+"""
+    import tempfile
+    from pathlib import Path
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "m.toml"
+        path.write_text(text)
+        design = load_design(path)
+    model = next(m for m in design.deformations if m.name == "beam")
+    d = epoch2_deformation(design, {"a_min": 1.0}, MonitoringOptions("beam", 1.0, 0.001, "pooled", (1, 2), 0.75))
+    moved = {p for p, u in zip(design.targets.ids, d.at_targets) if np.any(u != 0)}
+    g = model.at_points(design.targets.ids, design.targets.xyz)
+    assert moved == {p for p, u in zip(design.targets.ids, g) if np.any(u != 0)} and moved <= {"19", "20", "21"}
+    np.testing.assert_allclose(d.at_targets, g, atol=1e-15)

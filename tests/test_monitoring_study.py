@@ -8,7 +8,6 @@ the design's prediction against independent formulations (the partition of Ω fo
 moved point, k² λ0 at k × d_min)."""
 
 import re
-import shutil
 from pathlib import Path
 
 import numpy as np

@@ -53,7 +53,7 @@ import numpy as np
 from scipy import stats
 
 from .datum import helmert_fit
-from .s_transform import datum_basis, s_matrix_parts, s_transform, transform_cofactors, transform_vector
+from .s_transform import s_matrix_parts, s_transform, transform_cofactors, transform_vector
 
 VARIANCE_MODES = ("pooled", "a_priori")
 RANK_TOLERANCE = 1e-10  # eigenvalues below this fraction of the largest count as zero
@@ -205,18 +205,11 @@ def _block_transform(A: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return np.einsum("ab,ibjc,dc->iajd", A, Q4, A).reshape(3 * n, 3 * n)
 
 
-def _own_datum(Q: np.ndarray, xyz: np.ndarray, mask: np.ndarray, scale: bool, which: str) -> np.ndarray:
+def _own_datum(Q: np.ndarray, xyz: np.ndarray, mask: np.ndarray, scale: bool) -> np.ndarray:
     """An epoch's cofactors S-transformed onto ``mask`` with the motions at its own
-    coordinates; refuses an epoch whose scale is a datum choice when ``scale`` is off."""
+    coordinates (whether its scale may be tested is :func:`check_scale`'s, once per call)."""
     G, H = s_matrix_parts(xyz, mask, scale)
-    out = transform_cofactors(G, H, Q)
-    if not scale:
-        v = transform_vector(G, H, datum_basis(xyz, True)[:, 6])  # the scale motion, off the rigid ones
-        mean_variance = np.trace(out) / len(out)
-        if v @ out @ v <= 1e-9 * mean_variance * (v @ v):
-            raise ValueError(f"{which}: its coordinates have no variance in scale (a free network without an "
-                             f"observed distance): the scale is a datum choice; use scale=True")
-    return out
+    return transform_cofactors(G, H, Q)
 
 
 def scale_observed(e: Epoch) -> bool:
@@ -251,8 +244,8 @@ def aligned_difference(e1: Epoch, e2: Epoch, mask: np.ndarray, scale: bool) -> t
     s, R, t = helmert_fit(e2.xyz[mask], e1.xyz[mask], scale=scale)
     A = s * R
     x2 = e2.xyz @ A.T + t
-    Q1 = _own_datum(e1.Q, e1.xyz, mask, scale, "epoch 1")
-    Q2 = _own_datum(_block_transform(A, e2.Q), x2, mask, scale, "epoch 2")
+    Q1 = _own_datum(e1.Q, e1.xyz, mask, scale)
+    Q2 = _own_datum(_block_transform(A, e2.Q), x2, mask, scale)
     G, H = s_matrix_parts(e1.xyz, mask, scale)
     d = transform_vector(G, H, (e1.xyz - x2).ravel())
     return d, Q1 + transform_cofactors(G, H, Q2)
